@@ -1,0 +1,272 @@
+"""Builds the robot, the components and the tree from a profile, and runs the control loop."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+
+from follower.behaviors import keys
+from follower.components import Components, NoDetector
+from follower.config import Profile
+from follower.control.base import Controller
+from follower.control.safety import SafetyFilter
+from follower.errors import ConfigError, FollowerError, RobotConnectionError
+from follower.hw.base import Robot
+from follower.tree import build_tree, leaves
+
+log = logging.getLogger(__name__)
+
+
+def make_robot(profile: Profile, scenario: str | None = None, seed: int = 0, gui: bool = False) -> Robot:
+    if profile.robot.backend == "sim":
+        from follower.hw.sim import SimRobot
+
+        return SimRobot(profile, scenario or profile.sim.scenario, seed=seed, gui=gui or profile.sim.gui)
+    from follower.hw.naoqi import NaoqiRobot  # lazy: qi only for the real robot
+
+    return NaoqiRobot(profile)
+
+
+def make_controller(profile: Profile, kind: str | None = None) -> Controller:
+    kind = kind or profile.controller.kind
+    if kind == "proportional":
+        from follower.control.proportional import ProportionalController
+        from follower.types import CameraInfo
+
+        cam = profile.camera
+        info = CameraInfo("top", cam.width, cam.height, cam.rgb_hfov_deg, cam.rgb_vfov_deg)
+        return ProportionalController(profile.controller, profile.distances, profile.limits, info)
+    from follower.control.ppo import PPOController
+
+    return PPOController.from_profile(profile)
+
+
+def make_components(profile: Profile, robot: Robot, controller: str | None = None) -> Components:
+    """Perception, pose and control for ``profile``; the robot must be connected."""
+    rgb_info, depth_info = robot.rgb.info, robot.depth.info
+    if profile.perception == "oracle":
+        truth = getattr(robot, "truth", None)
+        if truth is None:
+            raise ConfigError("perception: oracle needs the simulator (robot.backend: sim); use perception: camera")
+        from follower.perception.oracle import OraclePose, OracleTracker
+
+        tracker: Any = OracleTracker(truth, rgb_info.width)
+        pose: Any = OraclePose(tracker)
+        detector: Any = NoDetector()
+    else:
+        from follower.perception.detector import make_detector
+        from follower.perception.pose import PoseEstimator
+        from follower.perception.reid import make_embedder
+        from follower.perception.tracker import Tracker
+
+        detector = make_detector(profile.detector, profile.resolve)
+        tracker = Tracker(profile.tracker, make_embedder(profile.tracker, profile.resolve), rgb_info)
+        pose = PoseEstimator(profile.pose, profile.depth, rgb_info, depth_info)
+    return Components(
+        profile=profile,
+        robot=robot,
+        detector=detector,
+        tracker=tracker,
+        pose=pose,
+        controller=make_controller(profile, controller),
+        safety=SafetyFilter(profile.safety, profile.distances, profile.limits),
+    )
+
+
+@dataclass
+class RunMetrics:
+    """Figures of one run (the ``--metrics-out`` JSON)."""
+
+    min_m: float
+    max_m: float
+    desired_m: float
+    ticks: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    distances: list[float] = field(default_factory=list)
+    min_any_person_m: float = math.inf
+    status_counts: dict[str, Counter] = field(default_factory=lambda: defaultdict(Counter))
+    lost_events: int = 0
+    tick_ms: list[float] = field(default_factory=list)
+    completed: bool | None = None
+    target_ids: list[int | None] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        d = np.asarray(self.distances, dtype=np.float64)
+        n = len(d)
+        in_range = float(np.mean((d >= self.min_m) & (d <= self.max_m))) if n else 0.0
+        ids = [i for i in self.target_ids if i is not None]
+        switches = sum(1 for a, b in zip(ids, ids[1:]) if a != b)
+        out = {
+            "ticks": self.ticks,
+            "sim_time_s": round(self.sim_time_s, 3),
+            "wall_time_s": round(self.wall_time_s, 3),
+            "real_time_factor": round(self.sim_time_s / self.wall_time_s, 3) if self.wall_time_s > 0 else None,
+            "in_range_fraction": round(in_range, 4),
+            "mean_abs_distance_error_m": round(float(np.mean(np.abs(d - self.desired_m))), 4) if n else None,
+            "min_distance_m": round(float(d.min()), 4) if n else None,
+            "max_distance_m": round(float(d.max()), 4) if n else None,
+            "min_distance_any_person_m": round(self.min_any_person_m, 4) if math.isfinite(self.min_any_person_m) else None,
+            "lost_events": self.lost_events,
+            "target_id_switches": switches,
+            "mean_tick_ms": round(float(np.mean(self.tick_ms)), 3) if self.tick_ms else None,
+            "status_counts": {k: dict(v) for k, v in sorted(self.status_counts.items())},
+        }
+        if self.completed is not None:
+            out["completed"] = self.completed
+        out.update(self.extra)
+        return out
+
+
+class _Terminated(Exception):
+    pass
+
+
+def _raise_terminated(signum, frame):  # noqa: ARG001 - signal handler signature
+    raise _Terminated()
+
+
+class FollowerApp:
+    """Owns the robot, components and tree for one run; always stops the base on the way out."""
+
+    def __init__(
+        self,
+        profile: Profile,
+        scenario: str | None = None,
+        seed: int = 0,
+        gui: bool = False,
+        controller: str | None = None,
+        robot: Robot | None = None,
+    ) -> None:
+        self.profile = profile
+        self.robot = robot or make_robot(profile, scenario, seed, gui)
+        self.controller_kind = controller
+        self.tree = build_tree(profile)
+        self.components: Components | None = None
+        self.on_tick: list[Any] = []  # callables(app) after each tick: views, recorder
+
+    def setup(self) -> None:
+        self.robot.connect()
+        try:
+            self.components = make_components(self.profile, self.robot, self.controller_kind)
+            self.tree.setup(timeout=15.0, components=self.components)
+        except BaseException:
+            self.robot.disconnect()
+            raise
+
+    @property
+    def world(self):
+        return getattr(self.robot, "world", None)
+
+    def blackboard(self, key: str, default=None):
+        try:
+            return py_trees.blackboard.Blackboard.get(f"{keys.NAMESPACE}/{key}")
+        except KeyError:
+            return default
+
+    def tick(self) -> None:
+        self.tree.tick()
+
+    def leaf_statuses(self) -> dict[str, Status]:
+        return {b.name: b.status for b in leaves(self.tree)}
+
+    def run(self, duration_s: float | None = None, fast: bool = False, metrics: RunMetrics | None = None) -> RunMetrics:
+        """Tick at the profile's rate until ``duration_s`` (robot clock) or the scenario ends."""
+        p = self.profile
+        dt = p.dt
+        m = metrics or RunMetrics(p.distances.min_m, p.distances.max_m, p.distances.desired_m)
+        advance = getattr(self.robot, "advance", None)
+        world = self.world
+        old_term = signal.signal(signal.SIGTERM, _raise_terminated)
+        t_wall0 = time.perf_counter()
+        t_robot0 = self.robot.now()
+        was_seen = True
+        end_after: float | None = None
+        try:
+            while True:
+                t_tick = time.perf_counter()
+                self.tick()
+                m.tick_ms.append((time.perf_counter() - t_tick) * 1000.0)
+                m.ticks += 1
+                for name, st in self.leaf_statuses().items():
+                    if st != Status.INVALID:
+                        m.status_counts[name][st.name] += 1
+                seen = self.blackboard(keys.TARGET) is not None
+                if was_seen and not seen:
+                    m.lost_events += 1
+                was_seen = seen
+                m.target_ids.append(self.blackboard(keys.TARGET_ID))
+                if world is not None and world.target_id is not None:
+                    tgt = world.person(world.target_id)
+                    if tgt.present:
+                        m.distances.append(world.distance_to(world.target_id))
+                    m.min_any_person_m = min(m.min_any_person_m, world.min_person_distance())
+                for cb in self.on_tick:
+                    cb(self)
+                if advance is not None:
+                    advance(dt)
+                elapsed_robot = self.robot.now() - t_robot0
+                if duration_s is not None and elapsed_robot >= duration_s - 1e-9:
+                    break
+                if duration_s is None and world is not None and world.target_id is not None:
+                    beh = world.person(world.target_id).behaviour
+                    if getattr(beh, "done", False) and end_after is None:
+                        end_after = elapsed_robot + 3.0
+                    if end_after is not None and elapsed_robot >= end_after:
+                        m.completed = True
+                        break
+                if advance is None or not fast:
+                    wall = time.perf_counter() - t_wall0
+                    target = elapsed_robot if advance is not None else m.ticks * dt
+                    if target > wall:
+                        time.sleep(target - wall)
+        except (KeyboardInterrupt, _Terminated):
+            log.info("stopping on request")
+            m.extra["stopped_by"] = "signal"
+        finally:
+            signal.signal(signal.SIGTERM, old_term)
+            m.sim_time_s = self.robot.now() - t_robot0
+            m.wall_time_s = time.perf_counter() - t_wall0
+            self.shutdown()
+        if world is not None and world.target_id is not None and m.completed is None:
+            beh = world.person(world.target_id).behaviour
+            m.completed = bool(getattr(beh, "done", False))
+        return m
+
+    def shutdown(self) -> None:
+        """Stop the base and let go of the robot; tolerant of a robot that is already gone."""
+        try:
+            self.robot.stop()
+        except FollowerError:
+            pass
+        try:
+            self.tree.shutdown()
+        except Exception as e:  # a leaf's terminate must not hide the stop below
+            log.warning("tree shutdown: %s", e)
+        try:
+            self.robot.disconnect()
+        except FollowerError:
+            pass
+
+
+def write_metrics(metrics: dict, path: Path | None) -> None:
+    if path is None:
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+
+
+__all__ = ["FollowerApp", "RunMetrics", "make_components", "make_robot", "write_metrics", "RobotConnectionError"]

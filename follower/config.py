@@ -1,0 +1,275 @@
+"""The profile: one typed model of everything tunable, validated once at the CLI.
+
+Profiles are YAML files in ``profiles/``. ``load_profile("sim")`` finds ``profiles/sim.yaml``;
+a path works too. ``--set a.b=value`` overrides one field (the value is parsed as YAML).
+Errors name the field, the value given and what is allowed, as a :class:`ConfigError`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from follower.errors import ConfigError
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+PROFILES_DIR = REPO_ROOT / "profiles"
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DistanceConfig(_Section):
+    desired_m: float = Field(1.0, gt=0.0, le=5.0)
+    min_m: float = Field(0.5, gt=0.0, le=5.0)
+    max_m: float = Field(2.0, gt=0.0, le=10.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> DistanceConfig:
+        if not self.min_m < self.desired_m < self.max_m:
+            raise ValueError(
+                f"distances must satisfy min_m < desired_m < max_m, got {self.min_m} < {self.desired_m} < {self.max_m}"
+            )
+        return self
+
+
+class LimitsConfig(_Section):
+    """Velocity/acceleration limits of the base and head (Pepper's defaults)."""
+
+    max_vx: float = Field(0.5, gt=0.0, le=0.55)
+    max_vy: float = Field(0.3, ge=0.0, le=0.55)
+    max_vtheta: float = Field(1.0, gt=0.0, le=2.0)
+    max_acc: float = Field(0.8, gt=0.0, le=5.0)  # m/s^2
+    max_acc_theta: float = Field(2.5, gt=0.0, le=10.0)  # rad/s^2
+    head_yaw_min: float = Field(-2.0857, ge=-2.0857, le=0.0)
+    head_yaw_max: float = Field(2.0857, ge=0.0, le=2.0857)
+    head_pitch_min: float = Field(-0.7068, ge=-0.7068, le=0.0)
+    head_pitch_max: float = Field(0.4451, ge=0.0, le=0.4451)
+    head_speed: float = Field(2.0, gt=0.0, le=8.0)  # rad/s
+
+
+class CameraConfig(_Section):
+    width: int = Field(320, ge=32, le=1280)
+    height: int = Field(240, ge=24, le=960)
+    rgb_hfov_deg: float = Field(56.3, gt=10.0, lt=170.0)
+    rgb_vfov_deg: float = Field(43.7, gt=10.0, lt=170.0)
+    depth_hfov_deg: float = Field(58.0, gt=10.0, lt=170.0)
+    depth_vfov_deg: float = Field(45.0, gt=10.0, lt=170.0)
+    fps: float = Field(30.0, gt=0.0, le=120.0)
+    max_frame_age_s: float = Field(0.3, gt=0.0, le=5.0)
+
+
+class DepthSensorConfig(_Section):
+    """Sensor model of the simulated depth camera (and validity limits of the real one)."""
+
+    min_range_m: float = Field(0.4, ge=0.0, le=2.0)
+    max_range_m: float = Field(8.0, gt=0.5, le=20.0)
+    noise_std_at_1m: float = Field(0.004, ge=0.0, le=0.2)  # std grows with d^2
+    edge_dropout: float = Field(0.5, ge=0.0, le=1.0)  # probability a depth-edge pixel is missing
+    enabled: bool = True
+
+
+class DetectorConfig(_Section):
+    kind: Literal["cnn", "onnx", "hog"] = "cnn"
+    model: str = "models/detector.onnx"
+    format: Literal["auto", "center", "yolo_nas", "yolo_nas_flat", "yolo_nas_raw", "ultralytics", "ultralytics_nms"] = "auto"
+    score_threshold: float = Field(0.4, ge=0.0, le=1.0)
+    nms_iou: float = Field(0.5, gt=0.0, le=1.0)
+    input_size: int = Field(320, ge=32, le=2048)
+
+
+class TrackerConfig(_Section):
+    embedder: Literal["cnn", "histogram"] = "cnn"
+    reid_model: str = "models/reid.onnx"
+    max_age_frames: int = Field(45, ge=1, le=10000)
+    n_init: int = Field(3, ge=1, le=100)
+    appearance_weight: float = Field(0.9, ge=0.0, le=1.0)  # lambda: 1 = appearance only
+    max_appearance_distance: float = Field(0.35, gt=0.0, le=2.0)
+    max_iou_distance: float = Field(0.7, gt=0.0, le=1.0)
+    ema_alpha: float = Field(0.9, ge=0.0, lt=1.0)
+    gallery_size: int = Field(100, ge=1, le=10000)
+    reacquire_distance: float = Field(0.25, gt=0.0, le=2.0)  # max gallery distance to re-lock the target
+
+
+class PoseConfig(_Section):
+    shrink: float = Field(0.8, ge=0.0, lt=1.0)  # fraction trimmed from the box in width and height
+    min_valid_pixels: int = Field(5, ge=1, le=100000)
+    homography: list[list[float]] = Field(
+        default_factory=lambda: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    )
+
+    @field_validator("homography")
+    @classmethod
+    def _h3x3(cls, v: list[list[float]]) -> list[list[float]]:
+        if len(v) != 3 or any(len(r) != 3 for r in v):
+            raise ValueError("homography must be a 3x3 matrix (three rows of three numbers)")
+        if not all(math.isfinite(x) for r in v for x in r):
+            raise ValueError("homography entries must be finite numbers")
+        return v
+
+
+class ControllerConfig(_Section):
+    kind: Literal["ppo", "proportional"] = "ppo"
+    policy: str = "models/policy.onnx"
+    # proportional baseline gains
+    k_distance: float = Field(1.2, ge=0.0, le=20.0)
+    k_bearing: float = Field(1.8, ge=0.0, le=20.0)
+    k_head: float = Field(0.6, ge=0.0, le=5.0)
+
+
+class RecoveryConfig(_Section):
+    lost_timeout_s: float = Field(3.0, ge=0.0, le=120.0)
+    search_speed: float = Field(0.6, gt=0.0, le=2.0)  # rad/s base rotation during the search
+    search_timeout_s: float = Field(15.0, gt=0.0, le=600.0)
+    head_first: bool = True
+    drive_to_last_seen: bool = False
+    speech_text: str = "I lost you. Please stand in front of me and touch my head."
+    head_touch_timeout_s: float = Field(30.0, gt=0.0, le=3600.0)
+
+
+class SafetyConfig(_Section):
+    enabled: bool = True
+    slow_zone_m: float = Field(0.8, ge=0.0, le=5.0)  # speed cap applies closer than this to anyone
+    slow_speed: float = Field(0.15, ge=0.0, le=1.0)
+    max_perception_age_s: float = Field(0.3, gt=0.0, le=5.0)
+    watchdog_s: float = Field(0.5, gt=0.0, le=10.0)
+
+
+class SimConfig(_Section):
+    scenario: str = "1"
+    gui: bool = False
+    render_depth: bool = True
+    distractors: int = Field(0, ge=0, le=20)
+    speech_tts: bool = False  # speak aloud through espeak-ng if present
+    touch_responder: bool = True  # a scripted person reacts to the robot's request for help
+
+
+class RobotConfig(_Section):
+    backend: Literal["sim", "naoqi"] = "sim"
+    url: str = "tcp://127.0.0.1:9559"
+    credentials_file: str | None = None
+
+
+class Profile(_Section):
+    """A whole profile. Each section is documented in ``profiles/sim.yaml``."""
+
+    name: str = "sim"
+    control_rate_hz: float = Field(15.0, ge=1.0, le=100.0)
+    perception: Literal["oracle", "camera"] = "camera"
+    robot: RobotConfig = RobotConfig()
+    distances: DistanceConfig = DistanceConfig()
+    limits: LimitsConfig = LimitsConfig()
+    camera: CameraConfig = CameraConfig()
+    depth: DepthSensorConfig = DepthSensorConfig()
+    detector: DetectorConfig = DetectorConfig()
+    tracker: TrackerConfig = TrackerConfig()
+    pose: PoseConfig = PoseConfig()
+    controller: ControllerConfig = ControllerConfig()
+    recovery: RecoveryConfig = RecoveryConfig()
+    safety: SafetyConfig = SafetyConfig()
+    sim: SimConfig = SimConfig()
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    def resolve(self, path: str) -> Path:
+        """A path in the profile, relative to the repository root unless absolute."""
+        p = Path(path).expanduser()
+        return p if p.is_absolute() else REPO_ROOT / p
+
+
+def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    cur = data
+    for part in parts[:-1]:
+        nxt = cur.get(part)
+        if nxt is None:
+            nxt = cur[part] = {}
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"--set {key}: '{part}' is not a section")
+        cur = nxt
+    cur[parts[-1]] = value
+
+
+def parse_overrides(items: list[str] | None) -> list[tuple[str, Any]]:
+    out = []
+    for item in items or []:
+        if "=" not in item:
+            raise ConfigError(f"--set expects key=value, got '{item}'")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        if not key:
+            raise ConfigError(f"--set expects key=value, got '{item}'")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError:
+            value = raw
+        out.append((key, value))
+    return out
+
+
+def find_profile(name_or_path: str) -> Path:
+    p = Path(name_or_path).expanduser()
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.exists():
+            raise ConfigError(f"profile file not found: {p}")
+        return p
+    cand = PROFILES_DIR / f"{name_or_path}.yaml"
+    if cand.exists():
+        return cand
+    known = ", ".join(sorted(f.stem for f in PROFILES_DIR.glob("*.yaml")))
+    raise ConfigError(f"unknown profile '{name_or_path}' (known: {known}; or give a path to a .yaml file)")
+
+
+def _format_validation_error(err: ValidationError, source: str) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        given = e.get("input")
+        given_s = repr(given) if not isinstance(given, dict) else "a mapping"
+        if len(given_s) > 60:
+            given_s = given_s[:57] + "..."
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown field (check the spelling; see profiles/sim.yaml for all fields)"
+        lines.append(f"{loc}: {msg} (given {given_s})")
+    return f"invalid profile {source}: " + "; ".join(lines)
+
+
+def profile_from_dict(data: Any, source: str = "<dict>") -> Profile:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"invalid profile {source}: the top level must be a mapping of sections, got {type(data).__name__}")
+    try:
+        return Profile.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_validation_error(err, source)) from None
+
+
+def load_profile(name_or_path: str, overrides: list[str] | None = None) -> Profile:
+    """Load, override and validate a profile; every failure is a one-line ``ConfigError``."""
+    path = find_profile(name_or_path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"cannot read profile {path}: {e}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(f"profile {path} is not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"invalid profile {path}: the top level must be a mapping of sections")
+    for key, value in parse_overrides(overrides):
+        _set_dotted(data, key, value)
+    return profile_from_dict(data, str(path))

@@ -1,0 +1,467 @@
+"""The paper's person-following MDP as a fast kinematic simulation (numpy, batched over N envs).
+
+* State: :func:`follower.control.observation.build_observation` of
+  ``(cx, cy, d, vx, vy, vtheta, head_yaw, head_pitch)``. ``cx, cy`` are the person's *body centre*
+  (a point at ``0.52 * height`` above the floor on the person's vertical axis) projected through the
+  top RGB camera (pose from :mod:`follower.hw.geometry`, pinhole from ``Profile().camera``) and
+  normalised to [-1, 1] exactly as :func:`observation.normalised_center` normalises a box centre.
+  ``d`` is the horizontal distance from the base centre to the person's axis. ``vx, vy, vtheta``
+  are the commanded base velocities, ``head_*`` the current head angles.
+* Action: deltas in [-1, 1]^5, scaled by :data:`follower.control.action.ACTION_SCALE`.
+* Reward ``1 - |d - desired|``; termination with ``-2000`` when ``d < min``, ``d > max`` or the
+  centre projects outside the image (or behind the camera); truncation after ``max_steps`` steps
+  (2500 by default: the best return is 2500, as in the paper).
+* The person is the paper's random walker (walk a random distance at a random speed, turn a random
+  angle, or stop for a random time), which now and then turns to face the robot.
+* Domain randomisation, drawn per episode (the paper's robot was too slow on the real floor):
+  noise on ``cx, cy, d``, dropouts (the last value is held), detection latency of 0-3 steps, a
+  scale on the velocities the base really reaches, and a first-order response lag of the base.
+  Reward and termination always use the true state.
+
+Each env owns one ``numpy.random.Generator``; env ``i`` of ``BatchedFollowVecEnv(n, seed)`` sees
+exactly what ``FollowPersonEnv().reset(seed=seed + i)`` sees (same convention as SB3's
+``VecEnv.seed``), so the fast batched env and the gymnasium env are the same MDP.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from follower.config import LimitsConfig, Profile
+from follower.control.action import ACTION_SCALE
+from follower.control.observation import ACT_DIM, OBS_DIM, build_observation
+from follower.hw import geometry
+
+from follower.control import ENV_ID
+
+WALK, TURN, STOP = 0, 1, 2
+_N_STEP_DRAWS = 10  # uniforms used per env per step (fixed, so that envs stay reproducible)
+_STEP_BLOCK = 128  # steps of uniforms drawn at once per env (one generator call per 128 steps)
+_N_RESET_DRAWS = 20  # uniforms drawn per env per reset
+
+
+@dataclass(frozen=True)
+class FollowEnvParams:
+    """Everything that defines the MDP; :meth:`from_profile` fills the robot/camera part."""
+
+    dt: float = 1.0 / 15.0
+    max_steps: int = 2500
+    desired_m: float = 1.0
+    min_m: float = 0.5
+    max_m: float = 2.0
+    fail_reward: float = -2000.0
+    max_vx: float = 0.5
+    max_vy: float = 0.3
+    max_vtheta: float = 1.0
+    max_acc: float = 0.8
+    max_acc_theta: float = 2.5
+    head_yaw_min: float = -2.0857
+    head_yaw_max: float = 2.0857
+    head_pitch_min: float = -0.7068
+    head_pitch_max: float = 0.4451
+    head_speed: float = 2.0
+    cam_width: int = 320
+    cam_height: int = 240
+    hfov_deg: float = 56.3
+    vfov_deg: float = 43.7
+    # the person
+    person_height: tuple[float, float] = (1.5, 1.9)
+    centre_fraction: float = 0.52
+    person_speed: tuple[float, float] = (0.1, 0.45)  # m/s, also capped at 0.9 x the robot's real top speed
+    person_accel: float = 1.0  # m/s^2
+    walk_distance: tuple[float, float] = (0.5, 5.0)
+    stop_time: tuple[float, float] = (0.5, 4.0)
+    turn_rate: tuple[float, float] = (1.0, 2.5)  # rad/s
+    p_walk: float = 0.5
+    p_turn: float = 0.25  # the rest stops
+    p_face_robot: float = 0.15  # chance a turn is a turn toward the robot
+    # start
+    init_distance: tuple[float, float] = (0.8, 1.3)
+    init_bearing: float = 0.25  # rad, either side
+    init_pitch: tuple[float, float] = (0.05, 0.25)
+    # domain randomisation (upper ends of per-episode draws)
+    randomize: bool = True
+    latency_max_steps: int = 3
+    noise_c_max: float = 0.02  # std of cx, cy noise (normalised image units)
+    noise_d_max: float = 0.03  # std of d noise, m
+    dropout_max: float = 0.15  # per-step probability that perception gives nothing new
+    vel_scale: tuple[float, float] = (0.85, 1.0)  # fraction of the commanded velocity the base reaches
+    response_tau: tuple[float, float] = (0.0, 0.25)  # s, first-order lag of the base
+
+    @classmethod
+    def from_profile(cls, profile: Profile | None = None, **overrides: Any) -> FollowEnvParams:
+        p = profile or Profile()
+        lim, cam, dist = p.limits, p.camera, p.distances
+        base = cls(
+            dt=p.dt,
+            desired_m=dist.desired_m,
+            min_m=dist.min_m,
+            max_m=dist.max_m,
+            max_vx=lim.max_vx,
+            max_vy=lim.max_vy,
+            max_vtheta=lim.max_vtheta,
+            max_acc=lim.max_acc,
+            max_acc_theta=lim.max_acc_theta,
+            head_yaw_min=lim.head_yaw_min,
+            head_yaw_max=lim.head_yaw_max,
+            head_pitch_min=lim.head_pitch_min,
+            head_pitch_max=lim.head_pitch_max,
+            head_speed=lim.head_speed,
+            cam_width=cam.width,
+            cam_height=cam.height,
+            hfov_deg=cam.rgb_hfov_deg,
+            vfov_deg=cam.rgb_vfov_deg,
+        )
+        return replace(base, **overrides)
+
+    def limits(self) -> LimitsConfig:
+        """The limits as the profile section (for :func:`follower.control.action.apply_action`)."""
+        return LimitsConfig(**{k: getattr(self, k) for k in LimitsConfig.model_fields})
+
+    def observation_space(self) -> spaces.Box:
+        lo = np.array(
+            [-1.0, -1.0, 0.0, -self.max_vx, -self.max_vy, -self.max_vtheta, self.head_yaw_min, self.head_pitch_min],
+            dtype=np.float32,
+        )
+        hi = np.array(
+            [1.0, 1.0, 5.0, self.max_vx, self.max_vy, self.max_vtheta, self.head_yaw_max, self.head_pitch_max],
+            dtype=np.float32,
+        )
+        return spaces.Box(lo, hi, dtype=np.float32)
+
+    def action_space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
+
+
+def project_top(points_base: np.ndarray, head_yaw: np.ndarray, head_pitch: np.ndarray) -> np.ndarray:
+    """Batched :func:`geometry.base_to_optical` for the top camera: ``(N, 3)`` base -> optical.
+
+    Same maths as the scalar function (one head pose per row), written out so that 64 envs cost
+    one numpy pass; a test checks it against ``geometry.base_to_optical``.
+    """
+    w = points_base - geometry.NECK  # (N, 3), in the base frame relative to the neck
+    ca, sa = np.cos(head_yaw), np.sin(head_yaw)
+    cb, sb = np.cos(head_pitch), np.sin(head_pitch)
+    # Rz(yaw)^T
+    x1 = ca * w[:, 0] + sa * w[:, 1]
+    y1 = -sa * w[:, 0] + ca * w[:, 1]
+    z1 = w[:, 2]
+    # Ry(pitch)^T
+    off = geometry.CAMERA_OFFSETS["top"]
+    hx = cb * x1 - sb * z1 - off[0]
+    hy = y1 - off[1]
+    hz = sb * x1 + cb * z1 - off[2]
+    # head axes (x fwd, y left, z up) -> optical (X right, Y down, Z fwd)
+    return np.stack([-hy, -hz, hx], axis=-1)
+
+
+def _box_muller(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two independent standard normals from two uniforms in [0, 1)."""
+    r = np.sqrt(-2.0 * np.log(1.0 - u1))
+    return r * np.cos(2.0 * np.pi * u2), r * np.sin(2.0 * np.pi * u2)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _lerp(rng: tuple[float, float], u: np.ndarray) -> np.ndarray:
+    return rng[0] + (rng[1] - rng[0]) * u
+
+
+class KinematicFollowCore:
+    """The numpy MDP for ``n`` envs; no auto-reset (the wrappers decide)."""
+
+    def __init__(self, n: int, params: FollowEnvParams) -> None:
+        self.n = n
+        self.p = params
+        p = params
+        self.rngs: list[np.random.Generator] = [np.random.default_rng(i) for i in range(n)]
+        # per-env blocks of step uniforms; ptr == _STEP_BLOCK means "draw a new block first"
+        self._ublock = np.zeros((n, _STEP_BLOCK, _N_STEP_DRAWS))
+        self._uptr = np.full(n, _STEP_BLOCK, dtype=np.int64)
+        self.cmd_lo = np.array([-p.max_vx, -p.max_vy, -p.max_vtheta, p.head_yaw_min, p.head_pitch_min])
+        self.cmd_hi = np.array([p.max_vx, p.max_vy, p.max_vtheta, p.head_yaw_max, p.head_pitch_max])
+        rate = np.array([p.max_acc, p.max_acc, p.max_acc_theta, p.head_speed, p.head_speed])
+        self.step_max = np.minimum(ACTION_SCALE, rate * p.dt)
+        space = p.observation_space()
+        self.obs_lo, self.obs_hi = space.low, space.high
+        self.tan_h = math.tan(math.radians(p.hfov_deg) / 2.0)
+        self.tan_v = math.tan(math.radians(p.vfov_deg) / 2.0)
+        self.vmax = np.array([p.max_vx, p.max_vy, p.max_vtheta])
+        z = lambda: np.zeros(n)  # noqa: E731
+        # robot
+        self.rx, self.ry, self.rth = z(), z(), z()
+        self.cmd = np.zeros((n, 5))  # commanded (vx, vy, vtheta) + current head (yaw, pitch)
+        self.vel = np.zeros((n, 3))  # velocity the base really has
+        # person
+        self.px, self.py, self.pyaw, self.pspeed = z(), z(), z(), z()
+        self.height = z()
+        self.mode = np.zeros(n, dtype=np.int64)
+        self.remaining = z()
+        self.target_speed = z()
+        self.turn_rate = z()  # signed
+        # randomisation
+        self.latency = np.zeros(n, dtype=np.int64)
+        self.sig_c, self.sig_d, self.p_drop = z(), z(), z()
+        self.vscale = np.ones(n)
+        self.alpha = np.ones(n)
+        self.hist = np.zeros((n, p.latency_max_steps + 1, 3))  # hist[:, k] = measurement k steps ago
+        self.meas = np.zeros((n, 3))  # what the observation shows (held on dropouts)
+        self.t = np.zeros(n, dtype=np.int64)
+        self.true_d = z()
+        self.true_c = np.zeros((n, 2))
+        self.in_view = np.ones(n, dtype=bool)
+
+    def set_rng(self, i: int, rng: np.random.Generator) -> None:
+        """Give env ``i`` a new generator (a new seed): its next draws come from it."""
+        self.rngs[i] = rng
+        self._uptr[i] = _STEP_BLOCK
+
+    def _step_uniforms(self) -> np.ndarray:
+        empty = np.nonzero(self._uptr >= _STEP_BLOCK)[0]
+        for i in empty:
+            self._ublock[i] = self.rngs[i].random((_STEP_BLOCK, _N_STEP_DRAWS))
+        self._uptr[empty] = 0
+        u = self._ublock[np.arange(self.n), self._uptr]
+        self._uptr += 1
+        return u
+
+    # ------------------------------------------------------------------ geometry
+    def _perceive(self) -> None:
+        dx, dy = self.px - self.rx, self.py - self.ry
+        c, s = np.cos(self.rth), np.sin(self.rth)
+        bx, by = c * dx + s * dy, -s * dx + c * dy
+        pts = np.stack([bx, by, self.p.centre_fraction * self.height], axis=-1)
+        opt = project_top(pts, self.cmd[:, 3], self.cmd[:, 4])
+        zc = opt[:, 2]
+        front = zc > 1e-3
+        zs = np.where(front, zc, 1.0)
+        ncx = np.where(front, opt[:, 0] / zs / self.tan_h, np.sign(opt[:, 0] + 1e-12) * 10.0)
+        ncy = np.where(front, opt[:, 1] / zs / self.tan_v, np.sign(opt[:, 1] + 1e-12) * 10.0)
+        self.true_d = np.hypot(bx, by)
+        self.true_c = np.stack([ncx, ncy], axis=-1)
+        self.in_view = front & (np.abs(ncx) <= 1.0) & (np.abs(ncy) <= 1.0)
+
+    def _measure(self, u: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        """Noisy measurement of the current true state (rows ``idx``), from uniforms ``u[:, 0:4]``."""
+        sl = slice(None) if idx is None else idx
+        n1, n2 = _box_muller(u[:, 0], u[:, 1])
+        n3, _ = _box_muller(u[:, 2], u[:, 3])
+        cx = self.true_c[sl, 0] + self.sig_c[sl] * n1
+        cy = self.true_c[sl, 1] + self.sig_c[sl] * n2
+        d = self.true_d[sl] + self.sig_d[sl] * n3
+        return np.stack([np.clip(cx, -1.0, 1.0), np.clip(cy, -1.0, 1.0), np.clip(d, 0.0, 5.0)], axis=-1)
+
+    def observation(self) -> np.ndarray:
+        obs = build_observation(self.meas[:, 0], self.meas[:, 1], self.meas[:, 2], self.cmd[:, :3], self.cmd[:, 3:])
+        return np.clip(obs, self.obs_lo, self.obs_hi)
+
+    # ------------------------------------------------------------------ reset
+    def reset_idx(self, idx: np.ndarray) -> None:
+        p = self.p
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.size == 0:
+            return
+        u = np.stack([self.rngs[i].random(_N_RESET_DRAWS) for i in idx])
+        self.rx[idx] = 0.0
+        self.ry[idx] = 0.0
+        self.rth[idx] = 0.0
+        self.cmd[idx] = 0.0
+        self.cmd[idx, 4] = _lerp(p.init_pitch, u[:, 0])
+        self.vel[idx] = 0.0
+        dist = _lerp(p.init_distance, u[:, 1])
+        bearing = (2.0 * u[:, 2] - 1.0) * p.init_bearing
+        self.px[idx] = dist * np.cos(bearing)
+        self.py[idx] = dist * np.sin(bearing)
+        self.pyaw[idx] = (2.0 * u[:, 3] - 1.0) * np.pi
+        self.pspeed[idx] = 0.0
+        self.height[idx] = _lerp(p.person_height, u[:, 4])
+        self.mode[idx] = STOP
+        self.remaining[idx] = 2.0 * u[:, 5]
+        self.target_speed[idx] = 0.0
+        self.turn_rate[idx] = 0.0
+        if p.randomize:
+            self.latency[idx] = np.minimum((u[:, 6] * (p.latency_max_steps + 1)).astype(np.int64), p.latency_max_steps)
+            self.sig_c[idx] = p.noise_c_max * u[:, 7]
+            self.sig_d[idx] = p.noise_d_max * u[:, 8]
+            self.p_drop[idx] = p.dropout_max * u[:, 9]
+            self.vscale[idx] = _lerp(p.vel_scale, u[:, 10])
+            tau = _lerp(p.response_tau, u[:, 11])
+            self.alpha[idx] = np.where(tau > 1e-6, 1.0 - np.exp(-p.dt / np.maximum(tau, 1e-6)), 1.0)
+        else:
+            self.latency[idx] = 0
+            self.sig_c[idx] = self.sig_d[idx] = self.p_drop[idx] = 0.0
+            self.vscale[idx] = 1.0
+            self.alpha[idx] = 1.0
+        self.t[idx] = 0
+        self._perceive()
+        m = self._measure(u[:, 12:16], idx)
+        self.hist[idx] = m[:, None, :]
+        self.meas[idx] = m
+
+    # ------------------------------------------------------------------ step
+    def _person_step(self, u: np.ndarray) -> None:
+        p, dt = self.p, self.p.dt
+        walking = self.mode == WALK
+        target = np.where(walking, self.target_speed, 0.0)
+        dv = np.clip(target - self.pspeed, -p.person_accel * dt, p.person_accel * dt)
+        self.pspeed = self.pspeed + dv
+        step = self.pspeed * dt
+        self.px = self.px + step * np.cos(self.pyaw)
+        self.py = self.py + step * np.sin(self.pyaw)
+        turning = self.mode == TURN
+        turn = np.where(turning, np.sign(self.turn_rate) * np.minimum(np.abs(self.turn_rate) * dt, self.remaining), 0.0)
+        self.pyaw = _wrap(self.pyaw + turn)
+        used = np.where(walking, step, np.where(turning, np.abs(turn), dt))
+        self.remaining = self.remaining - used
+        new = self.remaining <= 1e-9
+        if not new.any():
+            return
+        k = np.nonzero(new)[0]
+        uk = u[k]
+        choice = np.where(uk[:, 0] < p.p_walk, WALK, np.where(uk[:, 0] < p.p_walk + p.p_turn, TURN, STOP))
+        top = np.minimum(p.person_speed[1], 0.9 * self.vscale[k] * p.max_vx)
+        speed = p.person_speed[0] + (top - p.person_speed[0]) * uk[:, 1]
+        dist = _lerp(p.walk_distance, uk[:, 2])
+        stop = _lerp(p.stop_time, uk[:, 2])
+        face = uk[:, 3] < p.p_face_robot
+        to_robot = _wrap(np.arctan2(self.ry[k] - self.py[k], self.rx[k] - self.px[k]) - self.pyaw[k])
+        angle = np.where(face, to_robot, (2.0 * uk[:, 2] - 1.0) * np.pi)
+        rate = _lerp(p.turn_rate, uk[:, 4]) * np.where(angle >= 0.0, 1.0, -1.0)
+        self.mode[k] = choice
+        self.target_speed[k] = np.where(choice == WALK, speed, 0.0)
+        self.turn_rate[k] = np.where(choice == TURN, rate, 0.0)
+        self.remaining[k] = np.where(choice == WALK, dist, np.where(choice == TURN, np.abs(angle), stop))
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Advance all envs one step; returns ``(obs, reward, terminated, truncated)``."""
+        p, dt = self.p, self.p.dt
+        u = self._step_uniforms()
+        a = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.n, ACT_DIM), -1.0, 1.0)
+        delta = np.clip(a * ACTION_SCALE, -self.step_max, self.step_max)
+        self.cmd = np.clip(self.cmd + delta, self.cmd_lo, self.cmd_hi)
+        # the base reaches only part of the commanded speed, with a first-order lag
+        reach = np.clip(self.cmd[:, :3], -self.vscale[:, None] * self.vmax, self.vscale[:, None] * self.vmax)
+        self.vel = self.vel + self.alpha[:, None] * (reach - self.vel)
+        th_mid = self.rth + 0.5 * self.vel[:, 2] * dt
+        c, s = np.cos(th_mid), np.sin(th_mid)
+        self.rx = self.rx + (c * self.vel[:, 0] - s * self.vel[:, 1]) * dt
+        self.ry = self.ry + (s * self.vel[:, 0] + c * self.vel[:, 1]) * dt
+        self.rth = _wrap(self.rth + self.vel[:, 2] * dt)
+        self._person_step(u[:, 4:9])
+        self._perceive()
+        self.t += 1
+        d = self.true_d
+        terminated = (d < p.min_m) | (d > p.max_m) | ~self.in_view
+        truncated = (self.t >= p.max_steps) & ~terminated
+        reward = np.where(terminated, p.fail_reward, 1.0 - np.abs(d - p.desired_m))
+        # perception: latency (history), noise, dropouts (hold last shown value)
+        m = self._measure(u[:, 0:4])
+        self.hist = np.roll(self.hist, 1, axis=1)
+        self.hist[:, 0] = m
+        delayed = self.hist[np.arange(self.n), self.latency]
+        keep = u[:, 9] < self.p_drop
+        self.meas = np.where(keep[:, None], self.meas, delayed)
+        return self.observation(), reward, terminated, truncated
+
+
+class FollowPersonEnv(gym.Env):
+    """One env of the kinematic MDP (``gymnasium.make("follower/FollowPerson-v0")``)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, params: FollowEnvParams | None = None, profile: Profile | None = None, render_mode: str | None = None):
+        self.params = params or FollowEnvParams.from_profile(profile)
+        self.observation_space = self.params.observation_space()
+        self.action_space = self.params.action_space()
+        self.render_mode = render_mode
+        self.core = KinematicFollowCore(1, self.params)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        if self.core.rngs[0] is not self.np_random:
+            self.core.set_rng(0, self.np_random)
+        self.core.reset_idx(np.array([0]))
+        return self.core.observation()[0], self._info()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, r, term, trunc = self.core.step(np.asarray(action)[None])
+        return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), self._info()
+
+    def _info(self) -> dict:
+        c = self.core
+        return {"distance": float(c.true_d[0]), "in_view": bool(c.in_view[0])}
+
+
+class BatchedFollowVecEnv(VecEnv):
+    """``n_envs`` kinematic envs stepped together in numpy, with SB3 auto-reset semantics."""
+
+    def __init__(self, n_envs: int = 64, seed: int = 0, params: FollowEnvParams | None = None, profile: Profile | None = None):
+        self.params = params or FollowEnvParams.from_profile(profile)
+        self.render_mode = None
+        self.core = KinematicFollowCore(n_envs, self.params)
+        self._base_seed = seed
+        self._actions: np.ndarray | None = None
+        super().__init__(n_envs, self.params.observation_space(), self.params.action_space())
+        self.seed(seed)
+
+    def reset(self) -> np.ndarray:
+        for i, s in enumerate(self._seeds):
+            if s is not None:
+                self.core.set_rng(i, seeding.np_random(int(s))[0])
+        self._reset_seeds()
+        self.core.reset_idx(np.arange(self.num_envs))
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self.core.observation()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        assert self._actions is not None, "step_async first"
+        obs, rew, term, trunc = self.core.step(self._actions)
+        done = term | trunc
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        if done.any():
+            idx = np.nonzero(done)[0]
+            for i in idx:
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(trunc[i])
+            self.core.reset_idx(idx)
+            obs = self.core.observation()
+        return obs, rew.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        if attr_name == "render_mode":
+            return [None for _ in self._get_indices(indices)]
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+def register() -> None:
+    """Register :data:`ENV_ID` with gymnasium (idempotent)."""
+    if ENV_ID not in gym.envs.registry:
+        gym.register(id=ENV_ID, entry_point="follower.control.kinematic_env:FollowPersonEnv")
+
+
+register()

@@ -1,0 +1,86 @@
+"""The safety layer between every controller and the robot.
+
+Whatever a controller asks for, the command that reaches the robot
+
+* never moves the base on non-finite numbers (NaN/inf become zero velocity, head held),
+* never moves the base when perception is older than ``safety.max_perception_age_s``,
+* never approaches the target faster than the robot could brake before ``distances.min_m``,
+* is capped to ``safety.slow_speed`` closer than ``safety.slow_zone_m`` to the target.
+
+Each rule that fires is reported by name so the tree's view and the recorder can show it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
+from follower.types import Command, RobotState, TargetPose
+
+MARGIN_M = 0.05
+
+
+@dataclass(frozen=True)
+class SafetyResult:
+    command: Command
+    rules: tuple[str, ...] = ()
+
+
+class SafetyFilter:
+    def __init__(self, cfg: SafetyConfig, distances: DistanceConfig, limits: LimitsConfig) -> None:
+        self.cfg = cfg
+        self.distances = distances
+        self.limits = limits
+
+    def allowed_approach_speed(self, gap: float) -> float:
+        """Fastest approach from which the base can still stop before the minimum distance."""
+        room = gap - self.distances.min_m - MARGIN_M
+        if room <= 0.0:
+            return 0.0
+        return float(min(np.sqrt(2.0 * self.limits.max_acc * room), 2.0 * room))
+
+    def filter(
+        self,
+        cmd: Command,
+        state: RobotState,
+        target: TargetPose | None,
+        perception_age_s: float,
+        others: list[tuple[float, float]] | None = None,
+    ) -> SafetyResult:
+        """Return the safe version of ``cmd``; ``others`` are other people's (x, y) in the base frame."""
+        if not self.cfg.enabled:
+            return SafetyResult(cmd)
+        rules: list[str] = []
+        a = cmd.as_array()
+        if not np.all(np.isfinite(a)):
+            return SafetyResult(Command(0.0, 0.0, 0.0, state.head_yaw, state.head_pitch), ("non_finite",))
+        if not np.isfinite(perception_age_s) or perception_age_s > self.cfg.max_perception_age_s:
+            return SafetyResult(Command(0.0, 0.0, 0.0, cmd.head_yaw, cmd.head_pitch), ("stale_perception",))
+        v = a[:2].copy()
+        people: list[tuple[float, float, float]] = []  # (ux, uy, gap)
+        if target is not None and target.valid and np.isfinite(target.x) and np.isfinite(target.y):
+            people.append((target.x, target.y, target.distance))
+        for x, y in others or []:
+            r = float(np.hypot(x, y))
+            if r > 1e-6:
+                people.append((x, y, r))
+        nearest = float("inf")
+        for x, y, gap in people:
+            r = float(np.hypot(x, y))
+            if r < 1e-6:
+                continue
+            u = np.array([x, y]) / r
+            nearest = min(nearest, gap)
+            toward = float(v @ u)
+            limit = self.allowed_approach_speed(gap)
+            if toward > limit:
+                v -= (toward - limit) * u
+                rules.append("min_distance")
+        if nearest < self.cfg.slow_zone_m:
+            speed = float(np.hypot(*v))
+            if speed > self.cfg.slow_speed:
+                v *= self.cfg.slow_speed / speed
+                rules.append("slow_zone")
+        return SafetyResult(Command(float(v[0]), float(v[1]), cmd.vtheta, cmd.head_yaw, cmd.head_pitch), tuple(rules))

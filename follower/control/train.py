@@ -1,0 +1,237 @@
+"""Train the PPO follow policy on the batched kinematic env and export it (ONNX + torch).
+
+``train_policy(None, seed=0, out=Path("models/policy.onnx"))`` writes, next to ``out``:
+``policy.onnx`` (deterministic actor, input ``obs`` (N, 8) float32, output ``action`` (N, 5) in
+[-1, 1]), ``policy.pt`` (the same actor's weights, see :func:`load_torch_actor`),
+``policy_curve.png`` (moving average of training returns, like the paper's Fig. 12) and
+``policy.json`` (the metrics). Settings follow design.md (measured on these 2-core machines).
+torch and stable-baselines3 are imported here only: nothing at run time needs them.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from follower.control.kinematic_env import BatchedFollowVecEnv, FollowEnvParams
+from follower.control.observation import ACT_DIM, OBS_DIM
+
+DEFAULT_STEPS = 1_000_000
+EVAL_SEED = 10_000  # evaluation episode i uses seed EVAL_SEED + i
+EVAL_EPISODES = 32
+HIDDEN = (64, 64)
+PPO_SETTINGS: dict[str, Any] = dict(
+    n_steps=64, batch_size=512, n_epochs=10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0
+)
+N_ENVS = 64
+
+
+def evaluate(
+    policy: Callable[[np.ndarray], np.ndarray],
+    episodes: int = EVAL_EPISODES,
+    seed: int = EVAL_SEED,
+    params: FollowEnvParams | None = None,
+) -> np.ndarray:
+    """Return of one episode per seed ``seed + i`` (batched), ``policy`` maps (N, 8) obs -> (N, 5) actions."""
+    env = BatchedFollowVecEnv(episodes, seed, params=params)
+    obs = env.reset()
+    ret = np.zeros(episodes)
+    done = np.zeros(episodes, dtype=bool)
+    while not done.all():
+        obs, rew, d, _ = env.step(policy(obs))
+        ret += np.where(done, 0.0, rew)
+        done |= d
+    return ret
+
+
+def evaluate_controller(controller: Any, episodes: int = EVAL_EPISODES, seed: int = EVAL_SEED, params: FollowEnvParams | None = None) -> np.ndarray:
+    """Evaluate a :class:`follower.control.base.Controller` (absolute commands) on the env.
+
+    The absolute command is turned back into the delta action that produces it (clipped to
+    [-1, 1]), so limits apply exactly as they do to the policy.
+    """
+    from follower.control.action import ACTION_SCALE
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        cmds = np.stack([np.asarray(controller.act(o), dtype=np.float64)[:5] for o in obs])
+        return np.clip((cmds - obs[:, 3:8]) / ACTION_SCALE, -1.0, 1.0)
+
+    if hasattr(controller, "reset"):
+        controller.reset()
+    return evaluate(policy, episodes, seed, params)
+
+
+def _build_actor(hidden: tuple[int, ...] = HIDDEN):
+    import torch
+    from torch import nn
+
+    class Actor(nn.Module):
+        """Deterministic actor: obs -> mean action, clipped to [-1, 1] as SB3's predict does."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            layers: list[nn.Module] = []
+            d = OBS_DIM
+            for h in hidden:
+                layers += [nn.Linear(d, h), nn.Tanh()]
+                d = h
+            layers.append(nn.Linear(d, ACT_DIM))
+            self.net = nn.Sequential(*layers)
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return torch.clamp(self.net(obs), -1.0, 1.0)
+
+    return Actor()
+
+
+def actor_from_sb3(model: Any):
+    """Copy SB3's policy trunk + action head into a plain :func:`_build_actor` module."""
+    import torch
+
+    actor = _build_actor()
+    linears_src = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    linears_src.append(model.policy.action_net)
+    linears_dst = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for s, d in zip(linears_src, linears_dst, strict=True):
+            d.weight.copy_(s.weight)
+            d.bias.copy_(s.bias)
+    return actor.eval()
+
+
+def load_torch_actor(path: str | Path):
+    """Rebuild the actor saved by :func:`train_policy` (``policy.pt``)."""
+    import torch
+
+    blob = torch.load(Path(path), map_location="cpu", weights_only=True)
+    actor = _build_actor(tuple(blob["hidden"]))
+    actor.load_state_dict(blob["state_dict"])
+    return actor.eval()
+
+
+def export_actor(actor: Any, out: Path) -> tuple[Path, Path]:
+    """Write ``out`` (ONNX, one file) and ``out.with_suffix('.pt')``."""
+    import torch
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dummy = torch.zeros(1, OBS_DIM)
+    torch.onnx.export(
+        actor,
+        (dummy,),
+        str(out),
+        input_names=["obs"],
+        output_names=["action"],
+        dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
+        opset_version=17,
+        dynamo=False,
+    )
+    pt = out.with_suffix(".pt")
+    torch.save({"state_dict": actor.state_dict(), "hidden": list(HIDDEN), "obs_dim": OBS_DIM, "act_dim": ACT_DIM}, pt)
+    return out, pt
+
+
+def plot_curve(returns: list[float], out_png: Path, eval_return: float | None = None, window: int = 100) -> None:
+    """Moving average of training episode returns (the paper's Fig. 12)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = np.asarray(returns, dtype=np.float64)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if r.size:
+        w = min(window, r.size)
+        ma = np.convolve(r, np.ones(w) / w, mode="valid")
+        ax.plot(np.arange(w, r.size + 1), ma, label=f"moving average ({w} episodes)")
+    ax.axhline(2500.0, color="grey", ls="--", lw=0.8, label="best possible (2500)")
+    if eval_return is not None:
+        ax.axhline(eval_return, color="tab:green", ls=":", label=f"deterministic eval: {eval_return:.0f}")
+    ax.set_xlabel("training episode")
+    ax.set_ylabel("cumulative reward per episode")
+    ax.set_title("PPO on the kinematic follow env")
+    ax.legend(loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=100)
+    plt.close(fig)
+
+
+def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True) -> dict:
+    """Train, evaluate (deterministic, 32 fixed seeds) and export; returns the metrics."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    torch.set_num_threads(1)
+    steps = int(steps or DEFAULT_STEPS)
+    out = Path(out)
+    t0 = time.perf_counter()
+    env = VecNormalize(VecMonitor(BatchedFollowVecEnv(N_ENVS, seed)), norm_obs=False, norm_reward=True, gamma=PPO_SETTINGS["gamma"])
+    model = PPO(
+        "MlpPolicy",
+        env,
+        policy_kwargs=dict(net_arch=dict(pi=list(HIDDEN), vf=list(HIDDEN)), activation_fn=torch.nn.Tanh),
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        **PPO_SETTINGS,
+    )
+    returns: list[float] = []
+
+    class _Cb(BaseCallback):
+        def __init__(self, bar: Any, task: Any) -> None:
+            super().__init__()
+            self.bar, self.task = bar, task
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                ep = info.get("episode")
+                if ep is not None:
+                    returns.append(float(ep["r"]))
+            if self.bar is not None:
+                ma = np.mean(returns[-100:]) if returns else float("nan")
+                self.bar.update(self.task, completed=self.num_timesteps, description=f"PPO  return(100 ep) {ma:7.0f}")
+            return True
+
+    if progress:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:>9}/{task.total}"),
+                      TimeElapsedColumn(), TimeRemainingColumn()) as bar:
+            task = bar.add_task("PPO", total=steps)
+            model.learn(total_timesteps=steps, callback=_Cb(bar, task))
+    else:
+        model.learn(total_timesteps=steps, callback=_Cb(None, None))
+    train_s = time.perf_counter() - t0
+
+    actor = actor_from_sb3(model)
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+    rets = evaluate(policy)
+    wall = time.perf_counter() - t0
+    export_actor(actor, out)
+    metrics = {
+        "mean_return": float(rets.mean()),
+        "wall_time_s": float(wall),
+        "steps": int(model.num_timesteps),
+        "train_time_s": float(train_s),
+        "seed": int(seed),
+        "eval_episodes": EVAL_EPISODES,
+        "eval_seed": EVAL_SEED,
+        "eval_min_return": float(rets.min()),
+        "eval_failures": int((rets < 0).sum()),
+        "training_episodes": len(returns),
+    }
+    plot_curve(returns, out.with_name(out.stem + "_curve.png"), metrics["mean_return"])
+    out.with_suffix(".json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics

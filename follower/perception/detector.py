@@ -1,0 +1,463 @@
+"""Person detectors: image in (H×W×3 uint8 RGB), person boxes with confidences out.
+
+* :class:`CenterNetOnnxDetector` runs the project's own CNN (``follower train detector``), a small
+  CenterNet trained on simulator renders, through onnxruntime (no torch at run time).
+* :class:`OnnxDetector` adapts real-world exports a Pepper user may have: YOLO-NAS
+  (super-gradients) and Ultralytics YOLOv8/YOLO11, in each of their ONNX layouts, keeping class 0
+  (person) and letterboxing the way each was trained.
+* :class:`HogDetector` is OpenCV's HOG + linear SVM people detector: a CPU fallback that is *not* a
+  CNN (it finds upright whole people, misses close or cut-off ones).
+
+``make_detector(cfg, resolve)`` builds the one the profile asks for.
+"""
+
+from __future__ import annotations
+
+import logging
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from follower.config import DetectorConfig
+from follower.errors import ConfigError, FrameError, ModelFileError
+from follower.types import Detection
+
+log = logging.getLogger(__name__)
+
+TRAIN_COMMAND = "follower train detector --out models/detector.onnx"
+PERSON_CLASS = 0
+DEFAULT_THREADS = 1  # intra-op threads per session (bench/detector.py measures 1 vs 2)
+
+
+class Detector(ABC):
+    """Finds people in one RGB image; boxes are in pixels of that image."""
+
+    name: str = "detector"
+
+    @abstractmethod
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """All people in ``image`` (H×W×3 uint8 RGB), highest score first."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release resources (sessions); safe to call twice."""
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def check_image(image: np.ndarray) -> np.ndarray:
+    if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 2 or image.shape[1] < 2:
+        shape = getattr(image, "shape", None)
+        raise FrameError(f"detector expects an H×W×3 RGB image, got shape {shape}")
+    if image.dtype != np.uint8:
+        image = np.clip(image, 0, 255).astype(np.uint8)
+    return image
+
+
+@dataclass(frozen=True)
+class Letterbox:
+    """How an image was fitted into the network input: ``net = orig * scale + pad``."""
+
+    scale: float
+    pad_x: float
+    pad_y: float
+    orig_w: int
+    orig_h: int
+
+    def to_original(self, boxes: np.ndarray) -> np.ndarray:
+        """Boxes (N×4, x1 y1 x2 y2, network pixels) back to original pixels, clipped to the image."""
+        b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4).copy()
+        b[:, [0, 2]] = (b[:, [0, 2]] - self.pad_x) / self.scale
+        b[:, [1, 3]] = (b[:, [1, 3]] - self.pad_y) / self.scale
+        b[:, [0, 2]] = np.clip(b[:, [0, 2]], 0.0, self.orig_w)
+        b[:, [1, 3]] = np.clip(b[:, [1, 3]], 0.0, self.orig_h)
+        return b
+
+
+def letterbox(
+    image: np.ndarray, size_hw: tuple[int, int], center: bool = True, pad_value: int = 114
+) -> tuple[np.ndarray, Letterbox]:
+    """Resize keeping the aspect ratio to fit ``size_hw`` and pad (centred: Ultralytics; bottom-right: YOLO-NAS)."""
+    import cv2
+
+    h, w = image.shape[:2]
+    th, tw = size_hw
+    scale = min(th / h, tw / w)
+    nw, nh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
+    resized = image if (nw, nh) == (w, h) else cv2.resize(image, (nw, nh), interpolation=cv2.INTER_LINEAR)
+    if center:
+        px, py = (tw - nw) / 2.0, (th - nh) / 2.0
+        left, top = int(round(px - 0.1)), int(round(py - 0.1))
+    else:
+        left, top = 0, 0
+    out = np.full((th, tw, 3), pad_value, dtype=np.uint8)
+    out[top : top + nh, left : left + nw] = resized
+    # The exact scale per axis differs by rounding; use the mean, which is what the trainers assume.
+    return out, Letterbox(scale=float(scale), pad_x=float(left), pad_y=float(top), orig_w=w, orig_h=h)
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
+    """Greedy non-maximum suppression; indices kept, by decreasing score."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    areas = np.maximum(0.0, boxes[:, 2] - boxes[:, 0]) * np.maximum(0.0, boxes[:, 3] - boxes[:, 1])
+    keep: list[int] = []
+    while order.size:
+        i = int(order[0])
+        keep.append(i)
+        if order.size == 1:
+            break
+        rest = order[1:]
+        xx1 = np.maximum(boxes[i, 0], boxes[rest, 0])
+        yy1 = np.maximum(boxes[i, 1], boxes[rest, 1])
+        xx2 = np.minimum(boxes[i, 2], boxes[rest, 2])
+        yy2 = np.minimum(boxes[i, 3], boxes[rest, 3])
+        inter = np.maximum(0.0, xx2 - xx1) * np.maximum(0.0, yy2 - yy1)
+        union = areas[i] + areas[rest] - inter
+        ov = np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+        order = rest[ov <= iou]
+    return np.asarray(keep, dtype=np.int64)
+
+
+def to_detections(boxes: np.ndarray, scores: np.ndarray, min_size: float = 1.0) -> list[Detection]:
+    """Sorted detections, dropping boxes that collapsed (e.g. wholly inside the letterbox padding)."""
+    out = []
+    for i in np.argsort(-np.asarray(scores), kind="stable"):
+        x1, y1, x2, y2 = (float(v) for v in boxes[i])
+        if x2 - x1 >= min_size and y2 - y1 >= min_size:
+            out.append(Detection(box=(x1, y1, x2, y2), score=float(scores[i])))
+    return out
+
+
+def _session(path: Path, threads: int, what: str, command: str) -> Any:
+    """An onnxruntime session, or a one-line ModelFileError naming the file and how to make it."""
+    if not path.is_file():
+        raise ModelFileError(f"{what} model file not found: {path} (make it with `{command}`)")
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = max(1, int(threads))
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own Fail/InvalidGraph/... types
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ModelFileError(
+            f"cannot read {what} model {path} ({first[:120]}); regenerate it with `{command}`"
+        ) from None
+
+
+# ----------------------------------------------------------------------------- project CNN
+
+
+class CenterNetOnnxDetector(Detector):
+    """The project's CenterNet (stride-4 heatmap + box size + offset) through onnxruntime.
+
+    The graph takes ``image`` uint8 [1, H, W, 3] RGB and returns ``heat`` (sigmoid, already
+    max-pool-suppressed: non-peaks are 0), ``wh`` (log box size in stride units) and ``offset``; only the
+    peak gathering and box arithmetic happen here in numpy.
+    """
+
+    name = "cnn"
+
+    def __init__(
+        self,
+        model: Path,
+        score_threshold: float = 0.4,
+        threads: int = DEFAULT_THREADS,
+        max_detections: int = 50,
+    ) -> None:
+        self.path = Path(model)
+        self.sess = _session(self.path, threads, "detector", TRAIN_COMMAND)
+        inp = self.sess.get_inputs()[0]
+        outs = [o.name for o in self.sess.get_outputs()]
+        if outs[:3] != ["heat", "wh", "offset"] or inp.type != "tensor(uint8)":
+            raise ModelFileError(
+                f"{self.path} is not a follower CenterNet detector (outputs {outs}); "
+                f"use detector.kind: onnx for other models, or regenerate it with `{TRAIN_COMMAND}`"
+            )
+        self.input_name = inp.name
+        shape = inp.shape
+        self.net_h = int(shape[1]) if isinstance(shape[1], int) else 240
+        self.net_w = int(shape[2]) if isinstance(shape[2], int) else 320
+        self.score_threshold = float(score_threshold)
+        self.max_detections = int(max_detections)
+        meta = self.sess.get_modelmeta().custom_metadata_map
+        self.stride = int(meta.get("stride", 4))
+
+    def raw(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+        import cv2
+
+        image = check_image(image)
+        h, w = image.shape[:2]
+        x = image if (h, w) == (self.net_h, self.net_w) else cv2.resize(image, (self.net_w, self.net_h))
+        heat, wh, off = self.sess.run(None, {self.input_name: np.ascontiguousarray(x)[None]})
+        return heat[0, 0], wh[0], off[0], w / self.net_w, h / self.net_h
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        heat, wh, off, sx, sy = self.raw(image)
+        return decode_centernet(heat, wh, off, self.stride, self.score_threshold, sx, sy, self.max_detections,
+                                image.shape[1], image.shape[0])
+
+
+def decode_centernet(
+    heat: np.ndarray,
+    wh: np.ndarray,
+    off: np.ndarray,
+    stride: int,
+    threshold: float,
+    sx: float = 1.0,
+    sy: float = 1.0,
+    max_detections: int = 50,
+    img_w: int | None = None,
+    img_h: int | None = None,
+) -> list[Detection]:
+    """Peaks of a suppressed heatmap (h×w) -> boxes in image pixels (``sx, sy`` undo a resize)."""
+    ys, xs = np.nonzero(heat >= threshold)
+    if ys.size == 0:
+        return []
+    scores = heat[ys, xs]
+    if scores.size > max_detections:
+        top = np.argpartition(-scores, max_detections)[:max_detections]
+        ys, xs, scores = ys[top], xs[top], scores[top]
+    cx = (xs + off[0, ys, xs] + 0.5) * stride
+    cy = (ys + off[1, ys, xs] + 0.5) * stride
+    bw = np.exp(np.clip(wh[0, ys, xs], -5.0, 8.0)) * stride
+    bh = np.exp(np.clip(wh[1, ys, xs], -5.0, 8.0)) * stride
+    boxes = np.stack([(cx - bw / 2) * sx, (cy - bh / 2) * sy, (cx + bw / 2) * sx, (cy + bh / 2) * sy], axis=1)
+    W = img_w if img_w is not None else heat.shape[1] * stride * sx
+    H = img_h if img_h is not None else heat.shape[0] * stride * sy
+    boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0.0, W)
+    boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0.0, H)
+    return to_detections(boxes, scores)
+
+
+# ----------------------------------------------------------------------------- generic ONNX
+
+ONNX_FORMATS = ("yolo_nas", "yolo_nas_flat", "yolo_nas_raw", "ultralytics", "ultralytics_nms")
+
+
+def _static(dim: Any) -> int | None:
+    return int(dim) if isinstance(dim, int) and dim > 0 else None
+
+
+def detect_format(inputs: list[Any], outputs: list[Any], probe: list[tuple[int, ...]] | None = None) -> str:
+    """Which export layout a graph has, from its inputs and outputs (``.name/.shape/.type``).
+
+    ``probe`` are output shapes from one dummy run, used when the graph's shapes are symbolic.
+    """
+    names = [o.name for o in outputs]
+    shapes = probe or [tuple(_static(d) or -1 for d in o.shape) for o in outputs]
+    in_uint8 = inputs[0].type == "tensor(uint8)"
+    if names[:3] == ["heat", "wh", "offset"]:
+        return "center"
+    if len(outputs) == 4 or {"num_predictions", "pred_boxes"} <= set(names):
+        return "yolo_nas"
+    if len(outputs) == 2:
+        return "yolo_nas_raw"
+    if len(outputs) == 1:
+        s = shapes[0]
+        if len(s) == 2 and s[-1] == 7:
+            return "yolo_nas_flat"
+        if len(s) == 3 and s[-1] == 6 and (s[1] == -1 or s[1] > 6):
+            return "ultralytics_nms"
+        if len(s) == 3 and (s[1] == -1 or s[2] == -1 or s[1] < s[2]):
+            return "ultralytics"
+        if in_uint8 and len(s) == 2:
+            return "yolo_nas_flat"
+    raise ConfigError(
+        f"cannot tell the layout of this ONNX model (outputs {names} with shapes {shapes}); "
+        f"set detector.format to one of {', '.join(ONNX_FORMATS)}"
+    )
+
+
+class OnnxDetector(Detector):
+    """A user-supplied YOLO-NAS or Ultralytics ONNX export; keeps class 0 (person).
+
+    Pre-processing follows each trainer: both letterbox (longest side rescaled, centred grey-114
+    padding) and take RGB NCHW; Ultralytics graphs want float /255, super-gradients exports with
+    embedded pre-processing want uint8 (they cast, reorder channels and scale inside), raw YOLO-NAS
+    exports float /255. ``center_pad=False`` gives the bottom-right padding of older super-gradients.
+    """
+
+    name = "onnx"
+
+    def __init__(
+        self,
+        model: Path,
+        format: str = "auto",
+        score_threshold: float = 0.4,
+        nms_iou: float = 0.5,
+        input_size: int = 640,
+        threads: int = DEFAULT_THREADS,
+        person_class: int = PERSON_CLASS,
+        center_pad: bool = True,
+    ) -> None:
+        self.path = Path(model)
+        self.sess = _session(
+            self.path, threads, "detector",
+            "export a YOLO-NAS or Ultralytics model to ONNX, or " + TRAIN_COMMAND,
+        )
+        inp = self.sess.get_inputs()[0]
+        self.input_name = inp.name
+        self.input_uint8 = inp.type == "tensor(uint8)"
+        shape = list(inp.shape)
+        self.nhwc = len(shape) == 4 and _static(shape[3]) == 3 and _static(shape[1]) != 3
+        hdim, wdim = (shape[1], shape[2]) if self.nhwc else (shape[2], shape[3])
+        self.net_h = _static(hdim) or int(input_size)
+        self.net_w = _static(wdim) or int(input_size)
+        self.score_threshold = float(score_threshold)
+        self.nms_iou = float(nms_iou)
+        self.person_class = int(person_class)
+        if format == "auto":
+            outs = self.sess.get_outputs()
+            try:
+                format = detect_format(self.sess.get_inputs(), outs)
+            except ConfigError:
+                probe = [tuple(o.shape) for o in self._run(np.zeros((self.net_h, self.net_w, 3), np.uint8))]
+                format = detect_format(self.sess.get_inputs(), outs, probe)
+        if format == "center":
+            raise ConfigError(f"{self.path} is a follower CenterNet model: use detector.kind: cnn")
+        if format not in ONNX_FORMATS:
+            raise ConfigError(f"detector.format '{format}' is not one of auto, {', '.join(ONNX_FORMATS)}")
+        self.format = format
+        self.center_pad = bool(center_pad)
+        self.name = f"onnx:{format}"
+
+    def _run(self, net_image: np.ndarray) -> list[np.ndarray]:
+        x = net_image if self.nhwc else net_image.transpose(2, 0, 1)
+        x = np.ascontiguousarray(x)[None]
+        if not self.input_uint8:
+            x = x.astype(np.float32) * np.float32(1.0 / 255.0)
+        return self.sess.run(None, {self.input_name: x})
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        image = check_image(image)
+        net, lb = letterbox(image, (self.net_h, self.net_w), center=self.center_pad)
+        outs = self._run(net)
+        boxes, scores = self.decode(outs)
+        if boxes.shape[0] == 0:
+            return []
+        return to_detections(lb.to_original(boxes), scores)
+
+    def decode(self, outs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Person boxes (network pixels, x1 y1 x2 y2) and scores above threshold, after NMS."""
+        f, pc, thr = self.format, self.person_class, self.score_threshold
+        empty = (np.zeros((0, 4)), np.zeros(0))
+        if f == "yolo_nas":
+            by_name = {o.name: a for o, a in zip(self.sess.get_outputs(), outs)}
+            if {"num_predictions", "pred_boxes", "pred_scores", "pred_classes"} <= set(by_name):
+                num, boxes, scores, classes = (by_name[k] for k in ("num_predictions", "pred_boxes", "pred_scores", "pred_classes"))
+            else:
+                num, boxes, scores, classes = outs
+            n = int(np.asarray(num).reshape(-1)[0])
+            boxes, scores, classes = boxes[0, :n], scores[0, :n], classes[0, :n]
+            keep = (classes.astype(np.int64) == pc) & (scores >= thr)
+            return boxes[keep].astype(np.float64), scores[keep].astype(np.float64)
+        if f == "yolo_nas_flat":
+            a = np.asarray(outs[0]).reshape(-1, 7)
+            keep = (a[:, 0].astype(np.int64) == 0) & (a[:, 6].astype(np.int64) == pc) & (a[:, 5] >= thr)
+            return a[keep, 1:5].astype(np.float64), a[keep, 5].astype(np.float64)
+        if f == "yolo_nas_raw":
+            o0, o1 = (np.asarray(o) for o in outs)
+            boxes, scores = (o0, o1) if o0.shape[-1] == 4 else (o1, o0)
+            boxes, s = boxes[0], scores[0][:, pc]
+            keep = s >= thr
+            boxes, s = boxes[keep].astype(np.float64), s[keep].astype(np.float64)
+            if s.size == 0:
+                return empty
+            k = nms(boxes, s, self.nms_iou)
+            return boxes[k], s[k]
+        if f == "ultralytics":
+            a = np.asarray(outs[0])[0]  # [4+nc, A]
+            if a.shape[0] > a.shape[1]:
+                a = a.T
+            s = a[4 + pc]
+            keep = s >= thr
+            if not np.any(keep):
+                return empty
+            cx, cy, w, h = a[0, keep], a[1, keep], a[2, keep], a[3, keep]
+            boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1).astype(np.float64)
+            s = s[keep].astype(np.float64)
+            k = nms(boxes, s, self.nms_iou)
+            return boxes[k], s[k]
+        if f == "ultralytics_nms":
+            a = np.asarray(outs[0])[0]  # [N, 6]: x1 y1 x2 y2 score class
+            keep = (a[:, 5].astype(np.int64) == pc) & (a[:, 4] >= thr)
+            return a[keep, :4].astype(np.float64), a[keep, 4].astype(np.float64)
+        raise ConfigError(f"unknown detector format {f}")
+
+
+# ----------------------------------------------------------------------------- HOG
+
+
+class HogDetector(Detector):
+    """OpenCV's HOG + linear-SVM people detector (Dalal–Triggs). Not a CNN: a CPU fallback.
+
+    It needs no model file but only finds upright, whole people of at least ~128 px (hence the 2×
+    upscale of a 320×240 image); close or border-cut people are missed.
+    """
+
+    name = "hog"
+
+    def __init__(self, score_threshold: float = 0.4, nms_iou: float = 0.5, upscale: float = 2.0) -> None:
+        import cv2
+
+        self.hog = cv2.HOGDescriptor()
+        self.hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
+        self.score_threshold = float(score_threshold)
+        self.nms_iou = float(nms_iou)
+        self.upscale = float(upscale)
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        import cv2
+
+        image = check_image(image)
+        h, w = image.shape[:2]
+        s = self.upscale
+        img = cv2.resize(image, (int(w * s), int(h * s))) if s != 1.0 else image
+        gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        rects, weights = self.hog.detectMultiScale(gray, winStride=(8, 8), padding=(8, 8), scale=1.05)
+        if len(rects) == 0:
+            return []
+        r = np.asarray(rects, dtype=np.float64).reshape(-1, 4) / s
+        boxes = np.stack([r[:, 0], r[:, 1], r[:, 0] + r[:, 2], r[:, 1] + r[:, 3]], axis=1)
+        scores = 1.0 / (1.0 + np.exp(-np.asarray(weights, dtype=np.float64).reshape(-1)))  # SVM margin -> (0, 1)
+        keep = scores >= self.score_threshold
+        boxes, scores = boxes[keep], scores[keep]
+        if scores.size == 0:
+            return []
+        k = nms(boxes, scores, self.nms_iou)
+        boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w)
+        boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h)
+        return to_detections(boxes[k], scores[k])
+
+
+# ----------------------------------------------------------------------------- factory
+
+
+def make_detector(cfg: DetectorConfig, resolve: Callable[[str], Path], threads: int = DEFAULT_THREADS) -> Detector:
+    """The detector a profile's ``detector`` section asks for (``resolve``: profile path -> absolute)."""
+    if cfg.kind == "hog":
+        log.info("detector: OpenCV HOG people detector (not a CNN; CPU fallback, misses close/cut-off people)")
+        return HogDetector(score_threshold=cfg.score_threshold, nms_iou=cfg.nms_iou)
+    path = resolve(cfg.model)
+    if cfg.kind == "cnn":
+        if cfg.format not in ("auto", "center"):
+            raise ConfigError(f"detector.format '{cfg.format}' needs detector.kind: onnx (kind cnn is the project's CenterNet)")
+        det: Detector = CenterNetOnnxDetector(path, score_threshold=cfg.score_threshold, threads=threads)
+        log.info("detector: project CenterNet CNN %s (onnxruntime, %d thread(s))", path, threads)
+        return det
+    det = OnnxDetector(
+        path, format=cfg.format, score_threshold=cfg.score_threshold, nms_iou=cfg.nms_iou,
+        input_size=cfg.input_size, threads=threads,
+    )
+    log.info("detector: ONNX model %s, layout %s (onnxruntime)", path, det.format)  # type: ignore[attr-defined]
+    return det

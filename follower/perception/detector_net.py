@@ -1,0 +1,188 @@
+"""The project's person detector network (torch, training only) and its ONNX export.
+
+A small single-class CenterNet: a depthwise-separable backbone down to stride 32 (so a person
+filling the whole 240-px image is inside the receptive field), a top-down neck back to stride 4,
+and three heads there: a person-centre heatmap, the box size (log, in stride units) and the
+sub-cell centre offset. The ONNX graph takes uint8 RGB [1, H, W, 3] and returns the heatmap after
+sigmoid and 3×3 max-pool peak suppression, so only a threshold and a gather remain for numpy
+(:class:`follower.perception.detector.CenterNetOnnxDetector`). Run time never imports torch.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+STRIDE = 4
+NET_H, NET_W = 240, 320
+
+
+def _cbr(cin: int, cout: int, k: int = 3, s: int = 1, groups: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, s, k // 2, groups=groups, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)
+    )
+
+
+class DWBlock(nn.Module):
+    """Depthwise 3×3 + pointwise 1×1 (MobileNet-style); residual when the shape allows."""
+
+    def __init__(self, cin: int, cout: int, stride: int = 1) -> None:
+        super().__init__()
+        self.dw = _cbr(cin, cin, 3, stride, groups=cin)
+        self.pw = _cbr(cin, cout, 1)
+        self.res = stride == 1 and cin == cout
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.pw(self.dw(x))
+        return x + y if self.res else y
+
+
+class CenterNet(nn.Module):
+    def __init__(self, width: tuple[int, int, int, int, int] = (16, 32, 64, 96, 128), neck: int = 48) -> None:
+        super().__init__()
+        c1, c2, c3, c4, c5 = width
+        self.stem = _cbr(3, c1, 3, 2)  # /2
+        self.s4 = nn.Sequential(DWBlock(c1, c2, 2), DWBlock(c2, c2))  # /4
+        self.s8 = nn.Sequential(DWBlock(c2, c3, 2), DWBlock(c3, c3))  # /8
+        self.s16 = nn.Sequential(DWBlock(c3, c4, 2), DWBlock(c4, c4), DWBlock(c4, c4))  # /16
+        self.s32 = nn.Sequential(DWBlock(c4, c5, 2), DWBlock(c5, c5), DWBlock(c5, c5))  # /32
+        self.l32 = _cbr(c5, neck, 1)
+        self.l16 = _cbr(c4, neck, 1)
+        self.l8 = _cbr(c3, neck, 1)
+        self.l4 = _cbr(c2, neck, 1)
+        self.m16 = DWBlock(neck, neck)
+        self.m8 = DWBlock(neck, neck)
+        self.m4 = DWBlock(neck, neck)
+        self.head_heat = nn.Sequential(DWBlock(neck, neck), nn.Conv2d(neck, 1, 1))
+        self.head_wh = nn.Sequential(DWBlock(neck, neck), nn.Conv2d(neck, 2, 1))
+        self.head_off = nn.Conv2d(neck, 2, 1)
+        nn.init.constant_(self.head_heat[-1].bias, -4.6)  # prior 1 %: stable focal loss start
+        nn.init.constant_(self.head_wh[-1].bias, 2.0)
+
+    @staticmethod
+    def _up_add(small: torch.Tensor, big: torch.Tensor) -> torch.Tensor:
+        return big + F.interpolate(small, size=big.shape[-2:], mode="nearest")
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``x``: float NCHW RGB in [0, 1]. Returns heat logits, log-wh, offset at stride 4."""
+        x = x - 0.5
+        f2 = self.stem(x)
+        f4 = self.s4(f2)
+        f8 = self.s8(f4)
+        f16 = self.s16(f8)
+        f32 = self.s32(f16)
+        p = self.l32(f32)
+        p = self.m16(self._up_add(p, self.l16(f16)))
+        p = self.m8(self._up_add(p, self.l8(f8)))
+        p = self.m4(self._up_add(p, self.l4(f4)))
+        return self.head_heat(p), self.head_wh(p), self.head_off(p)
+
+
+class ExportWrapper(nn.Module):
+    """uint8 NHWC in; sigmoid heat with non-peaks zeroed, wh, offset out (what the runtime wants)."""
+
+    def __init__(self, net: CenterNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        x = image.permute(0, 3, 1, 2).float() * (1.0 / 255.0)
+        heat, wh, off = self.net(x)
+        heat = torch.sigmoid(heat)
+        peak = F.max_pool2d(heat, 3, 1, 1)
+        heat = heat * (peak == heat).float()
+        return heat, wh, off
+
+
+def count_params(net: nn.Module) -> int:
+    return sum(p.numel() for p in net.parameters())
+
+
+def export_onnx(net: CenterNet, path: Path, meta: dict[str, str] | None = None) -> None:
+    """One self-contained ONNX file (classic exporter: ``dynamo=False`` keeps weights inline)."""
+    import onnx
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    wrapper = ExportWrapper(net).eval()
+    dummy = torch.zeros(1, NET_H, NET_W, 3, dtype=torch.uint8)
+    tmp = path.with_suffix(".tmp.onnx")
+    with torch.no_grad():
+        torch.onnx.export(
+            wrapper, (dummy,), str(tmp), input_names=["image"], output_names=["heat", "wh", "offset"],
+            opset_version=17, dynamo=False, do_constant_folding=True,
+        )
+    model = onnx.load(str(tmp))
+    for k, v in {"stride": str(STRIDE), "producer": "follower train detector", **(meta or {})}.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.save(model, str(path))
+    tmp.unlink(missing_ok=True)
+
+
+# ----------------------------------------------------------------------------- targets and loss
+
+
+def gaussian_targets(
+    boxes: np.ndarray, ignore: np.ndarray, out_h: int, out_w: int, stride: int = STRIDE, alpha: float = 0.54
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """CenterNet targets for one image.
+
+    Returns heat [h, w] (elliptical Gaussians, 1 at centres), neg_weight [h, w] (0 inside ignore
+    boxes, so hidden people are neither positives nor negatives), wh [2, h, w] log sizes, off
+    [2, h, w] and reg_mask [h, w] (1 at centres, where wh/off are supervised).
+    """
+    heat = np.zeros((out_h, out_w), np.float32)
+    negw = np.ones((out_h, out_w), np.float32)
+    wh = np.zeros((2, out_h, out_w), np.float32)
+    off = np.zeros((2, out_h, out_w), np.float32)
+    mask = np.zeros((out_h, out_w), np.float32)
+    for x1, y1, x2, y2 in np.asarray(ignore, np.float32).reshape(-1, 4):
+        a, b = int(np.floor(x1 / stride)), int(np.ceil(x2 / stride))
+        c, d = int(np.floor(y1 / stride)), int(np.ceil(y2 / stride))
+        negw[max(0, c) : max(0, d), max(0, a) : max(0, b)] = 0.0
+    ys = np.arange(out_h, dtype=np.float32)[:, None]
+    xs = np.arange(out_w, dtype=np.float32)[None, :]
+    for x1, y1, x2, y2 in np.asarray(boxes, np.float32).reshape(-1, 4):
+        bw, bh = max(x2 - x1, 1.0), max(y2 - y1, 1.0)
+        cx, cy = (x1 + x2) / 2.0 / stride, (y1 + y2) / 2.0 / stride
+        ix, iy = min(int(cx), out_w - 1), min(int(cy), out_h - 1)
+        sx = max(alpha * bw / stride / 6.0, 0.5)
+        sy = max(alpha * bh / stride / 6.0, 0.5)
+        g = np.exp(-((xs - ix) ** 2) / (2 * sx * sx) - ((ys - iy) ** 2) / (2 * sy * sy))
+        np.maximum(heat, g, out=heat)
+        heat[iy, ix] = 1.0
+        wh[:, iy, ix] = (math.log(bw / stride), math.log(bh / stride))
+        off[:, iy, ix] = (cx - ix - 0.5, cy - iy - 0.5)
+        mask[iy, ix] = 1.0
+    # an ignore box never hides a real positive's neighbourhood
+    negw = np.maximum(negw, (heat > 0.05).astype(np.float32))
+    return heat, negw, wh, off, mask
+
+
+def centernet_loss(
+    out: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    heat_t: torch.Tensor,
+    negw: torch.Tensor,
+    wh_t: torch.Tensor,
+    off_t: torch.Tensor,
+    mask: torch.Tensor,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """Penalty-reduced focal loss on the heatmap + L1 on log size and offset at the centres."""
+    logits, wh, off = out
+    p = torch.sigmoid(logits[:, 0]).clamp(1e-4, 1 - 1e-4)
+    pos = (heat_t >= 1.0).float()
+    npos = pos.sum().clamp(min=1.0)
+    pos_loss = -(torch.log(p) * (1 - p) ** 2 * pos).sum()
+    neg_loss = -(torch.log(1 - p) * p**2 * (1 - heat_t) ** 4 * (1 - pos) * negw).sum()
+    l_heat = (pos_loss + neg_loss) / npos
+    m = mask[:, None]
+    l_wh = (F.smooth_l1_loss(wh, wh_t, reduction="none", beta=0.1) * m).sum() / npos
+    l_off = (F.l1_loss(off, off_t, reduction="none") * m).sum() / npos
+    loss = l_heat + 1.0 * l_wh + 0.5 * l_off
+    return loss, {"heat": float(l_heat), "wh": float(l_wh), "off": float(l_off)}

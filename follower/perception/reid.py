@@ -1,0 +1,214 @@
+"""Appearance embeddings for re-identification.
+
+An :class:`Embedder` turns person boxes in an RGB image into L2-normalised feature vectors, so that
+the cosine distance ``1 - a @ b`` is small for the same person and large for different clothing.
+
+* :class:`OnnxEmbedder`: the project's small CNN (trained by ``follower train reid`` on simulator
+  crops, see :mod:`follower.perception.reid_train`), run with onnxruntime on one thread.
+* :class:`HistogramEmbedder`: HSV colour histograms of the upper and lower body, the no-model
+  fallback (no file needed, ~20 µs per box).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from follower.errors import ConfigError, ModelFileError
+
+if TYPE_CHECKING:
+    from follower.config import TrackerConfig
+
+Box = tuple[float, float, float, float]
+
+TRAIN_HINT = "follower train reid --out models/reid.onnx"
+
+
+def l2_normalise(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float32)
+    n = np.linalg.norm(x, axis=-1, keepdims=True)
+    return (x / np.maximum(n, 1e-12)).astype(np.float32)
+
+
+def clip_box(box: Sequence[float], width: int, height: int) -> tuple[int, int, int, int] | None:
+    """Integer pixel box inside the image, or ``None`` if less than 2x2 pixels remain."""
+    x1 = int(max(0, np.floor(box[0])))
+    y1 = int(max(0, np.floor(box[1])))
+    x2 = int(min(width, np.ceil(box[2])))
+    y2 = int(min(height, np.ceil(box[3])))
+    if x2 - x1 < 2 or y2 - y1 < 2:
+        return None
+    return x1, y1, x2, y2
+
+
+class Embedder(ABC):
+    """Boxes in an image -> (N, D) float32 rows of unit length (a zero row for an empty crop)."""
+
+    dim: int
+
+    @abstractmethod
+    def embed(self, image: np.ndarray, boxes: Sequence[Box]) -> np.ndarray: ...
+
+
+class HistogramEmbedder(Embedder):
+    """HSV histograms of the shirt and trousers regions, square-rooted (Hellinger) and normalised.
+
+    Chromatic pixels vote into hue x saturation x value bins; grey/black/white pixels (low
+    saturation or very dark), whose hue is noise, vote into value-only bins. The two halves are
+    normalised separately so that the shirt and the trousers count equally.
+    """
+
+    def __init__(self, hue_bins: int = 12, crop_size: tuple[int, int] = (32, 16)) -> None:
+        self.hue_bins = hue_bins
+        self.crop_h, self.crop_w = crop_size
+        self.achromatic_bins = 4
+        self.half_dim = hue_bins * 2 * 2 + self.achromatic_bins
+        self.dim = 2 * self.half_dim
+        # Body regions of a standing person's box (fractions of the height): skip the head and
+        # the feet, where the background shows most; keep the central columns.
+        self._upper = (0.18, 0.50)
+        self._lower = (0.55, 0.92)
+        self._cols = (0.2, 0.8)
+        self._build_projection()
+        rh = self.crop_h // 2
+        self._frac_rows = np.r_[np.linspace(*self._upper, rh), np.linspace(*self._lower, rh)]
+        self._frac_cols = np.linspace(*self._cols, self.crop_w)
+
+    def _soft_bins(self, h: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Soft (linear) assignment of HSV values to the coarse bins, shape (len(h), half_dim).
+
+        A small change of hue or brightness moves weight between neighbouring bins instead of
+        flipping a pixel into another bin (the same person under other light stays close).
+        """
+        nb, na = self.hue_bins, self.achromatic_bins
+        out = np.zeros((len(h), self.half_dim))
+        rows = np.arange(len(h))
+        chroma = np.clip((s - 40.0) / 40.0, 0.0, 1.0) * np.clip((v - 30.0) / 30.0, 0.0, 1.0)
+        ph = h * (nb / 180.0) - 0.5
+        fl = np.floor(ph)
+        fh = ph - fl
+        h0 = fl.astype(np.int64) % nb
+        h1 = (h0 + 1) % nb
+        ps = np.clip((s - 60.0) / 140.0, 0.0, 1.0)
+        pv = np.clip((v - 60.0) / 160.0, 0.0, 1.0)
+        for hb, wh in ((h0, 1.0 - fh), (h1, fh)):
+            for sb, ws in ((0, 1.0 - ps), (1, ps)):
+                for vb, wv in ((0, 1.0 - pv), (1, pv)):
+                    np.add.at(out, (rows, (hb * 2 + sb) * 2 + vb), chroma * wh * ws * wv)
+        pa = np.clip(v / 255.0 * (na - 1), 0.0, na - 1.0)
+        a0 = np.minimum(np.floor(pa).astype(np.int64), na - 2)
+        fa = pa - a0
+        np.add.at(out, (rows, nb * 4 + a0), (1.0 - chroma) * (1.0 - fa))
+        np.add.at(out, (rows, nb * 4 + a0 + 1), (1.0 - chroma) * fa)
+        return out
+
+    def _build_projection(self) -> None:
+        # A fine hard histogram (cv2.calcHist, fast) times a fixed soft-assignment matrix equals
+        # the soft histogram up to the fine quantisation, at a fraction of the cost.
+        self._fine = (30, 16, 16)
+        fh, fs, fv = self._fine
+        hc = (np.arange(fh) + 0.5) * 180.0 / fh
+        sc = (np.arange(fs) + 0.5) * 256.0 / fs
+        vc = (np.arange(fv) + 0.5) * 256.0 / fv
+        H, S, V = np.meshgrid(hc, sc, vc, indexing="ij")
+        self._proj = self._soft_bins(H.ravel(), S.ravel(), V.ravel()).astype(np.float32)
+
+    def embed(self, image: np.ndarray, boxes: Sequence[Box]) -> np.ndarray:
+        n = len(boxes)
+        if n == 0:
+            return np.zeros((0, self.dim), dtype=np.float32)
+        H, W = image.shape[:2]
+        # All boxes at once (numpy call overhead dominates at this size): sample each box's shirt
+        # and trousers regions on a fixed grid of pixels (nearest pixel; as good as a resize for
+        # a histogram), convert to HSV in one cv2 call, look up soft bins, sum per half.
+        b = np.asarray(boxes, dtype=np.float64).reshape(n, 4)
+        x1 = np.clip(b[:, 0], 0, W - 1)
+        y1 = np.clip(b[:, 1], 0, H - 1)
+        x2 = np.clip(b[:, 2], 0, W)
+        y2 = np.clip(b[:, 3], 0, H)
+        ok = (x2 - x1 >= 2) & (y2 - y1 >= 2)
+        rows = b[:, 1:2] + self._frac_rows[None, :] * (b[:, 3:4] - b[:, 1:2])
+        cols = b[:, 0:1] + self._frac_cols[None, :] * (b[:, 2:3] - b[:, 0:1])
+        rows = np.clip(rows, y1[:, None], y2[:, None] - 1).astype(np.int64).clip(0, H - 1)
+        cols = np.clip(cols, x1[:, None], x2[:, None] - 1).astype(np.int64).clip(0, W - 1)
+        grid = image[rows[:, :, None], cols[:, None, :]]  # (n, R, C, 3)
+        R, C = grid.shape[1], grid.shape[2]
+        hsv = cv2.cvtColor(np.ascontiguousarray(grid.reshape(n * R, C, 3)), cv2.COLOR_RGB2HSV)
+        px = hsv.reshape(n, 2, (R // 2) * C, 3).astype(np.int32)
+        fh, fs, fv = self._fine
+        idx = (px[..., 0] * fh // 180) * (fs * fv) + (px[..., 1] * fs // 256) * fv + px[..., 2] * fv // 256
+        hist = self._proj[np.minimum(idx, len(self._proj) - 1)].sum(axis=2)  # (n, 2, half_dim)
+        hist = np.sqrt(np.maximum(hist, 0.0))
+        hist /= np.maximum(np.linalg.norm(hist, axis=2, keepdims=True), 1e-12)
+        out = hist.reshape(n, self.dim) * np.float32(1.0 / np.sqrt(2.0))
+        out[~ok] = 0.0
+        return out.astype(np.float32)
+
+
+class OnnxEmbedder(Embedder):
+    """The project's re-id CNN in onnxruntime: one session, one intra-op thread (fastest on 2 shared
+    cores for a model this small), crops resized to the model's fixed input size and batched.
+
+    The model takes float32 RGB in [0, 1], shape (N, 3, H, W), and returns (N, D); normalisation
+    of the input and of the output is inside the graph, but the output is normalised again here.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        path = Path(path)
+        if not path.is_file():
+            raise ModelFileError(f"re-id model not found: {path} (make it with `{TRAIN_HINT}`)")
+        try:
+            import onnxruntime as ort
+
+            so = ort.SessionOptions()
+            so.intra_op_num_threads = 1
+            so.inter_op_num_threads = 1
+            so.log_severity_level = 3
+            self.session = ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own exception types for a corrupt file
+            raise ModelFileError(
+                f"re-id model {path} is unreadable ({type(e).__name__}); rebuild it with `{TRAIN_HINT}`"
+            ) from None
+        inp = self.session.get_inputs()[0]
+        shape = inp.shape
+        if len(shape) != 4 or not isinstance(shape[2], int) or not isinstance(shape[3], int):
+            raise ModelFileError(f"re-id model {path} has input shape {shape}, expected (N, 3, H, W); rebuild it with `{TRAIN_HINT}`")
+        self.input_name = inp.name
+        self.in_h, self.in_w = int(shape[2]), int(shape[3])
+        out_shape = self.session.get_outputs()[0].shape
+        self.dim = int(out_shape[-1]) if isinstance(out_shape[-1], int) else int(self.embed(np.zeros((8, 8, 3), np.uint8), [(0, 0, 8, 8)]).shape[1])
+        self.path = path
+
+    def embed(self, image: np.ndarray, boxes: Sequence[Box]) -> np.ndarray:
+        n = len(boxes)
+        if n == 0:
+            return np.zeros((0, getattr(self, "dim", 0)), dtype=np.float32)
+        H, W = image.shape[:2]
+        batch = np.zeros((n, self.in_h, self.in_w, 3), dtype=np.uint8)
+        valid = np.zeros(n, dtype=bool)
+        for i, b in enumerate(boxes):
+            c = clip_box(b, W, H)
+            if c is None:
+                continue
+            x1, y1, x2, y2 = c
+            batch[i] = cv2.resize(image[y1:y2, x1:x2], (self.in_w, self.in_h), interpolation=cv2.INTER_LINEAR)
+            valid[i] = True
+        x = np.ascontiguousarray(batch.transpose(0, 3, 1, 2), dtype=np.float32) * np.float32(1.0 / 255.0)
+        feats = self.session.run(None, {self.input_name: x})[0]
+        feats = l2_normalise(feats.reshape(n, -1))
+        feats[~valid] = 0.0
+        return feats
+
+
+def make_embedder(cfg: TrackerConfig, resolve: Callable[[str], Path]) -> Embedder:
+    """The embedder the profile asks for; ``resolve`` maps profile paths (``Profile.resolve``)."""
+    if cfg.embedder == "histogram":
+        return HistogramEmbedder()
+    if cfg.embedder == "cnn":
+        return OnnxEmbedder(resolve(cfg.reid_model))
+    raise ConfigError(f"tracker.embedder: unknown embedder '{cfg.embedder}' (use cnn or histogram)")

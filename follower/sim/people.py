@@ -1,0 +1,234 @@
+"""Walking people: kinematic 2-D motion plus behaviours (waypoints, the paper's random walker).
+
+Motion is pure numpy so it is deterministic from a seed and independent of rendering; the world
+poses the pybullet humanoids from these states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+PERSON_RADIUS = 0.22
+BODY_HALF_DEPTH = 0.12  # centre to chest surface of the simulated humanoid, m
+
+
+def wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def seg_distance(p: np.ndarray, segs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances from point ``p`` to each segment and the closest points, vectorised."""
+    if len(segs) == 0:
+        return np.full(0, np.inf), np.zeros((0, 2))
+    a, b = segs[:, :2], segs[:, 2:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    c = a + ab * t[:, None]
+    return np.linalg.norm(p - c, axis=1), c
+
+
+def segment_blocked(p: np.ndarray, q: np.ndarray, segs: np.ndarray, clearance: float) -> bool:
+    """Whether moving from p to q passes closer than ``clearance`` to an obstacle (sampled)."""
+    n = max(2, int(np.linalg.norm(q - p) / 0.1) + 1)
+    for s in np.linspace(0.0, 1.0, n):
+        d, _ = seg_distance(p + (q - p) * s, segs)
+        if len(d) and d.min() < clearance:
+            return True
+    return False
+
+
+@dataclass
+class PersonState:
+    x: float
+    y: float
+    yaw: float
+    speed: float = 0.0  # current walking speed, m/s
+    phase: float = 0.0  # gait phase, rad
+
+
+class Behaviour:
+    """Decides a person's velocity each step. ``done`` once a finite path is finished."""
+
+    done: bool = False
+
+    def step(self, s: PersonState, dt: float, ctx: StepContext) -> tuple[float, float]:
+        """Return (speed, yaw) to apply for this step."""
+        raise NotImplementedError
+
+
+@dataclass
+class StepContext:
+    t: float
+    segments: np.ndarray
+    robot_xy: np.ndarray
+    others: list[np.ndarray] = field(default_factory=list)
+
+
+class Static(Behaviour):
+    def step(self, s: PersonState, dt: float, ctx: StepContext) -> tuple[float, float]:
+        return 0.0, s.yaw
+
+
+def _turn_towards(yaw: float, desired: float, max_rate: float, dt: float) -> float:
+    err = wrap(desired - yaw)
+    return wrap(yaw + float(np.clip(err, -max_rate * dt, max_rate * dt)))
+
+
+class WaypointWalker(Behaviour):
+    """Walks a path at a set speed; optionally back again (``out_and_back``) or forever (``loop``).
+
+    Like a real person it steps aside to pass the robot when the robot stands in its way.
+    """
+
+    def __init__(
+        self,
+        path: list[tuple[float, float]],
+        speed: float,
+        out_and_back: bool = False,
+        loop: bool = False,
+        start_delay_s: float = 0.0,
+        turn_pause_s: float = 2.0,
+    ) -> None:
+        self.path = [np.asarray(p, dtype=np.float64) for p in path]
+        self.speed = speed
+        self.out_and_back = out_and_back
+        self.loop = loop
+        self.start_delay_s = start_delay_s
+        self.turn_pause_s = turn_pause_s
+        self.index = 0
+        self.returning = False
+        self.reached_end = False  # reached the far end (for out-and-back evaluations)
+        self._pause = 0.0
+        self.done = len(self.path) == 0
+
+    def step(self, s: PersonState, dt: float, ctx: StepContext) -> tuple[float, float]:
+        if ctx.t < self.start_delay_s or self.done:
+            return 0.0, s.yaw
+        if self._pause > 0.0:
+            self._pause -= dt
+            return 0.0, s.yaw
+        pos = np.array([s.x, s.y])
+        goal = self.path[self.index]
+        if np.linalg.norm(goal - pos) < 0.15:
+            self._advance()
+            if self.done or self._pause > 0.0:
+                return 0.0, s.yaw
+            goal = self.path[self.index]
+        desired = float(np.arctan2(goal[1] - pos[1], goal[0] - pos[0]))
+        # step aside for the robot if it blocks the way ahead
+        to_robot = ctx.robot_xy - pos
+        dist = float(np.linalg.norm(to_robot))
+        if dist < 1.1:
+            rel = wrap(float(np.arctan2(to_robot[1], to_robot[0])) - desired)
+            if abs(rel) < np.radians(50):
+                desired = wrap(desired - np.sign(rel or 1.0) * np.radians(55))
+        yaw = _turn_towards(s.yaw, desired, 3.0, dt)
+        return self.speed, yaw
+
+    def _advance(self) -> None:
+        last = len(self.path) - 1
+        if not self.returning:
+            if self.index < last:
+                self.index += 1
+                return
+            self.reached_end = True
+            if self.out_and_back and last > 0:
+                self.returning = True
+                self.index = last - 1
+                self._pause = self.turn_pause_s
+            elif self.loop:
+                self.index = 0
+            else:
+                self.done = True
+        else:
+            if self.index > 0:
+                self.index -= 1
+                return
+            if self.loop:
+                self.returning = False
+                self.index = min(1, last)
+            else:
+                self.done = True
+
+
+class RandomWalker(Behaviour):
+    """The paper's random walker: walk a random distance, turn a random angle, or stop a while."""
+
+    def __init__(self, rng: np.random.Generator, max_speed: float = 0.5, clearance: float = 0.35) -> None:
+        self.rng = rng
+        self.max_speed = max_speed
+        self.clearance = clearance
+        self._mode = "stop"
+        self._left = 0.0  # distance (walk), angle (turn) or time (stop) remaining
+        self._speed = 0.0
+        self._turn_dir = 1.0
+
+    def _choose(self, s: PersonState, ctx: StepContext) -> None:
+        r = self.rng.random()
+        if r < 0.5:
+            dist = float(self.rng.uniform(0.5, 3.0))
+            pos = np.array([s.x, s.y])
+            end = pos + dist * np.array([np.cos(s.yaw), np.sin(s.yaw)])
+            if segment_blocked(pos, end, ctx.segments, self.clearance):
+                self._mode, self._left = "turn", float(self.rng.uniform(np.pi / 2, np.pi))
+                self._turn_dir = float(self.rng.choice([-1.0, 1.0]))
+                return
+            self._mode, self._left = "walk", dist
+            self._speed = float(self.rng.uniform(0.25, self.max_speed))
+        elif r < 0.8:
+            self._mode, self._left = "turn", float(self.rng.uniform(np.pi / 6, np.pi))
+            self._turn_dir = float(self.rng.choice([-1.0, 1.0]))
+        else:
+            self._mode, self._left = "stop", float(self.rng.uniform(0.5, 3.0))
+
+    def step(self, s: PersonState, dt: float, ctx: StepContext) -> tuple[float, float]:
+        if self._left <= 0.0:
+            self._choose(s, ctx)
+        if self._mode == "walk":
+            pos = np.array([s.x, s.y])
+            nxt = pos + self._speed * dt * 4 * np.array([np.cos(s.yaw), np.sin(s.yaw)])
+            d, _ = seg_distance(nxt, ctx.segments)
+            if len(d) and d.min() < self.clearance:
+                self._left = 0.0
+                return 0.0, s.yaw
+            self._left -= self._speed * dt
+            return self._speed, s.yaw
+        if self._mode == "turn":
+            step = min(self._left, 1.5 * dt)
+            self._left -= step
+            return 0.0, wrap(s.yaw + self._turn_dir * step)
+        self._left -= dt
+        return 0.0, s.yaw
+
+
+class GoTo(Behaviour):
+    """Walk to a point and face a direction; used by the scripted helper who answers the robot."""
+
+    def __init__(self, goal: tuple[float, float], face: float, speed: float = 0.6) -> None:
+        self.goal = np.asarray(goal, dtype=np.float64)
+        self.face = face
+        self.speed = speed
+
+    def step(self, s: PersonState, dt: float, ctx: StepContext) -> tuple[float, float]:
+        pos = np.array([s.x, s.y])
+        delta = self.goal - pos
+        dist = float(np.linalg.norm(delta))
+        if dist < 0.05:
+            self.done = True
+            return 0.0, _turn_towards(s.yaw, self.face, 3.0, dt)
+        desired = float(np.arctan2(delta[1], delta[0]))
+        yaw = _turn_towards(s.yaw, desired, 4.0, dt)
+        return min(self.speed, dist / dt), yaw
+
+
+def advance(s: PersonState, speed: float, yaw: float, dt: float, segments: np.ndarray) -> PersonState:
+    """Move a person, never into a wall; the gait phase advances with the distance walked."""
+    nx = s.x + speed * dt * np.cos(yaw)
+    ny = s.y + speed * dt * np.sin(yaw)
+    d, _ = seg_distance(np.array([nx, ny]), segments)
+    if len(d) and d.min() < PERSON_RADIUS:
+        nx, ny, speed = s.x, s.y, 0.0
+    phase = (s.phase + speed * dt / 0.35 * np.pi) % (2 * np.pi)
+    return PersonState(float(nx), float(ny), float(yaw), float(speed), float(phase))

@@ -1,0 +1,656 @@
+"""The simulated world: a Pepper-like robot, walking people and a scenario's walls, in pybullet.
+
+Everything moves kinematically and time advances only through :meth:`SimWorld.step`, so a run is
+reproducible from its seed and can go faster than real time. pybullet renders the two cameras
+(TinyRenderer, no display needed); the robot is built from primitive shapes, people are
+pybullet_data's humanoid posed with a walking gait.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from follower.config import Profile
+from follower.hw import geometry
+from follower.sim.people import (
+    Behaviour,
+    GoTo,
+    PersonState,
+    RandomWalker,
+    StepContext,
+    Static,
+    WaypointWalker,
+    BODY_HALF_DEPTH,
+    advance,
+    seg_distance,
+    wrap,
+)
+from follower.sim.scenario import PersonSpec, Scenario, load_scenario
+from follower.types import CameraInfo, Command, PersonTruth, RobotState
+
+log = logging.getLogger(__name__)
+
+HUMANOID_HEIGHT = 1.619  # height of pybullet_data's humanoid at globalScaling 0.25
+HUMANOID_BASE_Z = 0.881
+SHIRT_LINKS = (0, 1, 3, 4, 6, 7)
+SKIN_LINKS = (2, 5, 8)
+PANTS_LINKS = (9, 10, 12, 13)
+SHOE_LINKS = (11, 14)
+NEAR, FAR = 0.05, 12.0
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """pybullet's URDF loader prints warnings from C straight to fd 1; keep the terminal clean."""
+    try:
+        fd = os.dup(1)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+
+
+def _palette(rng: np.random.Generator) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    shirt = tuple(float(v) for v in rng.uniform(0.05, 0.95, 3))
+    pants = tuple(float(v) for v in rng.uniform(0.05, 0.6, 3))
+    return shirt, pants  # type: ignore[return-value]
+
+
+@dataclass
+class Person:
+    person_id: int
+    body: int
+    height: float
+    shirt: tuple[float, float, float]
+    pants: tuple[float, float, float]
+    state: PersonState
+    behaviour: Behaviour
+    present: bool = True
+    is_target: bool = False
+
+    @property
+    def clothing(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        return self.shirt, self.pants
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.state.x, self.state.y])
+
+
+class SimWorld:
+    """The pybullet world. See the module docstring; all quantities SI, world frame z up."""
+
+    def __init__(
+        self,
+        profile: Profile,
+        scenario: str | Path | dict | Scenario = "1",
+        seed: int = 0,
+        gui: bool = False,
+        distractors: int | None = None,
+    ) -> None:
+        import pybullet as p  # lazy: only the sim backend needs pybullet
+        import pybullet_data
+
+        self.p = p
+        self.profile = profile
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self._depth_rng = np.random.default_rng(seed + 7919)
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        self.t = 0.0
+        self.steps = 0
+        self.segments = self.scenario.segments()
+        cam = profile.camera
+        self.rgb_info = CameraInfo("top", cam.width, cam.height, cam.rgb_hfov_deg, cam.rgb_vfov_deg)
+        self.depth_info = CameraInfo("depth", cam.width, cam.height, cam.depth_hfov_deg, cam.depth_vfov_deg)
+        self.light_direction = [1.0, 1.0, 3.0]
+        self._build_static()
+        self._build_robot()
+        self.people: list[Person] = []
+        self.target_id: int | None = None
+        if self.scenario.target is not None:
+            self.target_id = self._spawn_spec(self.scenario.target, is_target=True)
+        for spec in self.scenario.people:
+            self._spawn_spec(spec)
+        n_extra = profile.sim.distractors if distractors is None else distractors
+        for _ in range(n_extra):
+            self._spawn_distractor()
+        self._cmd = Command()
+        self._vel = np.zeros(3)
+        self._head = np.zeros(2)
+        self._head_target = np.zeros(2)
+        self._touch_pending = False
+        self.spoken: list[str] = []
+        self._responder: dict | None = None
+        self._render_cache: tuple[int, tuple] | None = None
+        self._pose_robot()
+        for person in self.people:
+            self._pose_person(person)
+
+    # ------------------------------------------------------------------ building
+    def _box(self, center, half, color, z0=0.0) -> int:
+        p = self.p
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[*color, 1.0], physicsClientId=self.client)
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
+        return p.createMultiBody(0, col, vis, [center[0], center[1], z0 + half[2]], physicsClientId=self.client)
+
+    def _build_static(self) -> None:
+        sc = self.scenario
+        segs = self.segments if len(self.segments) else np.zeros((1, 4))
+        lo = segs.reshape(-1, 2).min(axis=0) - 5.0
+        hi = segs.reshape(-1, 2).max(axis=0) + 5.0
+        c = (lo + hi) / 2
+        half = (hi - lo) / 2
+        self.floor = self._box((c[0], c[1]), [half[0], half[1], 0.01], sc.floor_color, z0=-0.02)
+        self.static_bodies = [self.floor]
+        for x1, y1, x2, y2 in sc.walls:
+            length = float(np.hypot(x2 - x1, y2 - y1))
+            if length < 1e-6:
+                continue
+            p = self.p
+            half_ext = [length / 2 + 0.05, 0.05, sc.wall_height / 2]
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half_ext, rgbaColor=[*sc.wall_color, 1.0], physicsClientId=self.client)
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_ext, physicsClientId=self.client)
+            q = p.getQuaternionFromEuler([0, 0, float(np.arctan2(y2 - y1, x2 - x1))])
+            self.static_bodies.append(
+                p.createMultiBody(0, col, vis, [(x1 + x2) / 2, (y1 + y2) / 2, sc.wall_height / 2], q, physicsClientId=self.client)
+            )
+        for b in sc.boxes:
+            self.static_bodies.append(self._box(b.center, [b.size[0] / 2, b.size[1] / 2, b.height / 2], b.color))
+
+    def _build_robot(self) -> None:
+        """A Pepper-like robot from primitives: a skirt-shaped base, torso, yaw and pitch head joints."""
+        p, cid = self.p, self.client
+        white, grey, black = [0.93, 0.93, 0.93, 1], [0.7, 0.7, 0.72, 1], [0.1, 0.1, 0.1, 1]
+        base_vis = p.createVisualShapeArray(
+            shapeTypes=[p.GEOM_CYLINDER, p.GEOM_CYLINDER],
+            radii=[geometry.BASE_RADIUS, 0.17],
+            lengths=[0.3, 0.45],
+            visualFramePositions=[[0, 0, 0.15], [0, 0, 0.52]],
+            rgbaColors=[white, white],
+            physicsClientId=cid,
+        )
+        torso_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.1, 0.15, 0.12], rgbaColor=white, physicsClientId=cid)
+        head_vis = p.createVisualShapeArray(
+            shapeTypes=[p.GEOM_SPHERE, p.GEOM_SPHERE, p.GEOM_SPHERE],
+            radii=[0.11, 0.02, 0.02],
+            visualFramePositions=[[0.0, 0, 0.09], [0.09, 0.035, 0.07], [0.09, -0.035, 0.07]],
+            rgbaColors=[white, black, black],
+            physicsClientId=cid,
+        )
+        neck_vis = p.createVisualShape(p.GEOM_CYLINDER, radius=0.04, length=0.04, rgbaColor=grey, physicsClientId=cid)
+        self.robot = p.createMultiBody(
+            baseMass=0,
+            baseVisualShapeIndex=base_vis,
+            basePosition=[0, 0, 0],
+            linkMasses=[0, 0, 0],
+            linkCollisionShapeIndices=[-1, -1, -1],
+            linkVisualShapeIndices=[torso_vis, neck_vis, head_vis],
+            linkPositions=[[-0.02, 0, 0.86], [geometry.NECK[0] + 0.02, 0, geometry.NECK[2] - 0.86], [0, 0, 0]],
+            linkOrientations=[[0, 0, 0, 1]] * 3,
+            linkInertialFramePositions=[[0, 0, 0]] * 3,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * 3,
+            linkParentIndices=[0, 1, 2],
+            linkJointTypes=[p.JOINT_FIXED, p.JOINT_REVOLUTE, p.JOINT_REVOLUTE],
+            linkJointAxis=[[0, 0, 1], [0, 0, 1], [0, 1, 0]],
+            physicsClientId=cid,
+        )
+        sx, sy, sth = self.scenario.robot
+        self._pose = np.array([sx, sy, sth], dtype=np.float64)
+
+    def _load_humanoid(self, height: float) -> int:
+        p = self.p
+        with _quiet_stdout():
+            body = p.loadURDF(
+                "humanoid/humanoid.urdf",
+                [0, 0, -10],
+                globalScaling=0.25 * height / HUMANOID_HEIGHT,
+                useFixedBase=True,
+                physicsClientId=self.client,
+            )
+        return body
+
+    def _color_person(self, body: int, shirt, pants) -> None:
+        p = self.p
+        skin = [0.87, 0.72, 0.6, 1.0]
+        for link in range(-1, 15):
+            if link in SHIRT_LINKS:
+                col = [*shirt, 1.0]
+            elif link in PANTS_LINKS:
+                col = [*pants, 1.0]
+            elif link in SHOE_LINKS:
+                col = [0.12, 0.1, 0.1, 1.0]
+            else:
+                col = skin
+            p.changeVisualShape(body, link, rgbaColor=col, physicsClientId=self.client)
+
+    def spawn_person(
+        self,
+        x: float,
+        y: float,
+        yaw: float = 0.0,
+        height: float = 1.75,
+        shirt: tuple[float, float, float] | None = None,
+        pants: tuple[float, float, float] | None = None,
+        behaviour: Behaviour | None = None,
+        is_target: bool = False,
+    ) -> int:
+        """Add a person; returns its id (also the pybullet body id seen in the segmentation)."""
+        s0, p0 = _palette(self.rng)
+        shirt = shirt or s0
+        pants = pants or p0
+        body = self._load_humanoid(height)
+        self._color_person(body, shirt, pants)
+        person = Person(
+            person_id=body,
+            body=body,
+            height=height,
+            shirt=shirt,
+            pants=pants,
+            state=PersonState(float(x), float(y), float(yaw)),
+            behaviour=behaviour or Static(),
+            is_target=is_target,
+        )
+        self.people.append(person)
+        self._pose_person(person)
+        return person.person_id
+
+    def _spawn_spec(self, spec: PersonSpec, is_target: bool = False) -> int:
+        start = spec.start or spec.path[0]
+        yaw = spec.yaw
+        if spec.start is None and len(spec.path) > 1:
+            yaw = float(np.arctan2(spec.path[1][1] - spec.path[0][1], spec.path[1][0] - spec.path[0][0]))
+        rng = np.random.default_rng(spec.seed if spec.seed is not None else int(self.rng.integers(1 << 30)))
+        beh: Behaviour
+        if spec.behaviour == "waypoints":
+            beh = WaypointWalker(spec.path, spec.speed, spec.out_and_back, spec.loop, spec.start_delay_s)
+        elif spec.behaviour == "random":
+            beh = RandomWalker(rng, max_speed=spec.speed)
+        else:
+            beh = Static()
+        return self.spawn_person(start[0], start[1], yaw, spec.height, spec.shirt, spec.pants, beh, is_target)
+
+    def _free_point(self, clearance: float = 0.6) -> tuple[float, float]:
+        segs = self.segments
+        pts = segs.reshape(-1, 2) if len(segs) else np.zeros((1, 2))
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        for _ in range(200):
+            q = self.rng.uniform(lo, hi)
+            d, _ = seg_distance(q, segs)
+            far_robot = np.linalg.norm(q - self._pose[:2]) > 1.5
+            inside = self._inside(q)
+            if (not len(d) or d.min() > clearance) and far_robot and inside:
+                return float(q[0]), float(q[1])
+        return float(self._pose[0] + 3.0), float(self._pose[1])
+
+    def _inside(self, q: np.ndarray) -> bool:
+        """Crude inside test: a wall in at least three of four directions within 15 m."""
+        if len(self.segments) == 0:
+            return True
+        hits = 0
+        for ang in (0.0, np.pi / 2, np.pi, 3 * np.pi / 2):
+            d = np.array([np.cos(ang), np.sin(ang)])
+            a, b = self.segments[:, :2], self.segments[:, 2:]
+            e = b - a
+            den = d[0] * e[:, 1] - d[1] * e[:, 0]
+            ok = np.abs(den) > 1e-9
+            w = a - q
+            tt = np.where(ok, (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / np.where(ok, den, 1), -1)
+            uu = np.where(ok, (w[:, 0] * d[1] - w[:, 1] * d[0]) / np.where(ok, den, 1), -1)
+            if np.any(ok & (tt > 0) & (tt < 15) & (uu >= 0) & (uu <= 1)):
+                hits += 1
+        return hits >= 4
+
+    def _spawn_distractor(self) -> int:
+        x, y = self._free_point()
+        rng = np.random.default_rng(int(self.rng.integers(1 << 30)))
+        return self.spawn_person(x, y, float(self.rng.uniform(-np.pi, np.pi)), float(self.rng.uniform(1.55, 1.9)), behaviour=RandomWalker(rng))
+
+    def person(self, person_id: int) -> Person:
+        for person in self.people:
+            if person.person_id == person_id:
+                return person
+        raise KeyError(person_id)
+
+    def person_body(self, person_id: int) -> int:
+        return self.person(person_id).body
+
+    def set_present(self, person_id: int, present: bool) -> None:
+        """Take a person out of the world (and back) keeping identity and clothing."""
+        person = self.person(person_id)
+        person.present = present
+        self._pose_person(person)
+
+    def remove_person(self, person_id: int) -> None:
+        self.set_present(person_id, False)
+
+    def teleport_person(self, person_id: int, x: float, y: float, yaw: float | None = None) -> None:
+        person = self.person(person_id)
+        s = person.state
+        person.state = PersonState(float(x), float(y), s.yaw if yaw is None else float(yaw), 0.0, s.phase)
+        self._pose_person(person)
+
+    # ------------------------------------------------------------------ robot I/O
+    def set_command(self, cmd: Command) -> None:
+        self._cmd = cmd
+        lim = self.profile.limits
+        self._head_target = np.array(
+            [np.clip(cmd.head_yaw, lim.head_yaw_min, lim.head_yaw_max), np.clip(cmd.head_pitch, lim.head_pitch_min, lim.head_pitch_max)]
+        )
+
+    def robot_pose(self) -> tuple[float, float, float]:
+        return float(self._pose[0]), float(self._pose[1]), float(self._pose[2])
+
+    def set_robot_pose(self, x: float, y: float, theta: float) -> None:
+        self._pose = np.array([x, y, theta], dtype=np.float64)
+        self._pose_robot()
+
+    def robot_state(self) -> RobotState:
+        return RobotState(
+            t=self.t,
+            vx=float(self._vel[0]),
+            vy=float(self._vel[1]),
+            vtheta=float(self._vel[2]),
+            head_yaw=float(self._head[0]),
+            head_pitch=float(self._head[1]),
+            x=float(self._pose[0]),
+            y=float(self._pose[1]),
+            theta=float(self._pose[2]),
+        )
+
+    def touch_head(self) -> None:
+        self._touch_pending = True
+
+    def consume_head_touch(self) -> bool:
+        touched, self._touch_pending = self._touch_pending, False
+        return touched
+
+    def say(self, text: str) -> None:
+        self.spoken.append(text)
+        log.info("robot says: %s", text)
+        if self.profile.sim.speech_tts and shutil.which("espeak-ng"):
+            subprocess.Popen(["espeak-ng", text], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        if self.profile.sim.touch_responder and text == self.profile.recovery.speech_text:
+            self._start_responder()
+
+    def _start_responder(self, delay_s: float = 1.0) -> None:
+        """A scripted person answers the request: walks in front of the robot and touches its head."""
+        candidates = [p for p in self.people if p.present]
+        if not candidates:
+            return
+        person = next((p for p in candidates if p.is_target), candidates[0])
+        x, y, th = self._pose
+        goal = (x + 0.95 * np.cos(th), y + 0.95 * np.sin(th))
+        self._responder = {
+            "id": person.person_id,
+            "old": person.behaviour,
+            "start_t": self.t + delay_s,
+            "goal": goal,
+            "face": wrap(th + np.pi),
+            "touch_t": None,
+        }
+
+    def _run_responder(self) -> None:
+        r = self._responder
+        if r is None or self.t < r["start_t"]:
+            return
+        person = self.person(r["id"])
+        if not isinstance(person.behaviour, GoTo) and r["touch_t"] is None:
+            # walk quickly around obstacles is beyond this script: come from where you are
+            person.behaviour = GoTo(r["goal"], r["face"], speed=0.8)
+        if isinstance(person.behaviour, GoTo) and person.behaviour.done and r["touch_t"] is None:
+            r["touch_t"] = self.t + 1.0
+        if r["touch_t"] is not None and self.t >= r["touch_t"]:
+            self.touch_head()
+            person.behaviour = Static() if not isinstance(r["old"], WaypointWalker) else r["old"]
+            self._responder = None
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, dt: float) -> None:
+        """Advance the world by ``dt`` seconds: robot (accel-limited), head, people."""
+        lim = self.profile.limits
+        cmd = self._cmd
+        target = np.array(
+            [
+                np.clip(cmd.vx, -lim.max_vx, lim.max_vx),
+                np.clip(cmd.vy, -lim.max_vy, lim.max_vy),
+                np.clip(cmd.vtheta, -lim.max_vtheta, lim.max_vtheta),
+            ]
+        )
+        if not np.all(np.isfinite(target)):
+            target = np.zeros(3)
+        acc = np.array([lim.max_acc, lim.max_acc, lim.max_acc_theta]) * dt
+        self._vel = self._vel + np.clip(target - self._vel, -acc, acc)
+        x, y, th = self._pose
+        c, s = np.cos(th), np.sin(th)
+        nx = x + (self._vel[0] * c - self._vel[1] * s) * dt
+        ny = y + (self._vel[0] * s + self._vel[1] * c) * dt
+        pos = self._collide(np.array([nx, ny]))
+        self._pose = np.array([pos[0], pos[1], wrap(th + self._vel[2] * dt)])
+        hs = lim.head_speed * dt
+        if np.all(np.isfinite(self._head_target)):
+            self._head = self._head + np.clip(self._head_target - self._head, -hs, hs)
+        self._run_responder()
+        ctx = StepContext(self.t, self.segments, self._pose[:2].copy())
+        for person in self.people:
+            if not person.present:
+                continue
+            speed, yaw = person.behaviour.step(person.state, dt, ctx)
+            person.state = advance(person.state, speed, yaw, dt, self.segments)
+            self._pose_person(person)
+        self._pose_robot()
+        self.t += dt
+        self.steps += 1
+
+    def _collide(self, q: np.ndarray) -> np.ndarray:
+        """Push the base out of walls and furniture so it slides along them."""
+        r = geometry.BASE_RADIUS
+        for _ in range(3):
+            d, closest = seg_distance(q, self.segments)
+            if not len(d) or d.min() >= r:
+                break
+            i = int(np.argmin(d))
+            n = q - closest[i]
+            norm = np.linalg.norm(n)
+            q = q + (n / norm if norm > 1e-9 else np.array([1.0, 0.0])) * (r - d[i] + 1e-4)
+        return q
+
+    # ------------------------------------------------------------------ posing bodies
+    def _pose_robot(self) -> None:
+        p = self.p
+        x, y, th = self._pose
+        p.resetBasePositionAndOrientation(self.robot, [x, y, 0], p.getQuaternionFromEuler([0, 0, th]), physicsClientId=self.client)
+        p.resetJointState(self.robot, 1, float(self._head[0]), physicsClientId=self.client)
+        p.resetJointState(self.robot, 2, float(self._head[1]), physicsClientId=self.client)
+
+    def _pose_person(self, person: Person) -> None:
+        p = self.p
+        s = person.state
+        k = person.height / HUMANOID_HEIGHT
+        z = HUMANOID_BASE_Z * k if person.present else -20.0
+        p.resetBasePositionAndOrientation(
+            person.body, [s.x, s.y, z], p.getQuaternionFromEuler([np.pi / 2, 0, s.yaw]), physicsClientId=self.client
+        )
+        amp = min(1.0, s.speed / 0.4)
+        swing = 0.45 * amp * np.sin(s.phase)
+        knee = -0.5 * amp * max(0.0, np.sin(s.phase + np.pi / 2))
+        knee2 = -0.5 * amp * max(0.0, np.sin(s.phase + 3 * np.pi / 2))
+        q = p.getQuaternionFromEuler
+        cid = self.client
+        p.resetJointStateMultiDof(person.body, 9, targetValue=q([0, 0, swing]), physicsClientId=cid)
+        p.resetJointStateMultiDof(person.body, 12, targetValue=q([0, 0, -swing]), physicsClientId=cid)
+        p.resetJointState(person.body, 10, knee, physicsClientId=cid)
+        p.resetJointState(person.body, 13, knee2, physicsClientId=cid)
+        p.resetJointStateMultiDof(person.body, 3, targetValue=q([0.12, 0, -0.6 * swing]), physicsClientId=cid)
+        p.resetJointStateMultiDof(person.body, 6, targetValue=q([-0.12, 0, 0.6 * swing]), physicsClientId=cid)
+
+    # ------------------------------------------------------------------ cameras
+    def camera_world_pose(self, camera: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(R, t)`` of a camera's optical frame in the world, for the current head angles."""
+        R_bc, t_bc = geometry.camera_pose(camera, float(self._head[0]), float(self._head[1]))
+        x, y, th = self._pose
+        Rwb = geometry.rot_z(th)
+        return Rwb @ R_bc, Rwb @ t_bc + np.array([x, y, 0.0])
+
+    def _view_proj(self, info: CameraInfo, camera: str) -> tuple[list, list]:
+        p = self.p
+        R, t = self.camera_world_pose(camera)
+        forward, down = R[:, 2], R[:, 1]
+        view = p.computeViewMatrix(t.tolist(), (t + forward).tolist(), (-down).tolist(), physicsClientId=self.client)
+        proj = p.computeProjectionMatrixFOV(info.vfov_deg, info.width / info.height, NEAR, FAR, physicsClientId=self.client)
+        return view, proj
+
+    def _render_camera(self, info: CameraInfo, camera: str, seg: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        p = self.p
+        view, proj = self._view_proj(info, camera)
+        flags = 0 if seg else p.ER_NO_SEGMENTATION_MASK
+        w, h, rgba, zbuf, segm = p.getCameraImage(
+            info.width,
+            info.height,
+            view,
+            proj,
+            renderer=p.ER_TINY_RENDERER,
+            lightDirection=self.light_direction,
+            flags=flags,
+            physicsClientId=self.client,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
+        z = np.asarray(zbuf, dtype=np.float32).reshape(h, w)
+        depth = FAR * NEAR / (FAR - (FAR - NEAR) * z)
+        segm_a = np.asarray(segm, dtype=np.int32).reshape(h, w) if seg else None
+        return rgb, depth.astype(np.float32), segm_a
+
+    def render_rgb(self) -> tuple[np.ndarray, np.ndarray]:
+        rgb, _, seg = self._render_camera(self.rgb_info, "top", True)
+        return rgb, seg  # type: ignore[return-value]
+
+    def render_depth(self) -> np.ndarray:
+        """Depth camera image in metres with the sensor model applied (0 = no measurement)."""
+        _, depth, _ = self._render_camera(self.depth_info, "depth", False)
+        return self.apply_depth_model(depth)
+
+    def apply_depth_model(self, depth: np.ndarray) -> np.ndarray:
+        cfg = self.profile.depth
+        if not cfg.enabled:
+            return depth
+        out = depth.copy()
+        rng = self._depth_rng
+        out += rng.standard_normal(out.shape).astype(np.float32) * (cfg.noise_std_at_1m * out * out)
+        # missing pixels at depth discontinuities (structured-light shadows)
+        gx = np.zeros_like(depth)
+        gx[:, 1:] = np.abs(np.diff(depth, axis=1))
+        gy = np.zeros_like(depth)
+        gy[1:, :] = np.abs(np.diff(depth, axis=0))
+        edge = np.maximum(gx, gy) > 0.08 * np.maximum(depth, 0.1)
+        edge |= np.roll(edge, 1, axis=1)
+        drop = edge & (rng.random(depth.shape) < cfg.edge_dropout)
+        out[drop] = 0.0
+        out[(depth < cfg.min_range_m) | (depth > cfg.max_range_m)] = 0.0
+        return out
+
+    def render(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rgb, depth, seg) for the current step; cached so truth() and cameras share one render."""
+        if self._render_cache is not None and self._render_cache[0] == self.steps:
+            return self._render_cache[1]
+        rgb, seg = self.render_rgb()
+        depth = self.render_depth() if self.profile.sim.render_depth else np.zeros(seg.shape, np.float32)
+        self._render_cache = (self.steps, (rgb, depth, seg))
+        return rgb, depth, seg
+
+    # ------------------------------------------------------------------ ground truth
+    def distance_to(self, person_id: int) -> float:
+        """Horizontal distance from the robot's base centre to the person's front surface, m.
+
+        This is what a depth camera measures and what the distance limits are about: the gap to
+        the body, taken as the distance to the person's centre less ``BODY_HALF_DEPTH``.
+        """
+        person = self.person(person_id)
+        return float(np.linalg.norm(person.xy - self._pose[:2])) - BODY_HALF_DEPTH
+
+    def to_base(self, xy: np.ndarray) -> np.ndarray:
+        x, y, th = self._pose
+        d = np.asarray(xy, dtype=np.float64) - np.array([x, y])
+        c, s = np.cos(th), np.sin(th)
+        return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+
+    def project_full_box(self, person: Person) -> tuple[float, float, float, float] | None:
+        """The person's whole-body box in the top camera (ignoring occlusion and image borders)."""
+        R, t = self.camera_world_pose("top")
+        info = self.rgb_info
+        pts = []
+        for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
+            for z in (0.0, person.height):
+                pts.append([person.state.x + 0.22 * np.cos(ang), person.state.y + 0.22 * np.sin(ang), z])
+        opt = (np.asarray(pts) - t) @ R
+        if np.any(opt[:, 2] < 0.05):
+            return None
+        u = info.fx * opt[:, 0] / opt[:, 2] + info.cx
+        v = info.fy * opt[:, 1] / opt[:, 2] + info.cy
+        return float(u.min()), float(v.min()), float(u.max()), float(v.max())
+
+    def truth(self) -> list[PersonTruth]:
+        """Ground truth for every present person; boxes from the top camera's segmentation."""
+        _, _, seg = self.render()
+        out = []
+        for person in self.people:
+            if not person.present:
+                continue
+            mask = seg == person.body
+            npx = int(mask.sum())
+            box = None
+            if npx > 0:
+                ys, xs = np.nonzero(mask)
+                box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+            full = self.project_full_box(person)
+            full_area = 0.0
+            if full is not None:
+                full_area = max(1.0, (full[2] - full[0]) * (full[3] - full[1]))
+            out.append(
+                PersonTruth(
+                    person_id=person.person_id,
+                    x=person.state.x,
+                    y=person.state.y,
+                    yaw=person.state.yaw,
+                    height=person.height,
+                    box=box,
+                    visible_fraction=min(1.0, npx / (0.42 * full_area)) if full_area else 0.0,
+                    base_xy=tuple(self.to_base(person.xy)),  # type: ignore[arg-type]
+                    is_target=person.is_target,
+                    extra={"pixels": npx, "full_box": full, "distance": self.distance_to(person.person_id)},
+                )
+            )
+        return out
+
+    def min_person_distance(self) -> float:
+        ds = [self.distance_to(p.person_id) for p in self.people if p.present]
+        return min(ds) if ds else float("inf")
+
+    def close(self) -> None:
+        if self.client is not None:
+            try:
+                self.p.disconnect(physicsClientId=self.client)
+            except Exception:  # already gone
+                pass
+            self.client = None  # type: ignore[assignment]
+
+    def __enter__(self) -> SimWorld:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,87 @@
+# follower profile for the pybullet simulation. Every tunable lives here; `follower check-profile
+# --profile sim` prints the whole profile with defaults filled in. Override one field with
+# `--set section.field=value`.
+name: sim
+control_rate_hz: 15          # tree ticks per second (camera frames are rendered once per tick)
+perception: oracle           # camera = detector + tracker + depth pose; oracle = simulator truth (ablations)
+
+robot:
+  backend: sim
+
+distances:
+  desired_m: 1.0             # the paper's ideal distance
+  min_m: 0.5                 # safety distance: never closer
+  max_m: 2.0                 # beyond this the target counts as lost by the policy
+
+limits:                      # Pepper: ~0.35 m/s under default ALMotion limits, 0.55 m/s hardware max
+  max_vx: 0.5
+  max_vy: 0.3
+  max_vtheta: 1.0
+  max_acc: 0.8
+  max_acc_theta: 2.5
+  head_yaw_min: -2.0857
+  head_yaw_max: 2.0857
+  head_pitch_min: -0.7068
+  head_pitch_max: 0.4451
+  head_speed: 2.0
+
+camera:
+  width: 320
+  height: 240
+  rgb_hfov_deg: 56.3
+  rgb_vfov_deg: 43.7
+  depth_hfov_deg: 58.0
+  depth_vfov_deg: 45.0
+  fps: 30
+  max_frame_age_s: 0.3       # older frames are not used
+
+depth:                       # simulated depth sensor model
+  enabled: true
+  min_range_m: 0.4
+  max_range_m: 8.0
+  noise_std_at_1m: 0.004
+  edge_dropout: 0.5
+
+detector:
+  kind: cnn
+  model: models/detector.onnx
+  score_threshold: 0.4
+
+tracker:
+  embedder: cnn
+  reid_model: models/reid.onnx
+
+pose:
+  shrink: 0.8                # fraction trimmed from the box in width and height (the paper: 80 %)
+  min_valid_pixels: 5
+  homography: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+
+controller:
+  kind: proportional
+  policy: models/policy.onnx
+  k_distance: 1.2
+  k_bearing: 1.8
+  k_head: 0.6
+
+recovery:
+  lost_timeout_s: 3.0
+  search_speed: 0.6
+  search_timeout_s: 15.0
+  head_first: true
+  drive_to_last_seen: false
+  speech_text: "I lost you. Please stand in front of me and touch my head."
+  head_touch_timeout_s: 30.0
+
+safety:
+  enabled: true
+  slow_zone_m: 0.8
+  slow_speed: 0.15
+  max_perception_age_s: 0.3
+  watchdog_s: 0.5
+
+sim:
+  scenario: "1"
+  distractors: 0
+  render_depth: true
+  speech_tts: false
+  touch_responder: true

@@ -1,0 +1,300 @@
+"""NaoqiRobot against the virtual Pepper over real ``qi`` on loopback (server in a thread)."""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("qi")
+pytest.importorskip("pybullet")
+
+from follower.config import Profile  # noqa: E402
+from follower.errors import FrameError, RobotConnectionError  # noqa: E402
+from follower.hw.naoqi import NaoqiRobot, decode_image, redact_url, resolve_credentials  # noqa: E402
+from follower.sim.naoqi_server import VirtualPepper, depth_to_mm  # noqa: E402
+from follower.types import Command  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(pred, timeout: float = 3.0, period: float = 0.02):
+    """Poll ``pred`` until it returns something truthy (functional bound, not a timing assert)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        v = pred()
+        if v or time.monotonic() > deadline:
+            return v
+        time.sleep(period)
+
+
+# ----------------------------------------------------------------------------- pure parts
+def _img(w=4, h=3, layers=3, cs=11, buf=None):
+    if buf is None:
+        buf = bytearray(np.arange(w * h * layers, dtype=np.uint8).tobytes()) if layers == 3 else bytearray(w * h * 2)
+    return [w, h, layers, cs, 12, 500000, buf, 0, 0.5, 0.4, -0.5, -0.4]
+
+
+def test_decode_rgb_bgr_and_depth():
+    rgb, ts = decode_image(_img(), depth=False, width=4, height=3)
+    assert rgb.shape == (3, 4, 3) and rgb.dtype == np.uint8 and ts == pytest.approx(12.5)
+    assert rgb[0, 0].tolist() == [0, 1, 2]
+    bgr, _ = decode_image(_img(cs=13), depth=False)
+    assert bgr[0, 0].tolist() == [2, 1, 0]
+    mm = np.array([[0, 400, 1234, 65535]] * 3, dtype="<u2")
+    d, _ = decode_image(_img(layers=2, cs=17, buf=bytes(mm.tobytes())), depth=True, width=4, height=3)
+    assert d.dtype == np.float32 and d.shape == (3, 4)
+    assert d[0].tolist() == pytest.approx([0.0, 0.4, 1.234, 65.535])
+
+
+@pytest.mark.parametrize(
+    "img, depth",
+    [
+        (_img(buf=bytearray(10)), False),  # truncated
+        (_img(layers=2, cs=17, buf=bytearray(7)), True),
+        (_img(layers=1), False),  # wrong layer count
+        (_img(cs=17), False),  # depth colour space on the RGB camera
+        (_img(buf="b'\\x00\\x01'"), False),  # bytes that qi turned into a string
+        (None, False),
+        ([320, 240, 3], False),
+        (_img(w=5), False),  # header disagrees with the expected size
+    ],
+)
+def test_decode_rejects_malformed(img, depth):
+    with pytest.raises(FrameError):
+        decode_image(img, depth=depth, width=4, height=3)
+
+
+def test_credentials_from_env_never_shown():
+    assert resolve_credentials("tcp://10.0.0.2:9559", None, env={}) is None
+    c = resolve_credentials("tcps://10.0.0.2:9503", None, env={"FOLLOWER_NAOQI_PASSWORD": "s3cret"})
+    assert (c.user, c.token) == ("nao", "s3cret") and "s3cret" not in repr(c)
+    c = resolve_credentials("tcps://10.0.0.2:9503", None, env={"FOLLOWER_NAOQI_USER": "u", "FOLLOWER_NAOQI_TOKEN": "t"})
+    assert (c.user, c.token) == ("u", "t")
+    with pytest.raises(RobotConnectionError, match="tcps://10.0.0.2:9503 needs credentials"):
+        resolve_credentials("tcps://10.0.0.2:9503", None, env={})
+    assert redact_url("tcps://nao:pw@10.0.0.2:9503") == "tcps://10.0.0.2:9503"
+
+
+def test_credentials_file(tmp_path):
+    f = tmp_path / "cred.yaml"
+    f.write_text("user: nao\npassword: filepw\n")
+    c = resolve_credentials("tcps://r:9503", str(f), env={})
+    assert c.token == "filepw"
+    assert resolve_credentials("tcps://r:9503", str(f), env={"FOLLOWER_NAOQI_PASSWORD": "envpw"}).token == "envpw"
+
+
+def test_unreachable_robot_names_url():
+    url = f"tcp://127.0.0.1:{free_port()}"
+    r = NaoqiRobot(Profile(robot={"backend": "naoqi", "url": url}), connect_timeout_s=1.0)
+    with pytest.raises(RobotConnectionError, match=url.replace(".", r"\.")):
+        r.connect()
+    r.disconnect()
+
+
+# ----------------------------------------------------------------------------- against the virtual Pepper
+@pytest.fixture(scope="module")
+def pepper():
+    from follower.sim.world import SimWorld
+
+    port = free_port()
+    profile = Profile(robot={"backend": "naoqi", "url": f"tcp://127.0.0.1:{port}"})
+    world = SimWorld(profile, "1", seed=0)
+    vp = VirtualPepper(world, profile, port=port).start()
+    yield profile, world, vp
+    vp.close()
+    world.close()
+
+
+@pytest.fixture
+def robot(pepper):
+    profile, _, _ = pepper
+    r = NaoqiRobot(profile)
+    r.connect()
+    yield r
+    r.disconnect()
+
+
+def test_commands_move_base_and_head(pepper, robot):
+    _, world, vp = pepper
+    x0, y0, th0 = world.robot_pose()
+    deadline = time.monotonic() + 1.2
+    while time.monotonic() < deadline:
+        sent = robot.send(Command(0.3, 0.0, 0.4, 0.5, 0.2))
+        time.sleep(0.05)
+    assert sent == Command(0.3, 0.0, 0.4, 0.5, 0.2)
+    st = world.robot_state()
+    assert st.vx == pytest.approx(0.3, abs=0.02) and st.vtheta == pytest.approx(0.4, abs=0.02)
+    assert st.head_yaw == pytest.approx(0.5, abs=0.05) and st.head_pitch == pytest.approx(0.2, abs=0.05)
+    x1, y1, th1 = world.robot_pose()
+    assert np.hypot(x1 - x0, y1 - y0) > 0.1 and (th1 - th0) % (2 * np.pi) > 0.1
+    # state() reads the same back through getRobotVelocity / getAngles / getRobotPosition
+    rs = wait_for(lambda: (s := robot.state()).t > robot.now() - 0.2 and s, 1.0)
+    assert rs.vx == pytest.approx(0.3, abs=0.03) and rs.head_yaw == pytest.approx(0.5, abs=0.05)
+    # clipping happens before the wire: the world never sees more than the limits
+    robot.send(Command(5.0, 0.0, 0.0, 9.0, 0.0))
+    assert wait_for(lambda: vp.base_command()[0] == pytest.approx(profile_limit(robot)), 1.0)
+    robot.stop()
+    assert vp.base_command() == (0.0, 0.0, 0.0)
+    assert wait_for(lambda: world.robot_state().vx == 0.0, 2.0)
+    time.sleep(0.15)
+    rs, (wx, wy, wth) = robot.state(), world.robot_pose()
+    assert (rs.x, rs.y, rs.theta) == pytest.approx((wx, wy, wth), abs=1e-3)
+
+
+def profile_limit(robot: NaoqiRobot) -> float:
+    return robot.limits.max_vx
+
+
+def test_frames_decode_and_depth_matches_world_to_the_mm(pepper, robot):
+    _, world, vp = pepper
+    robot.send(Command(0.0, 0.0, 0.0, 0.3, 0.1))  # a still head, so the angles at capture are known
+    assert wait_for(lambda: abs(world.robot_state().head_yaw - 0.3) < 1e-3 and abs(world.robot_state().head_pitch - 0.1) < 1e-3, 3.0)
+    time.sleep(0.3)
+    f = robot.rgb.read_latest(max_age_s=1.0)
+    d = robot.depth.read_latest(max_age_s=1.0)
+    assert f is not None and d is not None
+    assert f.image.shape == (240, 320, 3) and f.image.dtype == np.uint8 and f.camera == "top"
+    assert d.image.shape == (240, 320) and d.image.dtype == np.float32 and d.camera == "depth"
+    assert f.t <= robot.now() and d.t <= robot.now()
+    # freeze the camera, wait until the client holds the frozen image, compare with the world's depth
+    vp.stall_frames(30.0)
+    try:
+        served = vp.last_image()
+        got = wait_for(lambda: (x := robot.depth.read_latest()) is not None and x.t > 0 and
+                       np.array_equal(np.rint(x.image * 1000).astype(np.uint16), served.depth_mm) and x, 2.0)
+        assert got, "the client never received the served depth image"
+        world_d = np.nan_to_num(served.depth_m)
+        valid = world_d > 0
+        assert valid.mean() > 0.3
+        assert np.all(got.image[~valid] == 0.0)
+        assert np.max(np.abs(got.image[valid] - world_d[valid])) <= 0.0005 + 1e-6
+        rgb = wait_for(lambda: (x := robot.rgb.read_latest()) is not None and np.array_equal(x.image, served.rgb) and x, 2.0)
+        assert rgb, "the client never received the served RGB image"
+        assert rgb.head_yaw == pytest.approx(0.3, abs=0.01) and rgb.head_pitch == pytest.approx(0.1, abs=0.01)
+    finally:
+        vp.stall_frames(0.0)
+
+
+def test_depth_to_mm_rounds_and_marks_invalid():
+    mm = depth_to_mm(np.array([[0.0, np.nan, 1.2344, 1.2346, 100.0]], dtype=np.float32))
+    assert mm.tolist() == [[0, 0, 1234, 1235, 65535]]
+
+
+def test_head_touch_latches(pepper, robot):
+    _, _, vp = pepper
+    assert robot.head_touched() is False
+    vp.touch_head()
+    assert wait_for(robot.head_touched, 2.0) is True
+    assert robot.head_touched() is False  # latched once per touch
+
+
+def test_say_is_async_and_reaches_the_world(pepper, robot):
+    _, world, _ = pepper
+    h = robot.say("hello there")
+    assert wait_for(h.done, 3.0)
+    assert "hello there" in world.spoken
+
+
+def test_malformed_buffers_logged_and_skipped(pepper, robot, caplog):
+    _, _, vp = pepper
+    n0 = robot.rgb.frames + robot.depth.frames
+    with caplog.at_level(logging.WARNING, logger="follower.hw.naoqi"):
+        vp.malformed_frames(6)
+        assert wait_for(lambda: robot.rgb.rejected + robot.depth.rejected >= 6, 3.0)
+        assert wait_for(lambda: robot.rgb.frames + robot.depth.frames > n0 + 2, 3.0)  # the stream goes on
+    assert any("malformed" in r.getMessage() for r in caplog.records)
+    f = robot.rgb.read_latest(max_age_s=1.0)
+    assert f is not None and f.image.shape == (240, 320, 3)
+
+
+def test_stalled_frames_are_reported_old(pepper, robot):
+    _, _, vp = pepper
+    assert wait_for(lambda: robot.rgb.read_latest(max_age_s=0.5), 2.0)
+    vp.stall_frames(1.0)
+    time.sleep(0.7)
+    assert robot.rgb.read_latest(max_age_s=0.3) is None
+    assert robot.depth.read_latest(max_age_s=0.3) is None
+    assert robot.rgb.read_latest() is not None  # the old frame is still there without an age bound
+    assert wait_for(lambda: robot.rgb.read_latest(max_age_s=0.3), 3.0)  # frames resume
+
+
+def test_disconnect_sends_stop_and_restores(pepper):
+    profile, _, vp = pepper
+    r = NaoqiRobot(profile)
+    r.connect()
+    assert vp._life_state == "disabled" and vp._awareness is False
+    handles = [r.rgb.handle, r.depth.handle]
+    r.send(Command(0.2, 0.0, 0.0, 0.0, 0.0))
+    assert wait_for(lambda: vp.base_command()[0] == pytest.approx(0.2), 1.0)
+    stops = vp.counts.get("ALMotion.stopMove", 0)
+    r.disconnect()
+    r.disconnect()  # safe twice
+    assert vp.counts.get("ALMotion.stopMove", 0) == stops + 1
+    assert vp.base_command() == (0.0, 0.0, 0.0)
+    assert not any(h in vp._subs for h in handles)
+    assert vp._life_state == "solitary" and vp._awareness is True
+
+
+def test_dropped_connection_stops_base_and_raises_naming_url(pepper):
+    profile, _, vp = pepper
+    r = NaoqiRobot(profile)
+    r.connect()
+    try:
+        r.send(Command(0.25, 0.0, 0.0, 0.0, 0.0))
+        assert wait_for(lambda: vp.base_command()[0] == pytest.approx(0.25), 1.0)
+        vp.drop_connection(0.0)  # a blip: the robot listens again at once
+
+        def raised():
+            try:
+                r.state()
+                r.rgb.read_latest(0.3)
+            except RobotConnectionError as e:
+                return e
+            return None
+
+        err = wait_for(raised, 2.0, period=0.01)
+        assert isinstance(err, RobotConnectionError)
+        msg = str(err)
+        assert profile.robot.url in msg and "\n" not in msg and "stop sent" in msg
+        assert vp.base_command() == (0.0, 0.0, 0.0)  # the stop went out before the error surfaced
+        with pytest.raises(RobotConnectionError):
+            r.send(Command())
+    finally:
+        r.disconnect()
+
+
+def test_robot_that_vanishes_still_raises(pepper):
+    profile, _, vp = pepper
+    r = NaoqiRobot(profile)
+    r.connect()
+    try:
+        vp.drop_connection(-1.0)  # gone for good
+        err = wait_for(lambda: r.lost, 2.0)
+        assert err == "connection lost"
+        with pytest.raises(RobotConnectionError, match="could not be sent"):
+            r.state()
+    finally:
+        r.disconnect()
+        vp._listen()  # bring the virtual Pepper back for any later test
+
+
+def test_unanswered_calls_count_as_lost(pepper):
+    profile, _, vp = pepper
+    r = NaoqiRobot(profile, call_timeout_s=0.3)
+    r.connect()
+    try:
+        vp.faults.slow_s = 0.6
+        assert wait_for(lambda: r.lost, 3.0)
+        with pytest.raises(RobotConnectionError, match="no answer"):
+            r.state()
+    finally:
+        vp.faults.slow_s = 0.0
+        r.disconnect()

@@ -1,0 +1,289 @@
+"""Tracker and re-id on short scripted synthetic sequences (people drawn as coloured shapes).
+
+Each scene is a noise background with people drawn far-to-near (so nearer people occlude), an
+optional grey wall in front, and detections made from the drawn boxes with jitter; people hidden
+by more than 60 % give no detection. The camera is a pinhole with the Pepper top camera's field of
+view, so people are placed by bearing and a head turn moves them by ``fx * tan``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import pytest
+
+from follower.config import TrackerConfig
+from follower.errors import ModelFileError
+from follower.perception.reid import HistogramEmbedder, OnnxEmbedder, make_embedder
+from follower.perception.tracker import EgoMotion, Tracker
+from follower.types import CameraInfo, Detection
+
+W, H = 320, 240
+CAM = CameraInfo("top", W, H, 56.3, 43.7)
+FPS = 15.0
+
+
+@dataclass
+class Person:
+    shirt: tuple[int, int, int]
+    pants: tuple[int, int, int]
+    # per frame: bearing (rad, + left) and distance (m); None = not in the scene
+    path: list[tuple[float, float] | None] = field(default_factory=list)
+
+
+def person_box(bearing: float, dist: float, cam_yaw: float) -> tuple[float, float, float, float] | None:
+    a = bearing - cam_yaw
+    if abs(a) > 1.2:
+        return None
+    u = CAM.cx - CAM.fx * np.tan(a)
+    h = CAM.fy * 1.7 / dist
+    w = 0.38 * h
+    foot = CAM.cy + CAM.fy * 1.0 / dist
+    return (u - w / 2, foot - h, u + w / 2, foot)
+
+
+def render(people: list[Person], k: int, cam_yaw: float, rng: np.random.Generator, wall: tuple[int, int] | None):
+    img = rng.integers(60, 140, size=(H, W, 3), dtype=np.uint8)
+    gain = rng.uniform(0.85, 1.15)
+    items = []
+    for pid, p in enumerate(people):
+        if k >= len(p.path) or p.path[k] is None:
+            continue
+        b = person_box(*p.path[k], cam_yaw)
+        if b is not None:
+            items.append((p.path[k][1], pid, b))
+    items.sort(key=lambda x: -x[0])  # far first
+    masks = {}
+    for _, pid, b in items:
+        p = people[pid]
+        x1, y1, x2, y2 = b
+        h = y2 - y1
+        m = np.zeros((H, W), np.uint8)
+        head_r = int(0.09 * h)
+        cx = int((x1 + x2) / 2)
+        cv2.circle(m, (cx, int(y1 + head_r)), head_r, 1, -1)
+        cv2.rectangle(m, (int(x1), int(y1 + 0.18 * h)), (int(x2), int(y1 + 0.55 * h)), 2, -1)
+        cv2.rectangle(m, (int(x1 + 0.1 * (x2 - x1)), int(y1 + 0.55 * h)), (int(x2 - 0.1 * (x2 - x1)), int(y2)), 3, -1)
+        for val, col in ((1, (200, 160, 130)), (2, p.shirt), (3, p.pants)):
+            c = np.clip(np.array(col) * gain, 0, 255).astype(np.uint8)
+            img[m == val] = c
+        for other in masks.values():
+            other[m > 0] = 0
+        masks[pid] = (m > 0).astype(np.uint8)
+    if wall is not None:
+        img[:, wall[0] : wall[1]] = (150, 150, 150)
+        for m in masks.values():
+            m[:, wall[0] : wall[1]] = 0
+    noise = rng.normal(0, 6, size=img.shape)
+    img = np.clip(img.astype(np.float32) + noise, 0, 255).astype(np.uint8)
+    dets, truth = [], {}
+    for _, pid, b in items:
+        full = max(1.0, float(np.count_nonzero(_box_mask(b))))
+        vis = float(np.count_nonzero(masks[pid] & _box_mask(b))) / full
+        x1, y1, x2, y2 = b
+        if vis < 0.4 or x2 < 5 or x1 > W - 5:
+            continue
+        j = rng.normal(0, 1.5, size=4)
+        box = (max(0.0, x1 + j[0]), max(0.0, y1 + j[1]), min(W - 1.0, x2 + j[2]), min(H - 1.0, y2 + j[3]))
+        dets.append(Detection(box, float(rng.uniform(0.7, 0.95))))
+        truth[len(dets) - 1] = pid
+    return img, dets, truth
+
+
+def _box_mask(b):
+    m = np.zeros((H, W), np.uint8)
+    x1, y1, x2, y2 = (int(max(0, v)) for v in b)
+    m[y1 : min(y2, H), x1 : min(x2, W)] = 1
+    return m
+
+
+def run(people, n, cam_yaws=None, wall=None, seed=0, compensate=True, tracker=None, on_frame=None):
+    """Run the tracker; returns per-frame dict person -> track id (matched tracks only) and the tracker."""
+    rng = np.random.default_rng(seed)
+    cfg = TrackerConfig(embedder="histogram")
+    trk = tracker or Tracker(cfg, HistogramEmbedder(), CAM)
+    cam_yaws = cam_yaws if cam_yaws is not None else [0.0] * n
+    history = []
+    for k in range(n):
+        img, dets, truth = render(people, k, cam_yaws[k], rng, wall)
+        ego = EgoMotion(cam_yaws[k] - cam_yaws[k - 1], 0.0) if (compensate and k > 0) else None
+        tracks = trk.update(dets, img, k / FPS, ego)
+        ids = {}
+        for tr in tracks:
+            # match track to truth by IoU with the detections of this frame
+            best, bi = 0.0, None
+            for di, d in enumerate(dets):
+                iou = _iou(tr.box, d.box)
+                if iou > best:
+                    best, bi = iou, di
+            if bi is not None and best > 0.5:
+                ids[truth[bi]] = tr.track_id
+        history.append(ids)
+        if on_frame:
+            on_frame(k, trk, ids)
+    return history, trk
+
+
+def _iou(a, b):
+    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
+    x2, y2 = min(a[2], b[2]), min(a[3], b[3])
+    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+RED, BLUE, GREEN, YELLOW, BLACK, WHITE = (200, 30, 30), (30, 40, 190), (30, 160, 40), (220, 200, 30), (25, 25, 25), (230, 230, 230)
+
+
+def linear(b0, b1, d0, d1, n):
+    return [(b0 + (b1 - b0) * k / (n - 1), d0 + (d1 - d0) * k / (n - 1)) for k in range(n)]
+
+
+def test_histogram_embedder_separates_clothing():
+    rng = np.random.default_rng(1)
+    a = Person(RED, BLUE, [(0.15, 2.5)])
+    b = Person(RED, BLACK, [(-0.15, 2.5)])
+    img, dets, truth = render([a, b], 0, 0.0, rng, None)
+    img2, dets2, truth2 = render([a, b], 0, 0.0, np.random.default_rng(2), None)
+    e = HistogramEmbedder()
+    f1 = e.embed(img, [d.box for d in dets])
+    f2 = e.embed(img2, [d.box for d in dets2])
+    assert f1.shape == (2, e.dim) and f1.dtype == np.float32
+    assert np.allclose(np.linalg.norm(f1, axis=1), 1.0, atol=1e-5)
+    ia = [i for i, p in truth.items() if p == 0][0]
+    ib = [i for i, p in truth.items() if p == 1][0]
+    ja = [i for i, p in truth2.items() if p == 0][0]
+    same = 1 - f1[ia] @ f2[ja]
+    diff = 1 - f1[ia] @ f1[ib]
+    assert same < 0.1 < 0.3 < diff
+    # empty / out-of-image crop gives a zero row, not an error
+    assert not np.any(e.embed(img, [(400, 10, 420, 50)]))
+
+
+def test_onnx_embedder_missing_file_names_the_command(tmp_path):
+    with pytest.raises(ModelFileError, match="follower train reid --out models/reid.onnx"):
+        OnnxEmbedder(tmp_path / "nope.onnx")
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(ModelFileError, match="bad.onnx"):
+        OnnxEmbedder(bad)
+    with pytest.raises(ModelFileError):
+        make_embedder(TrackerConfig(embedder="cnn", reid_model=str(tmp_path / "x.onnx")), lambda p: tmp_path / p)
+    assert isinstance(make_embedder(TrackerConfig(embedder="histogram"), lambda p: tmp_path / p), HistogramEmbedder)
+
+
+def test_identities_survive_a_crossing():
+    n = 45
+    a = Person(RED, BLUE, linear(0.35, -0.35, 2.0, 2.0, n))  # near, walks left -> right in image
+    b = Person(GREEN, BLACK, linear(-0.35, 0.35, 3.0, 3.0, n))  # far, the other way, hidden by a
+    hist, trk = run([a, b], n)
+    first = hist[5]
+    assert set(first) == {0, 1}
+    assert trk.target_id is not None
+    target_person = [p for p, tid in first.items() if tid == trk.target_id][0]
+    for k in range(5, n):
+        for p, tid in hist[k].items():
+            assert tid == first[p], f"frame {k}: person {p} has track {tid}, expected {first[p]}"
+    assert set(hist[-1]) == {0, 1}
+    assert trk.target() is not None and hist[-1][target_person] == trk.target_id
+
+
+def test_target_survives_one_second_behind_a_wall():
+    n = 60
+    # walks right (in image) at constant speed; hidden behind the wall ~15 frames (1 s at 15 fps)
+    a = Person(YELLOW, BLUE, linear(0.42, -0.42, 2.5, 2.5, n))
+    b = Person(GREEN, BLACK, [(-0.3, 3.5)] * n)  # a bystander who never moves
+    wall = (140, 185)
+    lost = []
+    hist, trk = run([a, b], n, wall=wall, on_frame=lambda k, t, ids: lost.append(0 not in ids))
+    tid = hist[3].get(0)
+    assert tid is not None
+    trk_lock_ok = trk.target_id
+    assert sum(lost[5:]) >= 10, "the scene should hide the person for about a second"
+    assert hist[-1].get(0) == tid
+    assert hist[-1].get(1) == hist[5].get(1)
+    # the target (the yellow person was locked because it started nearest the centre? check id)
+    assert trk_lock_ok in (tid, hist[5].get(1))
+
+
+def _head_turn_scene():
+    n = 24
+    # 30 degrees in 4 frames (7.5 deg per frame = 1.96 rad/s at 15 fps, about Pepper's head speed)
+    yaw = [0.0] * 8 + [np.radians(7.5) * (i + 1) for i in range(4)] + [np.radians(30.0)] * 12
+    a = Person(RED, BLUE, [(0.2, 4.0)] * n)  # static, stays in view: from +11 to -19 degrees
+    b = Person(WHITE, BLACK, [(0.35, 5.0)] * n)
+    return [a, b], n, yaw
+
+
+def test_camera_motion_compensation_keeps_static_person_through_fast_turn():
+    people, n, yaw = _head_turn_scene()
+    hist, trk = run(people, n, cam_yaws=yaw)
+    tid = hist[4][0]
+    for k in range(4, n):
+        assert hist[k].get(0) == tid, f"frame {k}: static person lost or re-numbered ({hist[k]})"
+        assert hist[k].get(1) == hist[4][1]
+
+
+def test_without_compensation_the_turn_breaks_the_track():
+    """The same scene without ego-motion: the ~40 px/frame jump leaves the gate (the test above is not vacuous)."""
+    people, n, yaw = _head_turn_scene()
+    hist, _ = run(people, n, cam_yaws=yaw, compensate=False)
+    tid = hist[4][0]
+    assert any(hist[k].get(0) != tid for k in range(8, 14))
+
+
+def test_look_alike_newcomer_does_not_inherit_target_and_target_returns():
+    n = 100
+    # target: red shirt, blue trousers, centre; walks out to the right (frames 10-25), is away,
+    # comes back at frame 70. A look-alike (same shirt, black trousers) walks in at frame 35 to the
+    # spot where the target left and stays. A twin in identical clothes stands at the side
+    # the whole time (it coexisted with the target, so it must never become the target either).
+    tgt: list = [(0.0, 2.5)] * 10 + linear(0.0, -0.7, 2.5, 2.5, 16) + [None] * 44 + linear(-0.7, -0.1, 2.5, 2.5, 16) + [(-0.1, 2.5)] * 14
+    look: list = [None] * 35 + linear(0.7, -0.25, 3.0, 3.0, 20) + [(-0.25, 3.0)] * 45
+    twin: list = [(0.4, 3.2)] * n
+    people = [Person(RED, BLUE, tgt), Person(RED, BLACK, look), Person(RED, BLUE, twin)]
+    targets = []
+    hist, trk = run(people, n, on_frame=lambda k, t, ids: targets.append(t.target_id))
+    tid = hist[5][0]
+    assert trk.target_id == tid, "the most central person is locked automatically"
+    assert all(x == tid for x in targets[5:]), "the target id never changes"
+    for k in range(n):
+        assert hist[k].get(1) != tid, f"frame {k}: look-alike took the target id"
+        assert hist[k].get(2) != tid, f"frame {k}: twin took the target id"
+    assert hist[-1].get(0) == tid
+    assert trk.target() is not None
+    assert trk.target_lost_for(99 / FPS) == 0.0
+
+
+def test_target_api_lost_for_last_seen_lock_release():
+    n = 30
+    a = Person(YELLOW, BLUE, [(0.05, 2.5)] * 12 + [None] * 18)
+    b = Person(GREEN, BLACK, [(0.4, 3.0)] * n)
+    hist, trk = run([a, b], n)
+    tid_a, tid_b = hist[5][0], hist[5][1]
+    assert trk.target_id == tid_a
+    assert trk.target() is None
+    last = trk.target_last_seen()
+    assert last is not None and abs(last[0] - 11 / FPS) < 1e-9
+    assert trk.target_lost_for(29 / FPS) == pytest.approx(18 / FPS)
+    trk.release()
+    assert trk.target_id is None and trk.target_lost_for(2.0) == float("inf")
+    got = trk.lock_most_central()
+    assert got is not None and got.track_id == tid_b and trk.target_id == tid_b
+    with pytest.raises(KeyError):
+        trk.lock(9999)
+
+
+def test_ego_motion_sign_convention():
+    """A left turn (positive d_yaw) moves a predicted box to the right by about fx * tan(d_yaw)."""
+    trk = Tracker(TrackerConfig(embedder="histogram", n_init=1), HistogramEmbedder(), CAM, auto_lock=False)
+    img = np.full((H, W, 3), 100, np.uint8)
+    box = (150.0, 80.0, 170.0, 140.0)
+    trk.update([Detection(box, 0.9)], img, 0.0)
+    trk.update([Detection(box, 0.9)], img, 1 / FPS)
+    d = 0.1
+    shifted = (box[0] + CAM.fx * np.tan(d), box[1], box[2] + CAM.fx * np.tan(d), box[3])
+    out = trk.update([Detection(shifted, 0.9)], img, 2 / FPS, EgoMotion(d_yaw=d))
+    assert len(out) == 1 and out[0].track_id == 1
+    assert abs(out[0].center[0] - (shifted[0] + shifted[2]) / 2) < 3.0
