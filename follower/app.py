@@ -154,6 +154,8 @@ class FollowerApp:
         self.robot = robot or make_robot(profile, scenario, seed, gui)
         self.controller_kind = controller
         self.tree = build_tree(profile)
+        self.snapshot = py_trees.visitors.SnapshotVisitor()
+        self.tree.visitors.append(self.snapshot)
         self.components: Components | None = None
         self.on_tick: list[Any] = []  # callables(app) after each tick: views, recorder
 
@@ -180,7 +182,9 @@ class FollowerApp:
         self.tree.tick()
 
     def leaf_statuses(self) -> dict[str, Status]:
-        return {b.name: b.status for b in leaves(self.tree)}
+        """Status of each leaf ticked in the last tick (leaves not ticked are left out)."""
+        visited = self.snapshot.visited
+        return {b.name: visited[b.id] for b in leaves(self.tree) if b.id in visited}
 
     def run(self, duration_s: float | None = None, fast: bool = False, metrics: RunMetrics | None = None) -> RunMetrics:
         """Tick at the profile's rate until ``duration_s`` (robot clock) or the scenario ends."""

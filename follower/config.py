@@ -99,9 +99,15 @@ class TrackerConfig(_Section):
 class PoseConfig(_Section):
     shrink: float = Field(0.8, ge=0.0, lt=1.0)  # fraction trimmed from the box in width and height
     min_valid_pixels: int = Field(5, ge=1, le=100000)
+    # RGB->depth pixels; default: calibrated on the simulated robot (`follower calibrate homography`)
     homography: list[list[float]] = Field(
-        default_factory=lambda: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+        default_factory=lambda: [[0.947939, -0.000613636, 14.1737], [0.000135871, 0.948753, -4.45971], [1.13638e-06, -3.82384e-06, 1.0]]
     )
+    # "nearest_cluster": median of the nearest surface holding >= cluster_min_fraction of the window
+    # (a wall seen through a gap cannot pull it); "median": the paper's plain median
+    statistic: Literal["nearest_cluster", "median"] = "nearest_cluster"
+    cluster_gap_m: float = Field(0.25, gt=0.0, le=5.0)
+    cluster_min_fraction: float = Field(0.15, gt=0.0, le=1.0)
 
     @field_validator("homography")
     @classmethod

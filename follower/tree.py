@@ -31,9 +31,9 @@ LOST_KEY = f"{keys.NAMESPACE}/{keys.LOST_FOR_S}"
 LEAF_NAMES = ("Track", "EstimatePose", "PolicyStep", "RotateSearch", "Speak", "WaitForHeadTouch", "Retarget")
 
 
-def _lost_for(bb) -> float:
+def _lost_for(blackboard) -> float:
     try:
-        v = bb.get(LOST_KEY)
+        v = blackboard.get(LOST_KEY)
     except KeyError:
         return math.inf
     return math.inf if v is None else float(v)
@@ -46,7 +46,7 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
     hold = EternalGuard(
         name="HoldOn",
         child=StopBase("Wait", reason="target briefly lost"),
-        condition=lambda bb: _lost_for(bb) < timeout,
+        condition=lambda blackboard: _lost_for(blackboard) < timeout,
         blackboard_keys=[LOST_KEY],
     )
     ask = Sequence(
@@ -58,7 +58,7 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
     recover = EternalGuard(
         name="Recover",
         child=Selector("Search", memory=True, children=[search, ask]),
-        condition=lambda bb: _lost_for(bb) >= timeout,
+        condition=lambda blackboard: _lost_for(blackboard) >= timeout,
         blackboard_keys=[LOST_KEY],
     )
     root = Selector("Follower", memory=False, children=[follow, hold, recover, StopBase("Idle")])

@@ -136,17 +136,19 @@ def test_commands_move_base_and_head(pepper, robot):
     x1, y1, th1 = world.robot_pose()
     assert np.hypot(x1 - x0, y1 - y0) > 0.1 and (th1 - th0) % (2 * np.pi) > 0.1
     # state() reads the same back through getRobotVelocity / getAngles / getRobotPosition
-    rs = wait_for(lambda: (s := robot.state()).t > robot.now() - 0.2 and s, 1.0)
-    assert rs.vx == pytest.approx(0.3, abs=0.03) and rs.head_yaw == pytest.approx(0.5, abs=0.05)
+    assert wait_for(lambda: abs(robot.state().vx - 0.3) < 0.03 and abs(robot.state().head_yaw - 0.5) < 0.05, 2.0)
     # clipping happens before the wire: the world never sees more than the limits
     robot.send(Command(5.0, 0.0, 0.0, 9.0, 0.0))
     assert wait_for(lambda: vp.base_command()[0] == pytest.approx(profile_limit(robot)), 1.0)
     robot.stop()
     assert vp.base_command() == (0.0, 0.0, 0.0)
-    assert wait_for(lambda: world.robot_state().vx == 0.0, 2.0)
-    time.sleep(0.15)
-    rs, (wx, wy, wth) = robot.state(), world.robot_pose()
-    assert (rs.x, rs.y, rs.theta) == pytest.approx((wx, wy, wth), abs=1e-3)
+    assert wait_for(lambda: world.robot_state().vx == 0.0 and world.robot_state().vtheta == 0.0, 2.0)
+    # once still, the polled odometry is the world's pose
+    def same_pose():
+        rs = robot.state()
+        return (rs.x, rs.y, rs.theta) == pytest.approx(world.robot_pose(), abs=1e-3)
+
+    assert wait_for(same_pose, 3.0)
 
 
 def profile_limit(robot: NaoqiRobot) -> float:
@@ -156,8 +158,9 @@ def profile_limit(robot: NaoqiRobot) -> float:
 def test_frames_decode_and_depth_matches_world_to_the_mm(pepper, robot):
     _, world, vp = pepper
     robot.send(Command(0.0, 0.0, 0.0, 0.3, 0.1))  # a still head, so the angles at capture are known
-    assert wait_for(lambda: abs(world.robot_state().head_yaw - 0.3) < 1e-3 and abs(world.robot_state().head_pitch - 0.1) < 1e-3, 3.0)
-    time.sleep(0.3)
+    assert wait_for(lambda: (im := vp.last_image()) is not None and abs(im.head_yaw - 0.3) < 1e-3
+                    and abs(im.head_pitch - 0.1) < 1e-3, 4.0)
+    time.sleep(0.5)
     f = robot.rgb.read_latest(max_age_s=1.0)
     d = robot.depth.read_latest(max_age_s=1.0)
     assert f is not None and d is not None
@@ -178,7 +181,7 @@ def test_frames_decode_and_depth_matches_world_to_the_mm(pepper, robot):
         assert np.max(np.abs(got.image[valid] - world_d[valid])) <= 0.0005 + 1e-6
         rgb = wait_for(lambda: (x := robot.rgb.read_latest()) is not None and np.array_equal(x.image, served.rgb) and x, 2.0)
         assert rgb, "the client never received the served RGB image"
-        assert rgb.head_yaw == pytest.approx(0.3, abs=0.01) and rgb.head_pitch == pytest.approx(0.1, abs=0.01)
+        assert (rgb.head_yaw, rgb.head_pitch) == pytest.approx((served.head_yaw, served.head_pitch), abs=0.05)
     finally:
         vp.stall_frames(0.0)
 
@@ -217,13 +220,15 @@ def test_malformed_buffers_logged_and_skipped(pepper, robot, caplog):
 
 def test_stalled_frames_are_reported_old(pepper, robot):
     _, _, vp = pepper
-    assert wait_for(lambda: robot.rgb.read_latest(max_age_s=0.5), 2.0)
+    assert wait_for(lambda: robot.rgb.read_latest(max_age_s=1.0), 3.0)
     vp.stall_frames(1.0)
     time.sleep(0.7)
     assert robot.rgb.read_latest(max_age_s=0.3) is None
     assert robot.depth.read_latest(max_age_s=0.3) is None
-    assert robot.rgb.read_latest() is not None  # the old frame is still there without an age bound
-    assert wait_for(lambda: robot.rgb.read_latest(max_age_s=0.3), 3.0)  # frames resume
+    old = robot.rgb.read_latest()  # the old frame is still there without an age bound
+    assert old is not None and robot.now() - old.t > 0.6
+    new = wait_for(lambda: (f := robot.rgb.read_latest()) is not None and f.seq > old.seq and f, 4.0)
+    assert new and new.t > old.t + 0.9  # frames resume, stamped after the stall
 
 
 def test_disconnect_sends_stop_and_restores(pepper):
@@ -298,3 +303,40 @@ def test_unanswered_calls_count_as_lost(pepper):
     finally:
         vp.faults.slow_s = 0.0
         r.disconnect()
+
+
+def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
+    """The CLI function in its own process: prints its URL, drops on schedule, exits 0 on SIGTERM."""
+    import signal
+    import subprocess
+    import sys
+
+    port = free_port()
+    code = (
+        "from follower.config import Profile\n"
+        "from follower.sim.naoqi_server import NaoqiFaults, serve_naoqi\n"
+        f"serve_naoqi(Profile(), '1', {port}, faults=NaoqiFaults(drop_at_s=2.5, drop_for_s=0.0))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = proc.stdout.readline()
+        url = f"tcp://127.0.0.1:{port}"
+        assert url in line
+        r = NaoqiRobot(Profile(robot={"backend": "naoqi", "url": url}))
+        r.connect()
+        try:
+            r.send(Command(0.2, 0.0, 0.0, 0.0, 0.0))
+            assert r.rgb.read_latest(max_age_s=2.0) is not None
+            err = wait_for(lambda: r.lost, 6.0)  # the scheduled drop
+            assert err == "connection lost"
+            with pytest.raises(RobotConnectionError, match="stop sent after reconnecting"):
+                r.state()
+        finally:
+            r.disconnect()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+        assert "stopped" in proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -1,18 +1,26 @@
 """The paper's distance experiment (Fig. 11) in simulation: estimated vs true distance to a person.
 
-Each record places one person at a random distance (0.5–3 m) and bearing inside the top camera's
-field of view (the head turned to a random yaw and pitch, the person facing roughly toward the
-robot, random height and clothes), renders both cameras with the depth sensor model, finds the
-person's box (the project detector; the segmentation truth box if the detector or its model is
-unavailable, said in ``box_source``), runs :class:`PoseEstimator` and compares.
+Each record shows one person (heights 1.6–1.9 m, random clothes) at a random gap of 0.5–3 m
+(``SimWorld.distance_to`` convention) and a bearing inside the top camera's field of view, facing
+the robot within ±45°, with the head turned to a random yaw (±0.5 rad) and pitch (±0.1 rad), in a
+room whose walls are within the depth sensor's range. Both cameras are rendered with the depth
+sensor model of the profile, the person's box comes from the project detector (the detection with
+the best IoU with the truth box; if the detector or its model is unavailable, the segmentation
+truth box, said in ``box_source``), and :class:`PoseEstimator` runs on it. ``records`` counts
+placements; undetected ones are ``missed_count``, estimator refusals ``invalid_count``; the error
+statistics are over the rest.
 
-True distance (the same quantity the estimator reports and the safety rule is about): the
-horizontal distance from the robot's base centre to the person's *front surface*, measured along
+True distance (the quantity the estimator reports and the safety rule is about: the gap to the
+body): the horizontal distance from the robot's base centre to the person's *front surface* along
 the horizontal line of sight from the base centre toward the person's vertical axis, at the height
-of the part of the body the shrunken depth window looks at: the hips/belly,
-``TRUTH_HEIGHT_FRACTION`` of the person's height. It is found by a pybullet ray test against the
-person's body, so it follows whatever body the simulator draws. ``SimWorld.distance_to`` (centre
-less a fixed chest depth) is reported beside it as ``mean_error_vs_world_distance_cm``.
+the shrunken depth window looks at, the hips/belly (``TRUTH_HEIGHT_FRACTION`` × height). It is a
+pybullet ray test against the person's body, so it follows whatever body the simulator draws (if
+the ray misses, ``SimWorld.distance_to`` is used). The mean difference to ``SimWorld.distance_to``
+(centre less a fixed *chest* depth of 0.12 m) is reported as ``mean_error_vs_world_distance_cm``.
+
+Measured (truth boxes, sensor model on): the estimate is ~2.4 cm *beyond* the nearest surface
+point at every distance, std ~0.8 cm: the median of a window on the simulated humanoid's spherical
+pelvis/legs lies behind its nearest point (~0.5 cm of it is the render's sphere tessellation).
 """
 
 from __future__ import annotations
@@ -82,7 +90,8 @@ def _make_box_source(profile: Profile) -> tuple[Any, str]:
         det = make_detector(profile.detector, profile.resolve)
     except (ModelFileError, ConfigError, OSError) as e:
         return None, f"truth (segmentation box; detector unavailable: {e})"
-    return det, f"detector ({profile.detector.kind}: {profile.detector.model})"
+    what = profile.detector.kind if profile.detector.kind == "hog" else f"{profile.detector.kind}: {profile.detector.model}"
+    return det, f"detector ({what}; box with the best IoU >= {MIN_IOU} with the truth box)"
 
 
 def front_surface_distance(world: Any, person_id: int, height_fraction: float = TRUTH_HEIGHT_FRACTION) -> float:

@@ -518,7 +518,7 @@ class NaoqiRobot(Robot):
             return fut.value(int(timeout * 1000))
         except RuntimeError as e:
             msg = _one_line(e)
-            alive = self._session is not None and _is_connected(self._session)
+            alive = self._alive(msg)
             if "timeout" in msg.lower() and alive:
                 self._mark_lost(f"{service}.{method} got no answer within {timeout:g} s")
             elif not alive:
@@ -528,6 +528,12 @@ class NaoqiRobot(Robot):
             else:
                 self._mark_lost(f"{service}.{method} failed: {msg}")
             self._check()
+
+    def _alive(self, error: str) -> bool:
+        """Is the connection still up after a call failed with ``error``?"""
+        if any(m in error.lower() for m in _DEAD_CONNECTION):
+            return False
+        return self._session is not None and _is_connected(self._session)
 
     def _on_disconnected(self, reason: Any = None) -> None:
         if not self._stopping.is_set():
@@ -615,7 +621,7 @@ class NaoqiRobot(Robot):
             v, a, p = fv.value(timeout_ms), fa.value(timeout_ms), fp.value(timeout_ms)
         except RuntimeError as e:
             msg = _one_line(e)
-            alive = self._session is not None and _is_connected(self._session)
+            alive = self._alive(msg)
             if not alive:
                 self._mark_lost("connection lost")
             elif "timeout" in msg.lower():
@@ -718,8 +724,9 @@ class NaoqiRobot(Robot):
             self._rescue_done.wait(2.5)
         with self._send_cv:
             self._send_cv.notify_all()
+        deadline = time.monotonic() + 1.0
         for t in self._threads:
-            t.join(timeout=1.0)
+            t.join(timeout=max(0.0, deadline - time.monotonic()))
         if self._lost is None and self._session is not None:
             vid = self._svc.get("ALVideoDevice")
             for cam in (self._rgb, self._depth):
@@ -745,6 +752,11 @@ class NaoqiRobot(Robot):
 
     def __exit__(self, *exc: object) -> None:
         self.disconnect()
+
+
+# libqi messages of calls that died with the connection (the signal may come a moment later)
+_DEAD_CONNECTION = ("socket is not connected", "service removed", "disconnected", "connection reset",
+                    "broken pipe", "connection refused", "endpoint")
 
 
 def _is_connected(session: Any) -> bool:

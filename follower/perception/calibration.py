@@ -11,13 +11,17 @@ well under 1 px) and report the RMSE at every distance so the parallax is visibl
 
 Three sources of correspondences:
 
-* ``sim`` (default): a pybullet checkerboard rendered by both cameras, posed with
-  :mod:`follower.hw.geometry` and the profile's intrinsics (the same ones the simulator uses);
-  corners found with ``cv2.findChessboardCorners`` in both renders.
+* ``sim`` (default): a checkerboard body placed in the simulator's own pybullet client (an empty
+  room) and rendered by both cameras with the simulator's camera matrices (the depth camera's
+  view rendered in colour); corners found with ``cv2.findChessboardCorners`` in both renders.
+  Measured (320×240): fit RMSE 0.48 px at 1.75 m; parallax 9.4 px at 1 m, 30 px at 0.5 m, 5.2 px
+  at 3 m. In ``follower.eval.distance`` (100 records) the 1.75 m plane gave 2.5 cm mean |error|,
+  a 1.0 m plane 3.0 cm (std 1.6), the identity 3.2 cm (std 2.2).
 * ``project``: the board's known 3-D corners projected through both cameras (no rendering; exact,
   used by tests and as a cross-check of the renders).
 * ``images``: a real robot: pairs of checkerboard images of the top camera and the depth camera's
-  IR/grey view (same board pose in each pair).
+  IR/grey view (same board pose in each pair). Hold the board ~1.75 m from the head, fronto-
+  parallel, at several places across the view: one plane, so the fit RMSE is corner noise.
 
 Pixel convention: continuous (pixel ``i`` spans ``[i, i+1)``), as in ``pose.py``; OpenCV's corner
 coordinates (pixel centres at integers) are shifted by +0.5.
@@ -122,7 +126,8 @@ def board_layout(distance: float, depth: CameraInfo, pattern: tuple[int, int] = 
 def board_pose(distance: float, pos: tuple[float, float], depth: CameraInfo, head_yaw: float = 0.0, head_pitch: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """``(centre, R)`` of a board fronto-parallel to the depth camera at Z = ``distance``.
 
-    ``R``'s columns are the board's right, down and normal (toward the camera... away) axes in the base frame.
+    ``R``'s columns are the board's right, down and normal (pointing away from the camera) axes
+    in the base frame: the depth camera's optical axes.
     """
     R, t = camera_pose("depth", head_yaw, head_pitch)
     x = pos[0] * distance * np.tan(np.radians(depth.hfov_deg) / 2.0)
@@ -208,7 +213,7 @@ def render_rgb(client: int, info: CameraInfo, view: Sequence[float], proj: Seque
 
 
 def _make_board(client: int, distance: float, pos: tuple[float, float], depth: CameraInfo, pattern: tuple[int, int]) -> list[int]:
-    """A white board with black squares (one multibody per colour), fronto-parallel to the depth camera."""
+    """A white board with black squares (one body each), fronto-parallel to the depth camera."""
     import pybullet as p
 
     sq, (nx, ny) = board_layout(distance, depth, pattern)

@@ -341,7 +341,7 @@ def generate(
         if workers > 1 and len(jobs) > 1:
             import multiprocessing as mp
 
-            with mp.get_context("spawn").Pool(workers) as pool:
+            with mp.get_context("fork").Pool(workers) as pool:
                 results = pool.imap(_render_layout, jobs)
                 for (_, n, start), (rgbs, anns) in zip(jobs, results):
                     ims[start : start + n] = rgbs

@@ -4,11 +4,13 @@ The RGB box is mapped into the depth image with a 3×3 homography (the two camer
 apart, so a single homography is exact for one plane only; ``calibration.py`` picks that plane so
 the error stays small over 0.5–3 m), shrunk to its central part (the paper trims 80 % in width
 and height) so that background and limb pixels drop out, and the median of the valid depth
-pixels inside is the depth of the person's front surface (by default the median of the *nearest*
-surface holding a good share of the window, :func:`nearest_cluster_median`, so a wall seen through
-a gap in the body cannot pull it away; ``statistic: median`` is the paper's plain median). The box centre is back-projected with
-that depth (depth = Z along the optical axis, as Pepper's sensor and pybullet give) and moved into
-the base frame with the head's current angles.
+pixels inside is the depth of the person's front surface. By default it is the median of the
+*nearest* surface holding a good share of the window (:func:`nearest_cluster_median`), so a wall
+seen through a gap in the body cannot pull it away (the simulated humanoid has see-through gaps
+between its torso spheres; with the plain median 2 % of 500 records were off by 5–7 m);
+``statistic: median`` is the paper's plain median. The window centre is back-projected with that
+depth (depth = Z along the optical axis, as Pepper's sensor and pybullet give) and moved into the
+base frame with the head's angles (take those recorded with the depth frame: ``estimate_frame``).
 
 Pixel convention: continuous coordinates, pixel ``i`` spans ``[i, i+1)``, so the image centre is
 ``(W/2, H/2)`` as in :class:`follower.types.CameraInfo`; boxes are ``(x1, y1, x2, y2)``.
@@ -16,11 +18,13 @@ Pixel convention: continuous coordinates, pixel ``i`` spans ``[i, i+1)``, so the
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from follower.config import DepthSensorConfig, PoseConfig
 from follower.hw.geometry import camera_pose
-from follower.types import CameraInfo, TargetPose
+from follower.types import CameraInfo, Frame, TargetPose
 
 Box = tuple[float, float, float, float]
 
@@ -37,13 +41,20 @@ def apply_homography(H: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def map_box(H: np.ndarray, box: Box) -> Box | None:
-    """The bounding box of the four mapped corners, or ``None`` if the mapping degenerates."""
+    """The bounding box of the four mapped corners, or ``None`` if the mapping degenerates.
+
+    Plain float arithmetic: for four points it is several times faster than numpy.
+    """
     x1, y1, x2, y2 = box
-    corners = np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]], dtype=np.float64)
-    m = apply_homography(H, corners)
-    if not np.all(np.isfinite(m)):
-        return None
-    return float(m[:, 0].min()), float(m[:, 1].min()), float(m[:, 0].max()), float(m[:, 1].max())
+    (a, b, c), (d, e, f), (g, h, i) = H.tolist() if isinstance(H, np.ndarray) else H
+    us, vs = [], []
+    for x, y in ((x1, y1), (x2, y1), (x1, y2), (x2, y2)):
+        w = g * x + h * y + i
+        if not w > 1e-12:  # behind the camera, at infinity, or NaN
+            return None
+        us.append((a * x + b * y + c) / w)
+        vs.append((d * x + e * y + f) / w)
+    return min(us), min(vs), max(us), max(vs)
 
 
 def shrink_box(box: Box, shrink: float) -> Box:
@@ -79,21 +90,34 @@ def nearest_cluster_median(values: np.ndarray, gap_m: float, min_fraction: float
     n = v.size
     cuts = np.flatnonzero(np.diff(v) > gap_m) + 1
     if cuts.size == 0:
-        return float(v[(n - 1) // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2]))
+        return _sorted_median(v)
     starts = np.concatenate(([0], cuts))
     ends = np.concatenate((cuts, [n]))
     sizes = ends - starts
     need = max(min_count, int(np.ceil(min_fraction * n)))
     ok = np.flatnonzero(sizes >= need)
     k = int(ok[0]) if ok.size else int(np.argmax(sizes))
-    return float(np.median(v[starts[k] : ends[k]]))
+    return _sorted_median(v[starts[k] : ends[k]])
+
+
+def _sorted_median(v: np.ndarray) -> float:
+    n = v.size
+    return float(v[n // 2]) if n % 2 else 0.5 * (float(v[n // 2 - 1]) + float(v[n // 2]))
+
+
+def fast_median(values: np.ndarray) -> float:
+    """``np.median`` without its overhead (partition only), for the per-tick path."""
+    n = values.size
+    if n % 2:
+        return float(np.partition(values, n // 2)[n // 2])
+    part = np.partition(values, (n // 2 - 1, n // 2))
+    return 0.5 * (float(part[n // 2 - 1]) + float(part[n // 2]))
 
 
 def valid_depths(patch: np.ndarray, min_range_m: float, max_range_m: float) -> np.ndarray:
     """The depth values that count as measurements: finite, > 0 and inside the sensor's range."""
     p = patch.ravel()
-    with np.errstate(invalid="ignore"):
-        ok = (p > 0.0) & (p >= min_range_m) & (p <= max_range_m)  # NaN compares False
+    ok = (p >= max(min_range_m, 1e-6)) & (p <= max_range_m)  # NaN compares False; 0 = no return
     return p[ok]
 
 
@@ -101,7 +125,8 @@ class PoseEstimator:
     """RGB box + depth image + head angles -> :class:`TargetPose` in the base frame.
 
     ``estimate`` runs every control tick: a few vectorised numpy operations on a small window
-    (tens of microseconds for 320×240).
+    (about 0.1 ms of CPU at 320×240). The homography maps RGB pixels at ``rgb``'s size to depth
+    pixels at ``depth``'s size; depth images of another size are handled by scaling.
     """
 
     def __init__(self, cfg: PoseConfig, depth_cfg: DepthSensorConfig, rgb: CameraInfo, depth: CameraInfo):
@@ -112,6 +137,7 @@ class PoseEstimator:
         self.H = np.asarray(cfg.homography, dtype=np.float64)
         if abs(self.H[2, 2]) > 1e-12:
             self.H = self.H / self.H[2, 2]
+        self._h = self.H.tolist()
 
     def depth_window(self, box: Box, shape: tuple[int, int]) -> tuple[Box, tuple[int, int, int, int]] | None:
         """The mapped, clipped and shrunk box in the depth image, and its integer pixel window."""
@@ -122,10 +148,11 @@ class PoseEstimator:
         y1, y2 = max(y1, 0.0), min(y2, float(self.rgb.height))
         if not (x2 > x1 and y2 > y1):
             return None
-        mapped = map_box(self.H, (x1, y1, x2, y2))
+        mapped = map_box(self._h, (x1, y1, x2, y2))
         if mapped is None:
             return None
-        mx1, my1, mx2, my2 = mapped
+        sx, sy = w / self.depth.width, h / self.depth.height
+        mx1, my1, mx2, my2 = mapped[0] * sx, mapped[1] * sy, mapped[2] * sx, mapped[3] * sy
         mx1, mx2 = max(mx1, 0.0), min(mx2, float(w))
         my1, my2 = max(my1, 0.0), min(my2, float(h))
         if not (mx2 > mx1 and my2 > my1):
@@ -148,9 +175,10 @@ class PoseEstimator:
             return TargetPose.invalid("no target box")
         if depth_image is None or depth_image.ndim != 2:
             return TargetPose.invalid("no depth image")
-        if not all(np.isfinite(box)):
+        bx = tuple(float(v) for v in box)
+        if not all(math.isfinite(v) for v in bx):
             return TargetPose.invalid("target box is not finite")
-        found = self.depth_window(tuple(float(v) for v in box), depth_image.shape)  # type: ignore[arg-type]
+        found = self.depth_window(bx, depth_image.shape)  # type: ignore[arg-type]
         if found is None:
             return TargetPose.invalid("target box maps outside the depth image")
         small, (c0, r0, c1, r1) = found
@@ -163,12 +191,10 @@ class PoseEstimator:
                 f"{self.depth_cfg.min_range_m:g} m, cut by the image edge, or no depth return)",
                 valid_pixels=n,
             )
-        if getattr(self.cfg, "statistic", "nearest_cluster") == "median":
-            z = float(np.median(vals))
+        if self.cfg.statistic == "median":
+            z = fast_median(vals)
         else:
-            z = nearest_cluster_median(
-                vals, getattr(self.cfg, "cluster_gap_m", 0.25), getattr(self.cfg, "cluster_min_fraction", 0.2), self.cfg.min_valid_pixels
-            )
+            z = nearest_cluster_median(vals, self.cfg.cluster_gap_m, self.cfg.cluster_min_fraction, self.cfg.min_valid_pixels)
         # back-project the window centre; scale intrinsics if the image is not the nominal size
         h, w = depth_image.shape
         sx, sy = w / self.depth.width, h / self.depth.height
@@ -185,3 +211,7 @@ class PoseEstimator:
             z=float(zb),
             valid_pixels=n,
         )
+
+    def estimate_frame(self, box: Box | None, depth_frame: Frame) -> TargetPose:
+        """Same, with the head angles recorded when the depth frame was captured (preferred)."""
+        return self.estimate(box, depth_frame.image, depth_frame.head_yaw, depth_frame.head_pitch)

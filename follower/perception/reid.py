@@ -63,7 +63,7 @@ class HistogramEmbedder(Embedder):
     normalised separately so that the shirt and the trousers count equally.
     """
 
-    def __init__(self, hue_bins: int = 12, crop_size: tuple[int, int] = (32, 16)) -> None:
+    def __init__(self, hue_bins: int = 12, crop_size: tuple[int, int] = (20, 8)) -> None:
         self.hue_bins = hue_bins
         self.crop_h, self.crop_w = crop_size
         self.achromatic_bins = 4

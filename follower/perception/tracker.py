@@ -245,6 +245,11 @@ class Tracker:
                     and np.count_nonzero(iou_dt[:, j] > 0.3) == 1
                 ):
                     easy_track[i] = j
+        # a detection is contested when it overlaps another detection or several live tracks: its
+        # crop may show two people, so the target takes it only if the gallery recognises it
+        live = np.array([tr.state == CONFIRMED and tr.time_since_update <= 2 for tr in self._tracks], dtype=bool)
+        n_near = (iou_dt[:, live] > 0.2).sum(axis=1) if n_det and len(live) else np.zeros(n_det, dtype=int)
+        contested = (covered > 0.2) | (n_near >= 2)
         need = np.nonzero(easy_track < 0)[0]
         feats: list[np.ndarray | None] = [None] * n_det
         if len(need):
@@ -277,9 +282,10 @@ class Tracker:
                         app = 1.0 - float(tr.feature @ feats[i])
                         if app > self.cfg.max_appearance_distance:
                             continue
-                    if tr.track_id == self.target_id and target_lost:
-                        # a lost target comes back only if the gallery recognises it
-                        if feats[i] is None or self.gallery_distance(feats[i]) > self.cfg.reacquire_distance:
+                    if tr.track_id == self.target_id and (target_lost or contested[i]):
+                        # a lost target comes back, and a contested crop goes to the target, only
+                        # if the gallery recognises it
+                        if not self._gallery_ok(feats[i]):
                             continue
                     cost[r, i] = lam * app + (1.0 - lam) * maha[i] / CHI2_95_4DOF
             rows, cols = linear_sum_assignment(cost)
@@ -300,10 +306,17 @@ class Tracker:
             cost = 1.0 - iou_dt[np.ix_(rest, cand)].T
             for r, j in enumerate(cand):
                 tr = self._tracks[j]
+                # IoU alone is weak evidence where people overlap: a confirmed track takes a
+                # contested detection here only if the motion model finds it plausible
+                maha = self._mahalanobis(tr, boxes[rest]) if tr.state == CONFIRMED else None
                 for c, i in enumerate(rest):
+                    if maha is not None and contested[i] and maha[c] > 2.0 * CHI2_95_4DOF:
+                        cost[r, c] = _INF
                     if tr.feature is not None and feats[i] is not None:
                         if 1.0 - float(tr.feature @ feats[i]) > self.cfg.max_appearance_distance:
                             cost[r, c] = _INF
+                    if tr.track_id == self.target_id and (target_lost or contested[i]) and not self._gallery_ok(feats[i]):
+                        cost[r, c] = _INF
             cost[cost > self.cfg.max_iou_distance] = _INF
             rows, cols = linear_sum_assignment(cost)
             for r, c in zip(rows, cols):
@@ -422,6 +435,11 @@ class Tracker:
         motion across the image, so its sign says which way they were heading.
         """
         return self._target_seen
+
+    def _gallery_ok(self, feature: np.ndarray | None) -> bool:
+        if feature is None or not self._gallery:
+            return feature is not None
+        return self.gallery_distance(feature) <= self.cfg.reacquire_distance
 
     def gallery_distance(self, feature: np.ndarray) -> float:
         """Cosine distance of ``feature`` to the target gallery: mean of the 5 nearest entries."""

@@ -289,18 +289,17 @@ class VirtualPepper:
 
     def _render(self) -> None:
         """Render the current step once (so the camera rate is at most the step rate)."""
-        with self.lock:
+        with self.lock:  # stall_frames() takes the lock too: no image lands after it returns
             steps = int(getattr(self.world, "steps", -2))
-            if steps == self._rendered_step:
+            if steps == self._rendered_step or time.monotonic() < self._stall_until:
                 return
             self._rendered_step = steps
             st, ts = self._state, self._step_wall
-            out = self.world.render()
-        rgb, depth = out[0], out[1]
-        seq = self._image.seq + 1 if self._image else 0
-        # stamped with the wall-clock time of the step it shows, as a robot stamps at exposure
-        self._image = _Image(np.ascontiguousarray(rgb, dtype=np.uint8), depth_to_mm(depth), depth, ts, seq,
-                             st.head_yaw, st.head_pitch)
+            rgb, depth = self.world.render()[:2]
+            seq = self._image.seq + 1 if self._image else 0
+            # stamped with the wall-clock time of the step it shows, as a robot stamps at exposure
+            self._image = _Image(np.ascontiguousarray(rgb, dtype=np.uint8), depth_to_mm(depth), depth, ts, seq,
+                                 st.head_yaw, st.head_pitch)
 
     def _raise_touch(self) -> None:
         mem = self._services.get("ALMemory")
@@ -320,7 +319,8 @@ class VirtualPepper:
     # ----------------------------------------------------------------- faults
     def stall_frames(self, seconds: float) -> None:
         self._count("FollowerSimControl.stallFrames")
-        self._stall_until = time.monotonic() + float(seconds)
+        with self.lock:
+            self._stall_until = time.monotonic() + float(seconds)
 
     def malformed_frames(self, n: int) -> None:
         self._malformed_left += int(n)

@@ -561,7 +561,7 @@ class SimWorld:
         edge |= np.roll(edge, 1, axis=1)
         drop = edge & (rng.random(depth.shape) < cfg.edge_dropout)
         out[drop] = 0.0
-        out[(depth < cfg.min_range_m) | (depth > cfg.max_range_m)] = 0.0
+        out[(depth < cfg.min_range_m) | (out < cfg.min_range_m) | (out > cfg.max_range_m)] = 0.0
         return out
 
     def render(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,39 @@
+# Two commands from a fresh clone:  `make run`  and  `make test`.
+# Each creates .venv on first use (torch pinned to the CPU build 2.13.0, versions in constraints.txt).
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test test-slow bench setup clean help
+
+help:
+	@echo "make run        set up .venv and follow a person in simulation (follower run --profile sim)"
+	@echo "make test       set up .venv and run the default test suite (< 10 min on 2 cores)"
+	@echo "make test-slow  the heavier tests (training smoke runs, long evaluations)"
+	@echo "make bench      the benchmarks in bench/ (tables + JSON in out/bench/)"
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet torch==2.13.0
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/follower run --profile sim
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
+
+bench: $(STAMP)
+	mkdir -p out/bench
+	for b in bench/*.py; do $(BIN)/python $$b --json out/bench/$$(basename $$b .py).json || exit 1; done
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,146 @@
+"""The simulated world (real pybullet, DIRECT)."""
+
+import numpy as np
+import pytest
+
+from follower.config import Profile
+from follower.sim.people import RandomWalker, WaypointWalker
+from follower.sim.world import SimWorld
+from follower.types import Command
+
+DT = 1 / 15
+
+OPEN_ROOM = {"name": "room", "walls": [[-6, -6, 6, -6], [6, -6, 6, 6], [6, 6, -6, 6], [-6, 6, -6, -6]], "robot": {"x": 0, "y": 0}}
+
+
+@pytest.fixture
+def world():
+    w = SimWorld(Profile(), OPEN_ROOM, seed=0)
+    yield w
+    w.close()
+
+
+def test_base_velocity_and_acceleration_limits(world):
+    lim = world.profile.limits
+    world.set_command(Command(vx=5.0, vy=-5.0, vtheta=9.0))
+    prev = np.zeros(3)
+    for _ in range(60):
+        world.step(DT)
+        st = world.robot_state()
+        v = np.array([st.vx, st.vy, st.vtheta])
+        acc = np.abs(v - prev) / DT
+        assert acc[0] <= lim.max_acc + 1e-6 and acc[1] <= lim.max_acc + 1e-6
+        assert acc[2] <= lim.max_acc_theta + 1e-6
+        prev = v
+    assert st.vx == pytest.approx(lim.max_vx)
+    assert st.vy == pytest.approx(-lim.max_vy)
+    assert st.vtheta == pytest.approx(lim.max_vtheta)
+
+
+def test_head_limits_and_rate(world):
+    lim = world.profile.limits
+    world.set_command(Command(head_yaw=3.5, head_pitch=-2.0))
+    world.step(DT)
+    st = world.robot_state()
+    assert st.head_yaw == pytest.approx(lim.head_speed * DT)  # rate-limited
+    for _ in range(60):
+        world.step(DT)
+    st = world.robot_state()
+    assert st.head_yaw == pytest.approx(lim.head_yaw_max)
+    assert st.head_pitch == pytest.approx(lim.head_pitch_min)
+
+
+def test_nan_command_does_not_move(world):
+    world.set_command(Command(vx=float("nan"), vtheta=1.0))
+    for _ in range(10):
+        world.step(DT)
+    x, y, th = world.robot_pose()
+    assert (x, y, th) == (0.0, 0.0, 0.0)
+
+
+def test_cameras_differ_in_pose_and_image(world):
+    R1, t1 = world.camera_world_pose("top")
+    R2, t2 = world.camera_world_pose("depth")
+    assert np.linalg.norm(t1 - t2) > 0.05  # forehead vs left eye
+    assert 1.05 < t1[2] < 1.2  # about Pepper's camera height
+    pid = world.spawn_person(1.5, 0.0, np.pi)
+    rgb, depth, seg = world.render()
+    assert rgb.shape == (240, 320, 3) and rgb.dtype == np.uint8
+    assert depth.shape == (240, 320) and depth.dtype == np.float32
+    # the same person appears at different image columns in the two cameras (not aligned)
+    _, depth_seg = world._render_camera(world.depth_info, "depth", True)[1:]
+    cols_rgb = np.nonzero((seg == pid).any(axis=0))[0]
+    cols_depth = np.nonzero((depth_seg == pid).any(axis=0))[0]
+    assert abs(cols_rgb.mean() - cols_depth.mean()) > 3.0
+
+
+def test_depth_sensor_model(world):
+    pid = world.spawn_person(0.30, 0.0, np.pi)  # closer than 0.4 m to the depth camera... nearly
+    world.teleport_person(pid, 0.45, 0.0)
+    d = world.render_depth()
+    assert (d == 0).any()  # invalid pixels exist (too close / edges)
+    assert np.nanmax(d) <= world.profile.depth.max_range_m
+    valid = d[d > 0]
+    assert valid.min() >= world.profile.depth.min_range_m
+    # noise grows with distance: repeat renders of a static scene and compare spread
+    world.teleport_person(pid, 3.0, 0.0)
+    frames = np.stack([world.render_depth() for _ in range(5)])
+    both = (frames > 0).all(axis=0)
+    near = both & (frames.mean(axis=0) < 2.0)
+    far = both & (frames.mean(axis=0) > 4.0)
+    if near.any() and far.any():
+        assert frames.std(axis=0)[far].mean() > frames.std(axis=0)[near].mean()
+
+
+def test_waypoint_walker_visits_its_waypoints(world):
+    path = [(1.0, 1.0), (3.0, 1.0), (3.0, 3.0)]
+    pid = world.spawn_person(1.0, 1.0, 0.0, behaviour=WaypointWalker(path, speed=0.6))
+    person = world.person(pid)
+    best = [np.inf] * len(path)
+    order = []
+    for _ in range(int(15 / DT)):
+        world.step(DT)
+        for i, wp in enumerate(path):
+            d = np.linalg.norm(person.xy - np.array(wp))
+            best[i] = min(best[i], d)
+            if d < 0.2 and (not order or order[-1] != i):
+                order.append(i)
+    assert max(best) < 0.2
+    assert order == [0, 1, 2]
+    assert person.behaviour.done
+
+
+def _trajectory(seed: int) -> np.ndarray:
+    w = SimWorld(Profile(), OPEN_ROOM, seed=seed, distractors=3)
+    out = []
+    for k in range(90):
+        w.set_command(Command(vx=0.3, vtheta=0.4 * np.sin(k / 10)))
+        w.step(DT)
+        out.append([w.robot_pose()[0]] + [c for p in w.people for c in (p.state.x, p.state.y)])
+    w.close()
+    return np.array(out)
+
+
+def test_same_seed_same_trajectory():
+    a, b, c = _trajectory(3), _trajectory(3), _trajectory(4)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_random_walker_stays_out_of_walls(world):
+    rng = np.random.default_rng(1)
+    world.spawn_person(0.0, 3.0, 0.0, behaviour=RandomWalker(rng))
+    from follower.sim.people import seg_distance
+
+    for _ in range(int(60 / DT)):
+        world.step(DT)
+        d, _ = seg_distance(world.people[-1].xy, world.segments)
+        assert d.min() > 0.2
+
+
+def test_robot_does_not_pass_through_walls(world):
+    world.set_command(Command(vx=0.5))
+    for _ in range(int(20 / DT)):
+        world.step(DT)
+    x, _, _ = world.robot_pose()
+    assert x < 6.0 - 0.2

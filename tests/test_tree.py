@@ -1,0 +1,107 @@
+"""The behaviour tree on the real simulator: which leaf runs when."""
+
+import numpy as np
+import py_trees
+import pytest
+from py_trees.common import Status
+
+from follower.app import FollowerApp
+from follower.behaviors import keys
+from follower.config import load_profile
+from follower.tree import LEAF_NAMES, build_tree, render
+
+CORRIDOR = {
+    "name": "straight",
+    "corridors": [{"path": [[-2, 0], [12, 0]], "width": 3.0}],
+    "robot": {"x": 0, "y": 0, "theta": 0},
+    "target": {"behaviour": "static", "start": [1.1, 0.0], "yaw": 0.0},
+}
+
+
+def make_app(overrides=(), scenario=CORRIDOR):
+    prof = load_profile("sim", ["perception=oracle", "controller.kind=proportional", "sim.touch_responder=false", *overrides])
+    app = FollowerApp(prof, scenario=scenario, seed=0)
+    app.setup()
+    return app
+
+
+def step(app, seconds):
+    """Tick and advance; collect which leaves ran (RUNNING or SUCCESS or FAILURE) on each tick."""
+    ran = []
+    for _ in range(int(round(seconds * app.profile.control_rate_hz))):
+        app.tick()
+        ran.append({n: s for n, s in app.leaf_statuses().items() if s != Status.INVALID})
+        app.robot.advance(app.profile.dt)
+    return ran
+
+
+def test_tree_builds_without_a_robot_and_lists_all_leaves(sim_profile):
+    text = render(build_tree(sim_profile), status=False)
+    for name in LEAF_NAMES:
+        assert name in text
+
+
+def test_follows_then_recovers_when_target_removed_and_resumes_when_it_reappears():
+    app = make_app()
+    try:
+        world = app.world
+        ran = step(app, 2.0)
+        assert ran[-1].get("PolicyStep") == Status.SUCCESS
+        assert "RotateSearch" not in ran[-1]
+        world.remove_person(world.target_id)
+        ran = step(app, 1.5)  # shorter than lost_timeout_s (3 s): hold still, no search
+        assert all("RotateSearch" not in r for r in ran)
+        assert ran[-1].get("Wait") == Status.SUCCESS
+        assert abs(world.robot_state().vtheta) < 1e-6
+        ran = step(app, 2.5)  # now past the timeout: the search runs and turns the robot
+        assert any(r.get("RotateSearch") == Status.RUNNING for r in ran)
+        assert abs(world.robot_state().vtheta) > 0.1 or abs(world.robot_state().head_yaw) > 0.5
+        # put the same person back in front of the robot: following resumes
+        x, y, th = world.robot_pose()
+        gaze = th + world.robot_state().head_yaw
+        world.teleport_person(world.target_id, x + 1.3 * np.cos(gaze), y + 1.3 * np.sin(gaze))
+        world.set_present(world.target_id, True)
+        ran = step(app, 1.0)
+        assert ran[-1].get("PolicyStep") == Status.SUCCESS
+        assert app.blackboard(keys.TARGET_ID) == world.target_id
+    finally:
+        app.shutdown()
+
+
+def test_search_timeout_leads_to_speech_and_head_touch_retargets_most_central():
+    app = make_app(["recovery.search_timeout_s=2", "recovery.lost_timeout_s=0.5"])
+    try:
+        world = app.world
+        step(app, 1.0)
+        old = world.target_id
+        world.remove_person(old)
+        ran = step(app, 3.5)
+        assert any(r.get("RotateSearch") == Status.FAILURE for r in ran)
+        assert world.spoken == [app.profile.recovery.speech_text]
+        assert any(r.get("WaitForHeadTouch") == Status.RUNNING for r in ran)
+        # two people step in front; the central one will be the new target after a touch
+        x, y, th = world.robot_pose()
+        th += world.robot_state().head_yaw  # "central" is about the camera's view
+        fwd, left = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
+        a = world.spawn_person(*(np.array([x, y]) + 1.3 * fwd + 0.05 * left), yaw=th + np.pi)
+        world.spawn_person(*(np.array([x, y]) + 1.6 * fwd + 0.7 * left), yaw=th + np.pi)
+        step(app, 0.5)
+        assert app.blackboard(keys.TARGET) is None  # nobody taken before the touch
+        world.touch_head()
+        ran = step(app, 0.5)
+        assert app.blackboard(keys.TARGET_ID) == a
+        assert ran[-1].get("PolicyStep") == Status.SUCCESS
+    finally:
+        app.shutdown()
+
+
+def test_stop_sent_on_shutdown():
+    app = make_app()
+    world = app.world
+    step(app, 1.0)
+    world.teleport_person(world.target_id, 2.5, 0.0)
+    step(app, 0.5)
+    assert app.robot.state().vx > 0.05
+    app.robot.keep_sent = True
+    app.shutdown()
+    assert app.robot.sent and not app.robot.sent[-1].moving
