@@ -20,7 +20,7 @@ from follower.behaviors import keys
 from follower.components import Components, NoDetector
 from follower.config import Profile
 from follower.control.base import Controller
-from follower.control.safety import SafetyFilter
+from follower.control.safety import SafetyFilter, Watchdog
 from follower.errors import ConfigError, FollowerError, RobotConnectionError
 from follower.hw.base import Robot
 from follower.tree import build_tree, leaves
@@ -194,6 +194,8 @@ class FollowerApp:
         advance = getattr(self.robot, "advance", None)
         world = self.world
         old_term = signal.signal(signal.SIGTERM, _raise_terminated)
+        # a real robot keeps moving on its last command if this loop hangs: watch it
+        watchdog = Watchdog(self.robot.stop, p.safety.watchdog_s).start() if advance is None else None
         t_wall0 = time.perf_counter()
         t_robot0 = self.robot.now()
         was_seen = True
@@ -202,6 +204,8 @@ class FollowerApp:
             while True:
                 t_tick = time.perf_counter()
                 self.tick()
+                if watchdog is not None:
+                    watchdog.kick()
                 m.tick_ms.append((time.perf_counter() - t_tick) * 1000.0)
                 m.ticks += 1
                 for name, st in self.leaf_statuses().items():
@@ -240,6 +244,8 @@ class FollowerApp:
             log.info("stopping on request")
             m.extra["stopped_by"] = "signal"
         finally:
+            if watchdog is not None:
+                watchdog.close()
             signal.signal(signal.SIGTERM, old_term)
             m.sim_time_s = self.robot.now() - t_robot0
             m.wall_time_s = time.perf_counter() - t_wall0

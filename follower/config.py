@@ -81,6 +81,7 @@ class DetectorConfig(_Section):
     score_threshold: float = Field(0.4, ge=0.0, le=1.0)
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
     input_size: int = Field(320, ge=32, le=2048)
+    threads: int = Field(1, ge=1, le=64)  # onnxruntime intra-op threads (bench/detector.py: 1 vs 2)
 
 
 class TrackerConfig(_Section):

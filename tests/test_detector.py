@@ -230,3 +230,61 @@ def test_hog_fallback_blank_image(caplog):
 def test_nms_keeps_best_of_overlaps():
     b = np.array([[0, 0, 10, 10], [1, 1, 10, 10], [20, 20, 30, 30]], float)
     assert nms(b, np.array([0.5, 0.9, 0.7]), 0.5).tolist() == [1, 2]
+
+
+def test_targets_roundtrip_through_decoder():
+    """Training targets decoded by the runtime decoder give the boxes back (centre cell + offset)."""
+    pytest.importorskip("torch")
+    from follower.perception.detector import decode_centernet
+    from follower.perception.detector_net import gaussian_targets
+
+    boxes = np.array([[30.5, 20.0, 90.0, 200.0], [200.0, 0.0, 320.0, 240.0]], np.float32)
+    ignore = np.array([[250.0, 100.0, 260.0, 120.0]], np.float32)
+    heat, negw, wh, off, mask = gaussian_targets(boxes, ignore, 60, 80)
+    assert mask.sum() == 2 and heat.max() == 1.0
+    assert negw[27, 63] == 1.0  # inside the ignore box but within a person's Gaussian: still a negative
+    peaks = np.where(heat >= 1.0, heat, 0.0)
+    dets = decode_centernet(peaks, wh, off, 4, 0.5, img_w=320, img_h=240)
+    got = sorted(d.box for d in dets)
+    np.testing.assert_allclose(got, sorted(map(tuple, boxes)), atol=1e-3)
+
+
+def test_ap_matching_with_ignore_regions():
+    from follower.eval.detector import average_precision, match_image
+
+    gt = np.array([[0, 0, 10, 40], [50, 0, 60, 40]], float)
+    ign = np.array([[100, 0, 110, 40]], float)
+    det = np.array([[0, 0, 10, 40], [0, 1, 10, 41], [100, 0, 110, 40], [200, 0, 210, 40]], float)
+    r = match_image(det, np.array([0.9, 0.8, 0.7, 0.6]), gt, ign)
+    assert r.tp.tolist() == [1, 0, -1, 0] and r.gt_hit.tolist() == [True, False]
+    assert average_precision([r]) == pytest.approx(0.5)
+    perfect = match_image(gt.copy(), np.array([0.9, 0.8]), gt, ign)
+    assert average_precision([perfect]) == pytest.approx(1.0)
+
+
+def test_sim_renders_have_consistent_boxes(tmp_path):
+    pytest.importorskip("pybullet")
+    from follower.perception.detector_data import generate
+
+    ds = generate(6, seed=3, split="test", cache_dir=tmp_path, progress=False, per_layout=3, workers=1)
+    assert ds.images.shape == (6, 240, 320, 3) and ds.images.dtype == np.uint8
+    assert len(ds.boxes) == len(ds.img) == len(ds.ignore)
+    b = ds.boxes
+    assert np.all((b[:, 0] >= 0) & (b[:, 2] <= 320) & (b[:, 1] >= 0) & (b[:, 3] <= 240) & (b[:, 2] > b[:, 0]))
+    again = generate(6, seed=3, split="test", cache_dir=tmp_path, progress=False, per_layout=3, workers=1, use_cache=False)
+    np.testing.assert_array_equal(again.images, ds.images)  # deterministic from the seed
+    np.testing.assert_array_equal(again.boxes, ds.boxes)
+
+
+@pytest.mark.slow
+def test_committed_model_finds_sim_people():
+    from follower.config import REPO_ROOT
+    from follower.eval.detector import evaluate
+    from follower.perception.detector_data import generate
+
+    model = REPO_ROOT / "models" / "detector.onnx"
+    if not model.exists():
+        pytest.skip("models/detector.onnx not trained yet")
+    ds = generate(40, seed=99, split="eval", progress=False, workers=1)
+    m = evaluate(CenterNetOnnxDetector(model, score_threshold=0.05), ds, threshold=0.4)
+    assert m["AP50"] > 0.8

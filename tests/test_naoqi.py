@@ -322,7 +322,8 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
         line = proc.stdout.readline()
         url = f"tcp://127.0.0.1:{port}"
         assert url in line
-        r = NaoqiRobot(Profile(robot={"backend": "naoqi", "url": url}))
+        # a generous reconnect budget: this test shares 2 cores with a second Python process
+        r = NaoqiRobot(Profile(robot={"backend": "naoqi", "url": url}), rescue_timeout_s=4.0)
         r.connect()
         try:
             r.send(Command(0.2, 0.0, 0.0, 0.0, 0.0))
@@ -333,6 +334,15 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
                 r.state()
         finally:
             r.disconnect()
+        import qi
+
+        s = qi.Session()
+        s.connect(url)
+        s.waitForService("FollowerSimControl", _async=True).value(5000)
+        ctl = s.service("FollowerSimControl")
+        assert ctl.counts()["FollowerSimControl.dropConnection"] == 1
+        assert ctl.counts()["ALMotion.stopMove"] >= 1 and ctl.baseCommand() == [0.0, 0.0, 0.0]
+        s.close()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
         assert "stopped" in proc.stdout.read()

@@ -157,11 +157,11 @@ class EstimatePose(Leaf):
 class PolicyStep(Leaf):
     """Build the shared observation, ask the controller, pass the safety layer, send.
 
-    [r] target, target_pose, robot_state, command, perception_age_s
+    [r] target, target_pose, tracks, robot_state, perception_age_s
     [w] observation, action, command, safety_rules
     """
 
-    READS = (keys.TARGET, keys.TARGET_POSE, keys.ROBOT_STATE, keys.PERCEPTION_AGE_S)
+    READS = (keys.TARGET, keys.TARGET_POSE, keys.TRACKS, keys.ROBOT_STATE, keys.PERCEPTION_AGE_S)
     WRITES = (keys.OBSERVATION, keys.ACTION, keys.COMMAND, keys.SAFETY_RULES)
 
     def __init__(self, name: str = "PolicyStep") -> None:
@@ -187,7 +187,8 @@ class PolicyStep(Leaf):
         obs = build_observation(cx, cy, pose.distance, np.array([last.vx, last.vy, last.vtheta]), np.array([state.head_yaw, state.head_pitch]))
         action = np.asarray(c.controller.act(obs), dtype=np.float64)
         cmd = Command.from_array(action) if action.shape[-1] >= 5 else Command()
-        safe = c.safety.filter(cmd, state, pose, self.get(keys.PERCEPTION_AGE_S, math.inf))
+        others = self._others(target)
+        safe = c.safety.filter(cmd, state, pose, self.get(keys.PERCEPTION_AGE_S, math.inf), others)
         sent = c.robot.send(safe.command)
         self._last_sent = sent
         self.bb.set(keys.OBSERVATION, obs)
@@ -197,6 +198,25 @@ class PolicyStep(Leaf):
         rules = f" [{', '.join(safe.rules)}]" if safe.rules else ""
         self.feedback_message = f"vx={sent.vx:+.2f} vth={sent.vtheta:+.2f} yaw={sent.head_yaw:+.2f}{rules}"
         return Status.SUCCESS
+
+    def _others(self, target) -> list[tuple[float, float]]:
+        """Base-frame positions of the other people in view, so the safety layer keeps clear of them too."""
+        c = self.c
+        assert c is not None
+        tracks = self.get(keys.TRACKS) or []
+        if len(tracks) <= 1:
+            return []
+        depth = c.robot.depth.read_latest(c.profile.camera.max_frame_age_s)
+        if depth is None:
+            return []
+        out = []
+        for tr in tracks:
+            if tr.track_id == target.track_id:
+                continue
+            p = c.pose.estimate(tr.box, depth.image, depth.head_yaw, depth.head_pitch)
+            if p.valid:
+                out.append((p.x, p.y))
+        return out
 
     def terminate(self, new_status: Status) -> None:
         if new_status == Status.INVALID:

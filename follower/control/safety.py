@@ -63,7 +63,7 @@ class SafetyFilter:
         if target is not None and target.valid and np.isfinite(target.x) and np.isfinite(target.y):
             people.append((target.x, target.y, target.distance))
         for x, y in others or []:
-            r = float(np.hypot(x, y))
+            r = float(np.hypot(x, y))  # (x, y) is the measured front surface, like the target's
             if r > 1e-6:
                 people.append((x, y, r))
         nearest = float("inf")
@@ -84,3 +84,48 @@ class SafetyFilter:
                 v *= self.cfg.slow_speed / speed
                 rules.append("slow_zone")
         return SafetyResult(Command(float(v[0]), float(v[1]), cmd.vtheta, cmd.head_yaw, cmd.head_pitch), tuple(rules))
+
+
+class Watchdog:
+    """Stops the base if the tree stops ticking (a hung model, a stalled loop) on a real robot.
+
+    ``kick()`` on every tick; a daemon thread calls ``stop()`` once when no kick came for
+    ``timeout_s`` of wall-clock time, and again after every further silence.
+    """
+
+    def __init__(self, stop, timeout_s: float) -> None:
+        import threading
+        import time
+
+        self._stop_fn = stop
+        self.timeout_s = timeout_s
+        self._time = time.monotonic
+        self._last = self._time()
+        self._fired = False
+        self.fired_count = 0
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="follower-watchdog", daemon=True)
+
+    def start(self) -> Watchdog:
+        self._last = self._time()
+        self._thread.start()
+        return self
+
+    def kick(self) -> None:
+        self._last = self._time()
+        self._fired = False
+
+    def _watch(self) -> None:
+        while not self._halt.wait(self.timeout_s / 4):
+            if not self._fired and self._time() - self._last > self.timeout_s:
+                self._fired = True
+                self.fired_count += 1
+                try:
+                    self._stop_fn()
+                except Exception:  # the robot may be gone; nothing more to do here
+                    pass
+
+    def close(self) -> None:
+        self._halt.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)

@@ -353,27 +353,37 @@ def run_sequence(
     return SequenceResult(hyp, tboxes, ms, cpu)
 
 
-def target_kept(seq: TrackingSequence, res: SequenceResult) -> tuple[bool, int]:
-    """(kept at the end, frames where the tracker's target was another person).
+def target_kept(seq: TrackingSequence, res: SequenceResult, window: int = int(FPS)) -> tuple[bool, int]:
+    """(kept at the end, frames where the tracker's target box was on another person).
 
-    Kept: in the last frame where the ground-truth target is at least half visible, the tracker's
-    target box overlaps it (IoU >= 0.5).
+    Kept: the last target box the tracker reported is on the ground-truth target (IoU >= 0.5),
+    and it was reported within the final ``window`` frames unless the ground-truth target was
+    hidden (< 50 % visible) throughout them. A single missed detection at the end does not count.
     """
     wrong = 0
-    last_ok = None
+    last_k = None
     for k in range(len(seq)):
-        gid, gbox = seq.truth(k, 0.0)
         tb = res.target_boxes[k]
-        if tb is not None and len(gid):
+        if tb is None:
+            continue
+        last_k = k
+        gid, gbox = seq.truth(k, 0.0)
+        if len(gid):
             iou = _iou(tb, gbox)[0]
             j = int(np.argmax(iou))
             if iou[j] >= 0.5 and gid[j] != seq.target_id:
                 wrong += 1
-        gid5, gbox5 = seq.truth(k, 0.5)
-        if seq.target_id in gid5.tolist():
-            g = gbox5[gid5.tolist().index(seq.target_id)]
-            last_ok = tb is not None and _iou(tb, g)[0, 0] >= 0.5
-    return bool(last_ok), wrong
+    if last_k is None:
+        return False, wrong
+    n = len(seq)
+    visible_late = any(seq.target_id in seq.truth(k, 0.5)[0].tolist() for k in range(max(0, n - window), n))
+    if last_k < n - window and visible_late:
+        return False, wrong
+    gid, gbox = seq.truth(last_k, 0.0)
+    if seq.target_id not in gid.tolist():
+        return False, wrong
+    ok = _iou(res.target_boxes[last_k], gbox[gid.tolist().index(seq.target_id)])[0, 0] >= 0.5
+    return bool(ok), wrong
 
 
 def _hota(seqs: list[TrackingSequence], results: list[SequenceResult]) -> float | None:
@@ -454,6 +464,7 @@ def score(seqs: list[TrackingSequence], results: list[SequenceResult]) -> dict:
         "frames": int(sum(len(s) for s in seqs)),
         "per_kind": per_kind,
         "lost_sequences": [s.name for s, (k, _) in zip(seqs, kept) if not k],
+        "id_switches_by_sequence": {n: int(summary.loc[n, "num_switches"]) for n in names if int(summary.loc[n, "num_switches"])},
     }
 
 

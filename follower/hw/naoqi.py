@@ -336,7 +336,7 @@ class NaoqiRobot(Robot):
     """A Pepper (real or the virtual one) over NAOqi at ``profile.robot.url``."""
 
     def __init__(self, profile: Profile, url: str | None = None, call_timeout_s: float = 2.0,
-                 connect_timeout_s: float = 5.0, state_rate_hz: float = 30.0) -> None:
+                 connect_timeout_s: float = 5.0, state_rate_hz: float = 30.0, rescue_timeout_s: float = 1.2) -> None:
         self.profile = profile
         self.limits = profile.limits
         self._raw_url = url or profile.robot.url
@@ -346,6 +346,7 @@ class NaoqiRobot(Robot):
         self.call_timeout_s = call_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.state_rate_hz = state_rate_hz
+        self.rescue_timeout_s = rescue_timeout_s  # reconnect budget for the stop after a lost connection
         cam = profile.camera
         if (cam.width, cam.height) not in RESOLUTIONS:
             raise ConfigError(f"camera: NAOqi serves 160x120, 320x240, 640x480 or 1280x960, not {cam.width}x{cam.height}")
@@ -398,7 +399,7 @@ class NaoqiRobot(Robot):
         self._session = session
         try:
             for name in ("ALMotion", "ALVideoDevice"):
-                self._svc[name] = session.service(name)
+                self._svc[name] = self._service(session, name, self.connect_timeout_s)
             for name in ("ALTextToSpeech", "ALMemory", "ALAutonomousLife", "ALBasicAwareness"):
                 try:
                     self._svc[name] = session.service(name)
@@ -432,6 +433,15 @@ class NaoqiRobot(Robot):
         if not (self._rgb._latest and self._depth._latest):
             log.warning("robot at %s: no camera frames within %g s of connecting", self.url, first_frame_timeout_s)
         log.info("connected to the robot at %s", self.url)
+
+    @staticmethod
+    def _service(session: Any, name: str, timeout_s: float) -> Any:
+        """``session.service(name)``, waiting a little for a robot that is still registering it."""
+        try:
+            return session.service(name)
+        except RuntimeError:
+            session.waitForService(name, _async=True).value(int(timeout_s * 1000))
+            return session.service(name)
 
     def _open_session(self, timeout_s: float, creds: _Credentials | None) -> Any:
         import qi
@@ -548,15 +558,21 @@ class NaoqiRobot(Robot):
         threading.Thread(target=self._rescue, name="naoqi-rescue", daemon=True).start()
 
     def _rescue(self) -> None:
-        """Stop the base after a failure: over the old session if it answers, else a new one."""
+        """Stop the base after a failure, all within ``rescue_timeout_s``: over the old session
+        if it still answers, else over a fresh connection (a network blip)."""
+        t0 = time.monotonic()
+        deadline = t0 + self.rescue_timeout_s
+
+        def left() -> float:
+            return max(0.05, deadline - time.monotonic())
+
         try:
             with self._send_cv:
                 self._pending = None
             if self._session is not None and _is_connected(self._session):
-                if self._stop_over(self._svc.get("ALMotion"), 0.5):
+                if self._stop_over(self._svc.get("ALMotion"), min(0.5, left())):
                     self._rescue_result = "base stop sent"
                     return
-            deadline = time.monotonic() + 1.0
             creds = None
             try:
                 creds = resolve_credentials(self._raw_url, self.profile.robot.credentials_file, self.profile)
@@ -564,12 +580,12 @@ class NaoqiRobot(Robot):
                 pass
             while time.monotonic() < deadline and not self._closed:
                 try:
-                    s = self._open_session(max(0.1, deadline - time.monotonic()), creds)
+                    s = self._open_session(left(), creds)
                 except RobotConnectionError:
                     time.sleep(0.05)
                     continue
                 try:
-                    ok = self._stop_over(s.service("ALMotion"), 0.5)
+                    ok = self._stop_over(self._service(s, "ALMotion", left()), left())
                 except RuntimeError:
                     ok = False
                 finally:
@@ -579,6 +595,7 @@ class NaoqiRobot(Robot):
                         pass
                 if ok:
                     self._rescue_result = "base stop sent after reconnecting"
+                    log.info("robot at %s: base stop sent %.2f s after the loss", self.url, time.monotonic() - t0)
                     return
             self._rescue_result = "base stop could not be sent"
             log.error("robot at %s: could not reach it to stop the base", self.url)
@@ -587,11 +604,13 @@ class NaoqiRobot(Robot):
 
     @staticmethod
     def _stop_over(motion: Any, timeout_s: float) -> bool:
+        """stopMove then move(0, 0, 0), both within ``timeout_s``."""
         if motion is None:
             return False
+        end = time.monotonic() + timeout_s
         try:
             motion.stopMove(_async=True).value(int(timeout_s * 1000))
-            motion.move(0.0, 0.0, 0.0, _async=True).value(int(timeout_s * 1000))
+            motion.move(0.0, 0.0, 0.0, _async=True).value(max(1, int((end - time.monotonic()) * 1000)))
             return True
         except RuntimeError:
             return False
@@ -600,7 +619,7 @@ class NaoqiRobot(Robot):
         """Raise the one-line RobotConnectionError once the robot is lost (after the stop attempt)."""
         if self._lost is None:
             return
-        self._rescue_done.wait(2.5)
+        self._rescue_done.wait(self.rescue_timeout_s + 0.5)
         result = self._rescue_result or "stopping the base"
         raise RobotConnectionError(f"lost the robot at {self.url}: {self._lost} ({result})")
 
@@ -721,7 +740,7 @@ class NaoqiRobot(Robot):
                 pass
         self._stopping.set()
         if self._lost is not None:
-            self._rescue_done.wait(2.5)
+            self._rescue_done.wait(self.rescue_timeout_s + 0.5)
         with self._send_cv:
             self._send_cv.notify_all()
         deadline = time.monotonic() + 1.0

@@ -443,8 +443,9 @@ class HogDetector(Detector):
 # ----------------------------------------------------------------------------- factory
 
 
-def make_detector(cfg: DetectorConfig, resolve: Callable[[str], Path], threads: int = DEFAULT_THREADS) -> Detector:
+def make_detector(cfg: DetectorConfig, resolve: Callable[[str], Path], threads: int | None = None) -> Detector:
     """The detector a profile's ``detector`` section asks for (``resolve``: profile path -> absolute)."""
+    threads = int(threads if threads is not None else getattr(cfg, "threads", DEFAULT_THREADS))
     if cfg.kind == "hog":
         log.info("detector: OpenCV HOG people detector (not a CNN; CPU fallback, misses close/cut-off people)")
         return HogDetector(score_threshold=cfg.score_threshold, nms_iou=cfg.nms_iou)

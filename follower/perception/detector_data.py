@@ -199,7 +199,7 @@ class _Scene:
         world._pose_robot()
         cam_dir = rth + yaw_h
         placed: list[np.ndarray] = [np.array([rx, ry])]
-        n_active = int(rng.integers(0, len(self.ids) + 1)) if rng.random() < 0.9 else len(self.ids)
+        n_active = int(rng.integers(1, len(self.ids) + 1)) if rng.random() < 0.9 else 0
         close_mode = rng.random() < 0.35
         for k, pid in enumerate(self.ids):
             person = world.person(pid)
@@ -210,15 +210,17 @@ class _Scene:
             if k == 0 and close_mode:
                 dist = float(rng.uniform(0.5, 1.25)) + BODY_HALF_DEPTH
                 bearing = cam_dir + float(rng.choice([rng.uniform(-0.15, 0.15), rng.uniform(-0.75, 0.75)]))
-            elif rng.random() < 0.75:
-                dist = float(rng.uniform(0.9, 7.5))
+            elif rng.random() < 0.85:
+                dist = float(rng.uniform(0.9, 7.0))
                 bearing = cam_dir + float(rng.uniform(-0.6, 0.6))
             else:
                 dist = float(rng.uniform(0.7, 7.0))
                 bearing = float(rng.uniform(-np.pi, np.pi))
             ok = False
-            for attempt in range(6):  # shrink towards the robot until the spot is free
-                f = 1.0 - 0.12 * attempt if not (k == 0 and close_mode) else 1.0
+            for attempt in range(10):  # shrink towards the robot, then try other bearings
+                f = 1.0 - 0.12 * (attempt % 5) if not (k == 0 and close_mode) else 1.0
+                if attempt == 5 and not (k == 0 and close_mode):
+                    dist, bearing = float(rng.uniform(0.9, 5.0)), cam_dir + float(rng.uniform(-0.5, 0.5))
                 q = np.array([rx + f * dist * np.cos(bearing), ry + f * dist * np.sin(bearing)])
                 ok = 0.3 < q[0] < self.w - 0.3 and 0.3 < q[1] < self.d - 0.3
                 ds, _ = seg_distance(q, self.segs)
@@ -283,8 +285,10 @@ class _Scene:
             fx1, fy1, fx2, fy2 = max(full[0], 0), max(full[1], 0), min(full[2], W), min(full[3], H)
             in_area = max(1.0, (fx2 - fx1) * (fy2 - fy1))
             visible = min(1.0, npx / (FILL * in_area))
-            cut = full[0] < -1 or full[1] < -1 or full[2] > W + 1 or full[3] > H + 1
-            border = cut and (box[0] <= 1 or box[1] <= 1 or box[2] >= W - 1 or box[3] >= H - 1)
+            border = (
+                (full[0] < -1 and box[0] <= 1) or (full[1] < -1 and box[1] <= 1)
+                or (full[2] > W + 1 and box[2] >= W - 1) or (full[3] > H + 1 and box[3] >= H - 1)
+            )
             ignore = visible < MIN_VISIBLE or (box[3] - box[1]) < MIN_BOX_H or (box[2] - box[0]) < 4
             out.append(
                 {"box": box, "ignore": ignore, "distance": world.distance_to(pid), "border": border, "visible": visible}
@@ -299,7 +303,7 @@ def _render_layout(job: tuple[int, int, int]) -> tuple[np.ndarray, list[list[dic
     """Render ``n`` images of one random layout (a process-pool job; deterministic from its seed)."""
     seed, n, _ = job
     rng = np.random.default_rng(seed)
-    scene = _Scene(Profile(), rng, n_people=int(rng.integers(1, 6)))
+    scene = _Scene(Profile(), rng, n_people=int(rng.integers(2, 7)))
     try:
         out = [scene.sample() for _ in range(n)]
     finally:

@@ -185,4 +185,162 @@ def centernet_loss(
     l_wh = (F.smooth_l1_loss(wh, wh_t, reduction="none", beta=0.1) * m).sum() / npos
     l_off = (F.l1_loss(off, off_t, reduction="none") * m).sum() / npos
     loss = l_heat + 1.0 * l_wh + 0.5 * l_off
-    return loss, {"heat": float(l_heat), "wh": float(l_wh), "off": float(l_off)}
+    return loss, {"heat": float(l_heat.detach()), "wh": float(l_wh.detach()), "off": float(l_off.detach())}
+
+
+# ----------------------------------------------------------------------------- training
+
+
+def augment(
+    image: np.ndarray, boxes: np.ndarray, ignore: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flip, zoom-crop (more border cuts and close people), photometric jitter, blur, noise."""
+    import cv2
+
+    H, W = image.shape[:2]
+    img = image
+    boxes = boxes.astype(np.float32).copy()
+    ignore = ignore.astype(np.float32).copy()
+    if rng.random() < 0.5:
+        img = img[:, ::-1]
+        for b in (boxes, ignore):
+            b[:, [0, 2]] = W - b[:, [2, 0]]
+    if rng.random() < 0.3:  # zoom in: crop a window and scale it back up
+        s = float(rng.uniform(1.0, 1.6))
+        cw, ch = W / s, H / s
+        x0, y0 = float(rng.uniform(0, W - cw)), float(rng.uniform(0, H - ch))
+        M = np.array([[s, 0, -x0 * s], [0, s, -y0 * s]], np.float32)
+        img = cv2.warpAffine(np.ascontiguousarray(img), M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        out = []
+        for b in (boxes, ignore):
+            nb = b.copy()
+            nb[:, [0, 2]] = (b[:, [0, 2]] - x0) * s
+            nb[:, [1, 3]] = (b[:, [1, 3]] - y0) * s
+            area0 = np.maximum((nb[:, 2] - nb[:, 0]) * (nb[:, 3] - nb[:, 1]), 1e-6)
+            nb[:, [0, 2]] = np.clip(nb[:, [0, 2]], 0, W)
+            nb[:, [1, 3]] = np.clip(nb[:, [1, 3]], 0, H)
+            area1 = (nb[:, 2] - nb[:, 0]) * (nb[:, 3] - nb[:, 1])
+            out.append((nb, area1 / area0))
+        (boxes, keep_b), (ignore, keep_i) = out
+        # a box that lost most of itself to the crop is uncertain: ignore it rather than teach it
+        tiny = (keep_b < 0.25) | ((boxes[:, 3] - boxes[:, 1]) < 8) | ((boxes[:, 2] - boxes[:, 0]) < 4)
+        ignore = np.concatenate([ignore[keep_i > 0], boxes[tiny & (keep_b > 0)]])
+        boxes = boxes[~tiny]
+    img = img.astype(np.float32)
+    if rng.random() < 0.8:
+        gain = rng.uniform(0.6, 1.4) * rng.uniform(0.85, 1.15, 3)
+        img = img * gain.astype(np.float32) + np.float32(rng.uniform(-30, 30))
+    if rng.random() < 0.3:
+        g = float(rng.uniform(0.7, 1.4))
+        img = 255.0 * (np.clip(img, 0, 255) / 255.0) ** g
+    if rng.random() < 0.2:
+        img = cv2.GaussianBlur(img, (0, 0), float(rng.uniform(0.5, 1.2)))
+    if rng.random() < 0.5:
+        img = img + rng.normal(0, rng.uniform(2, 8), img.shape).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8), boxes.reshape(-1, 4), ignore.reshape(-1, 4)
+
+
+def _batch(ds, idx: np.ndarray, rng: np.random.Generator, aug: bool) -> tuple[torch.Tensor, ...]:
+    imgs, heats, negws, whs, offs, masks = [], [], [], [], [], []
+    for i in idx:
+        b, ig = ds.targets(int(i))
+        im = ds.images[int(i)]
+        if aug:
+            im, b, ig = augment(im, b, ig, rng)
+        h, w = im.shape[0] // STRIDE, im.shape[1] // STRIDE
+        t = gaussian_targets(b, ig, h, w)
+        imgs.append(im)
+        for lst, a in zip((heats, negws, whs, offs, masks), t):
+            lst.append(a)
+    x = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float().div_(255.0)
+    x = x.contiguous(memory_format=torch.channels_last)
+    return (x, *(torch.from_numpy(np.stack(a)) for a in (heats, negws, whs, offs, masks)))
+
+
+def train_detector(
+    images: int = 2500,
+    epochs: int = 6,
+    seed: int = 0,
+    out: Path = Path("models/detector.onnx"),
+    progress: bool = True,
+    batch_size: int = 16,
+    lr: float = 3e-3,
+    threads: int = 2,
+    val_images: int = 150,
+    workers: int = 2,
+) -> dict:
+    """Render a training set, train the CenterNet, export ``out`` (+ ``out`` with .json: metrics).
+
+    Deterministic from ``seed`` (data, initialisation, batch order, augmentation) on a given
+    machine and thread count.
+    """
+    import json
+    import random
+    import time
+
+    from follower.config import REPO_ROOT
+    from follower.perception.detector_data import _progress, generate
+
+    t_start = time.perf_counter()
+    out = Path(out) if Path(out).is_absolute() else REPO_ROOT / out
+    ds = generate(images, seed=seed, split="train", progress=progress, workers=workers)
+    val = generate(val_images, seed=seed, split="test", progress=progress, workers=workers) if val_images else None
+    t_data = time.perf_counter() - t_start
+
+    torch.set_num_threads(max(1, int(threads)))
+    torch.manual_seed(seed)
+    random.seed(seed)
+    rng = np.random.default_rng([seed, 17])
+    net = CenterNet().to(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    steps_per_epoch = max(1, len(ds) // batch_size)
+    total = steps_per_epoch * epochs
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=total, pct_start=0.1)
+    bar = _progress(progress, "training detector", total)
+    history = []
+    try:
+        for ep in range(epochs):
+            net.train()
+            order = rng.permutation(len(ds))
+            run = {"loss": 0.0, "heat": 0.0, "wh": 0.0, "off": 0.0}
+            for s in range(steps_per_epoch):
+                x, heat, negw, wh, off, mask = _batch(ds, order[s * batch_size : (s + 1) * batch_size], rng, aug=True)
+                loss, parts = centernet_loss(net(x), heat, negw, wh, off, mask)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
+                opt.step()
+                sched.step()
+                run["loss"] += float(loss.detach())
+                for k in ("heat", "wh", "off"):
+                    run[k] += parts[k]
+                bar.advance(info=f"epoch {ep + 1}/{epochs} loss {run['loss'] / (s + 1):.3f}")
+            history.append({k: v / steps_per_epoch for k, v in run.items()})
+    finally:
+        bar.stop()
+    t_train = time.perf_counter() - t_start - t_data
+    net.eval()
+    n_params = count_params(net)
+    export_onnx(net, out, {"seed": str(seed), "images": str(images), "epochs": str(epochs)})
+    metrics: dict = {
+        "seed": seed,
+        "images": images,
+        "epochs": epochs,
+        "params": n_params,
+        "onnx_bytes": out.stat().st_size,
+        "data_seconds": round(t_data, 1),
+        "train_seconds": round(t_train, 1),
+        "history": history,
+        "train_boxes": int((~ds.ignore).sum()),
+        "train_ignore": int(ds.ignore.sum()),
+    }
+    if val is not None:
+        from follower.eval.detector import evaluate
+        from follower.perception.detector import CenterNetOnnxDetector
+
+        m = evaluate(CenterNetOnnxDetector(out, score_threshold=0.05), val, threshold=0.4)
+        m.pop("_preds")
+        metrics["validation"] = {k: m[k] for k in ("AP50", "precision", "recall", "recall_border_close", "n_people", "n_border_close")}
+    metrics["total_seconds"] = round(time.perf_counter() - t_start, 1)
+    out.with_suffix(".json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics

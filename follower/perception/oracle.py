@@ -88,7 +88,13 @@ class OraclePose:
         self.tracker = tracker
 
     def estimate(self, box, depth_image, head_yaw: float, head_pitch: float) -> TargetPose:
+        """The person whose true box is ``box`` (any tracked person), else the locked target."""
         tid = self.tracker.target_id
+        if box is not None:
+            for pt in self.tracker.last_truth:
+                if pt.box is not None and tuple(pt.box) == tuple(box):
+                    tid = pt.person_id
+                    break
         for pt in self.tracker.last_truth:
             if pt.person_id == tid:
                 cx, cy = pt.base_xy

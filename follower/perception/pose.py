@@ -79,16 +79,24 @@ def box_pixels(box: Box, width: int, height: int) -> tuple[int, int, int, int] |
     return c0, r0, c1, r1
 
 
-def nearest_cluster_median(values: np.ndarray, gap_m: float, min_fraction: float, min_count: int = 1) -> float:
+def nearest_cluster_median(
+    values: np.ndarray, gap_m: float, min_fraction: float, min_count: int = 1, noise_std_at_1m: float = 0.0
+) -> float:
     """Median of the nearest surface holding at least ``min_fraction`` of the values.
 
     Sorted depths are split where consecutive values jump by more than ``gap_m`` (a separate
-    surface: the wall seen between the arms or through the body's outline); the nearest cluster
-    big enough is the person. With a single surface in the window this *is* the plain median.
+    surface: the wall seen between the arms or through the body's outline), widened to 8 noise
+    sigmas where the sensor is noisier than that (sigma = ``noise_std_at_1m`` * d^2), so noise
+    alone never splits a surface; the nearest cluster big enough is the person. With a single
+    surface in the window this *is* the plain median.
     """
     v = np.sort(values)
     n = v.size
-    cuts = np.flatnonzero(np.diff(v) > gap_m) + 1
+    gaps = np.diff(v)
+    if noise_std_at_1m > 0.0:
+        cuts = np.flatnonzero(gaps > np.maximum(gap_m, 8.0 * noise_std_at_1m * v[1:] ** 2)) + 1
+    else:
+        cuts = np.flatnonzero(gaps > gap_m) + 1
     if cuts.size == 0:
         return _sorted_median(v)
     starts = np.concatenate(([0], cuts))
@@ -194,7 +202,13 @@ class PoseEstimator:
         if self.cfg.statistic == "median":
             z = fast_median(vals)
         else:
-            z = nearest_cluster_median(vals, self.cfg.cluster_gap_m, self.cfg.cluster_min_fraction, self.cfg.min_valid_pixels)
+            z = nearest_cluster_median(
+                vals,
+                self.cfg.cluster_gap_m,
+                self.cfg.cluster_min_fraction,
+                self.cfg.min_valid_pixels,
+                self.depth_cfg.noise_std_at_1m,
+            )
         # back-project the window centre; scale intrinsics if the image is not the nominal size
         h, w = depth_image.shape
         sx, sy = w / self.depth.width, h / self.depth.height

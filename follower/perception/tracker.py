@@ -171,6 +171,9 @@ class Tracker:
 
     STD_POS = 1.0 / 20.0
     STD_VEL = 1.0 / 160.0
+    # measurement noise, fractions of (w, h, w, h) for (cx, cy, w, h): a walking person's box
+    # width changes a lot with the gait (legs apart or together), its height little
+    MEAS_STD = np.array([0.15, 0.05, 0.3, 0.07])
     NSA_MIN = 0.1  # lower clamp of (1 - score) so a score of 1 does not make the filter blind
     FEATURE_REFRESH_FRAMES = 5  # re-embed an easy, isolated track at least this often
     CLEAN_OVERLAP = 0.3  # crops covered more than this by another box do not update features
@@ -494,7 +497,7 @@ class Tracker:
 
     def _measurement_cov(self, tr: _Track, score: float | None) -> np.ndarray:
         w, h = max(tr.kf.x[2, 0], 1.0), max(tr.kf.x[3, 0], 1.0)
-        r = (self.STD_POS * np.array([w, h, w, h])) ** 2
+        r = (self.MEAS_STD * np.array([w, h, w, h])) ** 2
         if score is not None:  # NSA: confident detections are trusted more
             r = r * max(1.0 - float(score), self.NSA_MIN)
         return np.diag(r)

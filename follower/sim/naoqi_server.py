@@ -162,6 +162,7 @@ class VirtualPepper:
         self._session = None
         self._session_lock = threading.Lock()
         self._services: dict[str, Any] = {}
+        self._helpers: list[threading.Thread] = []  # relisten / delayed-drop threads, joined on close
         self._t0 = time.monotonic()
         self._drop_done = False
         self._stall_done = False
@@ -198,9 +199,13 @@ class VirtualPepper:
             s.listenStandalone(self.url)
         except RuntimeError as e:
             raise OSError(f"cannot listen on {self.url}: {e}") from None
-        for name, obj in self._services.items():
-            s.registerService(name, obj)
+        with self.lock:  # keeps the renderer (which holds the GIL) out: registration takes ~20 ms, not ~200
+            for name, obj in self._services.items():
+                s.registerService(name, obj)
         with self._session_lock:
+            if self._stop.is_set():
+                s.close()
+                return
             self._session = s
 
     def drop_connection(self, downtime_s: float = 0.0) -> None:
@@ -213,13 +218,19 @@ class VirtualPepper:
         if downtime_s >= 0 and not self._stop.is_set():
             def relisten() -> None:
                 if not self._stop.wait(downtime_s):
-                    self._listen()
-            threading.Thread(target=relisten, daemon=True).start()
+                    try:
+                        self._listen()
+                    except OSError as e:
+                        print(f"virtual Pepper: {e}", flush=True)
+            t = threading.Thread(target=relisten, name="virtual-pepper-relisten", daemon=True)
+            self._helpers.append(t)
+            t.start()
 
     def close(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
+        for t in [self._thread, *self._helpers]:
+            if t is not None and t is not threading.current_thread():
+                t.join(timeout=5.0)
         with self._session_lock:
             s, self._session = self._session, None
         if s is not None:
@@ -659,7 +670,9 @@ class _Control(_Service):
 
     def dropConnection(self, downtime_s):
         vp = self._vp
-        threading.Timer(0.02, vp.drop_connection, args=(float(downtime_s),)).start()  # reply first
+        t = threading.Timer(0.02, vp.drop_connection, args=(float(downtime_s),))  # reply first
+        vp._helpers.append(t)
+        t.start()
 
     def stallFrames(self, seconds):
         self._vp.stall_frames(float(seconds))
@@ -677,6 +690,9 @@ class _Control(_Service):
         vp = self._vp
         with vp.lock:
             return dict(vp.counts)
+
+    def baseCommand(self):
+        return [float(v) for v in self._vp.base_command()]
 
     def robotPose(self):
         return [float(v) for v in self._vp._pose]

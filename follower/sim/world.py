@@ -102,8 +102,9 @@ class SimWorld:
         gui: bool = False,
         distractors: int | None = None,
     ) -> None:
-        import pybullet as p  # lazy: only the sim backend needs pybullet
-        import pybullet_data
+        with _quiet_stdout():  # pybullet prints its build time on import
+            import pybullet as p  # lazy: only the sim backend needs pybullet
+            import pybullet_data
 
         self.p = p
         self.profile = profile
