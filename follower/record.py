@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +31,8 @@ TICKS = "ticks.jsonl"
 META = "meta.json"
 FRAMES = "frames"
 FORMAT = 1
+
+log = logging.getLogger(__name__)
 
 
 class RecordingError(FollowerError):
@@ -103,6 +106,7 @@ class Recorder:
         self.frames = 0
         self.bytes = 0
         self._attached: Any = None
+        self.failed: str | None = None  # why recording stopped early, if it did
         self.meta: dict[str, Any] = {
             "format": FORMAT,
             "version": _version(),
@@ -147,13 +151,22 @@ class Recorder:
 
         if self._fd is None:
             return
-        self._note_app(app)
-        s = snapshot(app)
-        if self.frames_every and self.ticks % self.frames_every == 0:
-            name = self._save_frame(app, int(s["i"]))
-            if name is not None:
-                s["frame"] = name
-        self.write(s)
+        try:
+            self._note_app(app)
+            s = snapshot(app)
+            if self.frames_every and self.ticks % self.frames_every == 0:
+                name = self._save_frame(app, int(s["i"]))
+                if name is not None:
+                    s["frame"] = name
+            self.write(s)
+        except OSError as e:  # disk full, directory gone: the robot keeps going, the recording stops
+            self.failed = f"{e.strerror or e}"
+            log.warning("recording to %s stopped after %d ticks: %s", self.dir, self.ticks, self.failed)
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+            self._fd = None
 
     def write(self, s: dict[str, Any]) -> None:
         """Append one tick (any JSON-able dict) as one line, in one write."""
@@ -192,17 +205,25 @@ class Recorder:
 
     def close(self) -> None:
         """Flush to disk and note a clean end in meta.json. Safe to call twice."""
-        if self._fd is None:
+        if "ended" in self.meta:
             return
-        try:
-            os.fsync(self._fd)
-        finally:
-            os.close(self._fd)
-            self._fd = None
+        if self._fd is not None:
+            try:
+                os.fsync(self._fd)
+            except OSError:
+                pass
+            finally:
+                os.close(self._fd)
+                self._fd = None
         self.meta["ended"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
         self.meta["ticks"] = self.ticks
         self.meta["frames"] = self.frames
-        self._write_meta()
+        if self.failed:
+            self.meta["failed"] = self.failed
+        try:
+            self._write_meta()
+        except OSError as e:
+            log.warning("could not finish %s: %s", self.dir / META, e.strerror or e)
 
     def __enter__(self) -> Recorder:
         return self

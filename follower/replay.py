@@ -15,7 +15,7 @@ from rich.console import Console
 
 from follower.record import Recording, RecordingError, load_recording
 from follower.tree import build_tree
-from follower.view import LiveView, LogView, apply_snapshot
+from follower.view import LiveView, LogView
 
 
 def _warn(console: Console, rec: Recording) -> None:
@@ -204,4 +204,4 @@ def render_tick(rec: Recording, index: int, width: int = 100) -> str:
     raise RecordingError(f"{rec.path} has no tick {index}")
 
 
-__all__ = ["draw_overlay", "render_tick", "render_video", "replay", "apply_snapshot"]
+__all__ = ["draw_overlay", "render_tick", "render_video", "replay"]

@@ -54,7 +54,10 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
         memory=True,
         children=[Speak(text=rec.speech_text), WaitForHeadTouch(timeout_s=rec.head_touch_timeout_s), Retarget()],
     )
-    search = RotateSearch(speed=rec.search_speed, timeout_s=rec.search_timeout_s, head_first=rec.head_first)
+    search = RotateSearch(
+        speed=rec.search_speed, timeout_s=rec.search_timeout_s, head_first=rec.head_first,
+        drive_to_last_seen=rec.drive_to_last_seen,
+    )
     recover = EternalGuard(
         name="Recover",
         child=Selector("Search", memory=True, children=[search, ask]),
@@ -62,7 +65,10 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
         blackboard_keys=[LOST_KEY],
     )
     root = Selector("Follower", memory=False, children=[follow, hold, recover, StopBase("Idle")])
-    return py_trees.trees.BehaviourTree(root)
+    tree = py_trees.trees.BehaviourTree(root)
+    # RotateSearch aims at where the target was last seen: it notes the bearing after every tick
+    tree.add_post_tick_handler(search.remember)
+    return tree
 
 
 def leaves(tree: py_trees.trees.BehaviourTree) -> list[py_trees.behaviour.Behaviour]:

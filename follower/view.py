@@ -112,7 +112,7 @@ class Snapshotter:
         self._wrap_robot(app.robot)
         self._count: int | None = None
         self._snap: dict[str, Any] | None = None
-        self._fresh = True  # attached after this tick began: its sends were not seen
+        self._created_at = app.tree.count  # a tick that ended before this: its sends were not seen
         self.t_wall0 = time.perf_counter()
 
     def _wrap_robot(self, robot: Any) -> None:
@@ -150,9 +150,8 @@ class Snapshotter:
         count = app.tree.count
         if self._snap is not None and count == self._count:
             return self._snap
-        sent: list | None = None if self._fresh else list(self._sent)
+        sent: list | None = None if count == self._created_at else list(self._sent)
         self._sent.clear()
-        self._fresh = False
         self._count = count
         self._snap = build_snapshot(app, self, sent)
         return self._snap

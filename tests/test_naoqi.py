@@ -140,8 +140,10 @@ def test_commands_move_base_and_head(pepper, robot):
     # clipping happens before the wire: the world never sees more than the limits
     robot.send(Command(5.0, 0.0, 0.0, 9.0, 0.0))
     assert wait_for(lambda: vp.base_command()[0] == pytest.approx(profile_limit(robot)), 1.0)
+    stops = vp.counts.get("ALMotion.stopMove", 0)
     robot.stop()
-    assert vp.base_command() == (0.0, 0.0, 0.0)
+    robot.stop()  # the loop may ask every tick: one stopMove goes out
+    assert wait_for(lambda: vp.base_command() == (0.0, 0.0, 0.0), 1.0)
     assert wait_for(lambda: world.robot_state().vx == 0.0 and world.robot_state().vtheta == 0.0, 2.0)
     # once still, the polled odometry is the world's pose
     def same_pose():
@@ -149,6 +151,7 @@ def test_commands_move_base_and_head(pepper, robot):
         return (rs.x, rs.y, rs.theta) == pytest.approx(world.robot_pose(), abs=1e-3)
 
     assert wait_for(same_pose, 3.0)
+    assert vp.counts.get("ALMotion.stopMove", 0) == stops + 1
 
 
 def profile_limit(robot: NaoqiRobot) -> float:

@@ -327,6 +327,9 @@ class NaoqiCamera(Camera):
         self.frames += 1
 
 
+_STOP = Command()  # sentinel on the sender queue: send stopMove (compared by identity)
+
+
 class _SoftFailure(Exception):
     """A call failed but the connection is alive (e.g. no image yet); the caller may retry."""
 
@@ -467,32 +470,33 @@ class NaoqiRobot(Robot):
         life, aware = self._svc.get("ALAutonomousLife"), self._svc.get("ALBasicAwareness")
         if aware is not None:
             try:
-                self._restore["awareness"] = bool(aware.isEnabled())
-                aware.setEnabled(False)
+                self._restore["awareness"] = bool(_timed(aware.isEnabled, timeout_s=5.0))
+                _timed(aware.setEnabled, False, timeout_s=5.0)
             except RuntimeError:
+                self._restore.pop("awareness", None)
                 try:  # NAOqi 2.1-2.4 API
-                    aware.pauseAwareness()
+                    _timed(aware.pauseAwareness, timeout_s=5.0)
                     self._restore["awareness_paused"] = True
                 except RuntimeError as e:
                     log.warning("could not pause ALBasicAwareness: %s", _one_line(e))
         if life is not None:
             try:
-                state = str(life.getState())
+                state = str(_timed(life.getState, timeout_s=5.0))
                 self._restore["life"] = state
                 if state != "disabled":
-                    life.setState("disabled")
+                    _timed(life.setState, "disabled", timeout_s=15.0)
             except RuntimeError as e:
                 log.warning("could not disable ALAutonomousLife: %s", _one_line(e))
 
     def _restore_autonomy(self) -> None:
         life, aware = self._svc.get("ALAutonomousLife"), self._svc.get("ALBasicAwareness")
         try:
-            if life is not None and self._restore.get("life") not in (None, "disabled"):
-                life.setState(self._restore["life"])
             if aware is not None and "awareness" in self._restore:
-                aware.setEnabled(self._restore["awareness"])
+                _timed(aware.setEnabled, self._restore["awareness"], timeout_s=3.0)
             if aware is not None and self._restore.get("awareness_paused"):
-                aware.resumeAwareness()
+                _timed(aware.resumeAwareness, timeout_s=3.0)
+            if life is not None and self._restore.get("life") not in (None, "disabled"):
+                _timed(life.setState, self._restore["life"], timeout_s=5.0)
         except RuntimeError as e:
             log.warning("could not restore autonomous life / awareness on %s: %s", self.url, _one_line(e))
         self._restore.clear()
@@ -610,10 +614,13 @@ class NaoqiRobot(Robot):
         end = time.monotonic() + timeout_s
         try:
             motion.stopMove(_async=True).value(int(timeout_s * 1000))
-            motion.move(0.0, 0.0, 0.0, _async=True).value(max(1, int((end - time.monotonic()) * 1000)))
-            return True
         except RuntimeError:
             return False
+        try:
+            motion.move(0.0, 0.0, 0.0, _async=True).value(max(1, int((end - time.monotonic()) * 1000)))
+        except RuntimeError:
+            pass
+        return True
 
     def _check(self) -> None:
         """Raise the one-line RobotConnectionError once the robot is lost (after the stop attempt)."""
@@ -681,6 +688,9 @@ class NaoqiRobot(Robot):
 
     def _send_loop(self) -> None:
         frac = float(np.clip(self.limits.head_speed / HEAD_MAX_SPEED, 0.05, 1.0))
+        stopped = False
+        last_head: tuple[float, float] | None = None
+        head_sent = 0.0
         while True:
             with self._send_cv:
                 while self._pending is None and not self._stopping.is_set() and self._lost is None:
@@ -692,18 +702,30 @@ class NaoqiRobot(Robot):
                 with self._send_lock:
                     if self._stopping.is_set():
                         return
-                    self._call("ALMotion", "move", cmd.vx, cmd.vy, cmd.vtheta)
-                    self._call("ALMotion", "setAngles", HEAD_JOINTS, [cmd.head_yaw, cmd.head_pitch], frac)
+                    if cmd is _STOP:
+                        if not stopped:  # one stopMove per stop, however often the loop asks
+                            self._call("ALMotion", "stopMove")
+                            stopped = True
+                        continue
+                    if cmd.moving or not stopped:
+                        self._call("ALMotion", "move", cmd.vx, cmd.vy, cmd.vtheta)
+                        stopped = not cmd.moving
+                    head = (cmd.head_yaw, cmd.head_pitch)
+                    if head != last_head or time.monotonic() - head_sent > 0.5:
+                        self._call("ALMotion", "setAngles", HEAD_JOINTS, list(head), frac)
+                        last_head, head_sent = head, time.monotonic()
             except RobotConnectionError:
                 return
 
     def stop(self) -> None:
-        """Zero the base velocity now (a queued command is dropped; one on the wire lands first)."""
+        """Zero the base velocity: replaces any queued command, goes out at once on the sender
+        thread (after a command already on the wire, so it cannot be overtaken). Never blocks."""
         self._check()
+        if not self._connected:
+            raise RobotConnectionError(f"robot at {self.url} is not connected")
         with self._send_cv:
-            self._pending = None
-        with self._send_lock:
-            self._call("ALMotion", "stopMove")
+            self._pending = _STOP
+            self._send_cv.notify()
 
     def say(self, text: str) -> SpeechHandle:
         self._check()
@@ -776,6 +798,11 @@ class NaoqiRobot(Robot):
 # libqi messages of calls that died with the connection (the signal may come a moment later)
 _DEAD_CONNECTION = ("socket is not connected", "service removed", "disconnected", "connection reset",
                     "broken pipe", "connection refused", "endpoint")
+
+
+def _timed(method: Any, *args: Any, timeout_s: float) -> Any:
+    """A qi call that gives up (RuntimeError) after ``timeout_s``."""
+    return method(*args, _async=True).value(int(timeout_s * 1000))
 
 
 def _is_connected(session: Any) -> bool:

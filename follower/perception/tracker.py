@@ -177,7 +177,8 @@ class Tracker:
     NSA_MIN = 0.1  # lower clamp of (1 - score) so a score of 1 does not make the filter blind
     FEATURE_REFRESH_FRAMES = 5  # re-embed an easy, isolated track at least this often
     CLEAN_OVERLAP = 0.3  # crops covered more than this by another box do not update features
-    GALLERY_EVERY = 2  # add a clean target feature to the gallery every N frames
+    GALLERY_EVERY = 2
+    DUPLICATE_IOU = 0.8  # a lost track this close to a matched one is the same person  # add a clean target feature to the gallery every N frames
 
     def __init__(self, cfg: TrackerConfig, embedder: Embedder, camera: CameraInfo, auto_lock: bool = True) -> None:
         self.cfg = cfg
@@ -287,8 +288,8 @@ class Tracker:
                             continue
                     if tr.track_id == self.target_id and (target_lost or contested[i]):
                         # a lost target comes back, and a contested crop goes to the target, only
-                        # if the gallery recognises it
-                        if not self._gallery_ok(feats[i]):
+                        # if the gallery recognises it better than any overlapping track's feature
+                        if not self._target_may_take(feats[i], i, j, iou_dt):
                             continue
                     cost[r, i] = lam * app + (1.0 - lam) * maha[i] / CHI2_95_4DOF
             rows, cols = linear_sum_assignment(cost)
@@ -318,7 +319,7 @@ class Tracker:
                     if tr.feature is not None and feats[i] is not None:
                         if 1.0 - float(tr.feature @ feats[i]) > self.cfg.max_appearance_distance:
                             cost[r, c] = _INF
-                    if tr.track_id == self.target_id and (target_lost or contested[i]) and not self._gallery_ok(feats[i]):
+                    if tr.track_id == self.target_id and (target_lost or contested[i]) and not self._target_may_take(feats[i], i, j, iou_dt):
                         cost[r, c] = _INF
             cost[cost > self.cfg.max_iou_distance] = _INF
             rows, cols = linear_sum_assignment(cost)
@@ -359,6 +360,7 @@ class Tracker:
                 tr.state = CONFIRMED
             self._tracks.append(tr)
         self._tracks = [tr for tr in self._tracks if tr.state != DELETED]
+        self._merge_duplicates()
 
         # 7. target lock
         self._update_target(t, frame)
@@ -439,6 +441,19 @@ class Tracker:
         """
         return self._target_seen
 
+    def _target_may_take(self, feature: np.ndarray | None, i: int, j: int, iou_dt: np.ndarray) -> bool:
+        if feature is None or not self._gallery:
+            return feature is not None
+        g = self.gallery_distance(feature)
+        if g > self.cfg.reacquire_distance:
+            return False
+        for k, other in enumerate(self._tracks):
+            if k == j or other.feature is None or other.state != CONFIRMED or iou_dt[i, k] < 0.1:
+                continue
+            if 1.0 - float(other.feature @ feature) < g:
+                return False  # the crop looks more like the person overlapping it
+        return True
+
     def _gallery_ok(self, feature: np.ndarray | None) -> bool:
         if feature is None or not self._gallery:
             return feature is not None
@@ -511,6 +526,33 @@ class Tracker:
 
     def _kf_update(self, tr: _Track, box: np.ndarray, score: float) -> None:
         tr.kf.update(_xyxy_to_z(box).reshape(4, 1), R=self._measurement_cov(tr, score))
+
+    def _merge_duplicates(self) -> None:
+        """Two confirmed tracks on one person (one was born while the other coasted through a
+        crossing) would take turns on the detection; keep the target's or the older track's id,
+        with the state of whichever was matched more recently."""
+        conf = [tr for tr in self._tracks if tr.state == CONFIRMED]
+        if len(conf) < 2:
+            return
+        iou = iou_matrix(np.array([tr.box() for tr in conf]), np.array([tr.box() for tr in conf]))
+        np.fill_diagonal(iou, 0.0)
+        drop: set[int] = set()
+        for a, b in zip(*np.nonzero(np.triu(iou) > self.DUPLICATE_IOU)):
+            ta, tb = conf[a], conf[b]
+            if id(ta) in drop or id(tb) in drop or min(ta.time_since_update, tb.time_since_update) > 0:
+                continue
+            if ta.time_since_update == 0 and tb.time_since_update == 0:
+                continue  # both matched now: two people standing one behind the other
+            if tb.track_id == self.target_id or (ta.track_id != self.target_id and tb.first_frame < ta.first_frame):
+                ta, tb = tb, ta
+            keep, other = ta, tb  # keep the id of keep
+            if other.time_since_update < keep.time_since_update:
+                keep.kf, keep.time_since_update, keep.score, keep.last_t = other.kf, 0, other.score, other.last_t
+                if other.feature is not None and keep.feature is None:
+                    keep.feature = other.feature
+            drop.add(id(other))
+        if drop:
+            self._tracks = [tr for tr in self._tracks if id(tr) not in drop]
 
     def _add_gallery(self, f: np.ndarray, frame: int) -> None:
         self._gallery.append(f.copy())
