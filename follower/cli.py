@@ -56,6 +56,8 @@ def run(
     gui: Annotated[bool, typer.Option("--gui", help="Simulation only: open pybullet's 3-D window.")] = False,
     controller: Annotated[Optional[str], typer.Option(help="Override controller.kind: ppo or proportional.")] = None,
     metrics_out: Annotated[Optional[Path], typer.Option("--metrics-out", help="Write the run's metrics as JSON here.")] = None,
+    record: Annotated[Optional[Path], typer.Option("--record", help="Flight recorder: write every tick (statuses, tracks, pose, command...) to this directory.")] = None,
+    record_frames: Annotated[int, typer.Option("--record-frames", help="With --record: also save a downscaled camera frame every N ticks (0 = none).")] = 0,
     set_: SetOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO level.")] = False,
 ) -> None:
@@ -69,21 +71,48 @@ def run(
         raise FollowerError(f"--controller must be ppo or proportional, got '{controller}'")
     fapp = FollowerApp(prof, scenario=scenario, seed=seed, gui=gui, controller=controller)
     fapp.setup()
+    rec = None
+    if record is not None:
+        from follower.record import Recorder
+
+        try:
+            rec = Recorder(record, prof, frames_every=record_frames, scenario=scenario, seed=seed).attach(fapp)
+        except BaseException:
+            fapp.shutdown()
+            raise
     console = Console(highlight=False)
-    if live and console.is_terminal:
-        view = LiveView(console)
-        fapp.on_tick.append(view)
-        with view:
+    try:
+        if live and console.is_terminal:
+            view = LiveView(console)
+            fapp.on_tick.append(view)
+            with view:
+                metrics = fapp.run(duration, fast=fast)
+        else:
+            fapp.on_tick.append(LogView(console))
             metrics = fapp.run(duration, fast=fast)
-    else:
-        fapp.on_tick.append(LogView(console))
-        metrics = fapp.run(duration, fast=fast)
+    finally:
+        if rec is not None:
+            rec.close()
     result = metrics.as_dict()
     write_metrics(result, metrics_out)
     console.print(
         f"done: {result['ticks']} ticks, {result['sim_time_s']:.1f} s robot time in {result['wall_time_s']:.1f} s, "
         f"in range {result['in_range_fraction']:.1%}, mean |d - {prof.distances.desired_m:g} m| = {result['mean_abs_distance_error_m']} m"
     )
+
+
+@app.command()
+def replay(
+    directory: Annotated[Path, typer.Argument(help="A directory written by `follower run --record DIR`.")],
+    speed: Annotated[float, typer.Option(help="Playback speed relative to the recorded robot time.")] = 1.0,
+    fast: Annotated[bool, typer.Option("--fast", help="As fast as possible.")] = False,
+    live: Annotated[bool, typer.Option("--live/--no-live", help="Live tree panel, or one summary line per second.")] = True,
+    video: Annotated[Optional[Path], typer.Option("--video", help="Render the recorded camera view with boxes, ids and the tree's state to this .mp4 instead.")] = None,
+) -> None:
+    """Play a flight recording back in the terminal view (or render it to a video)."""
+    from follower.replay import replay as do_replay
+
+    do_replay(directory, live=live, speed=speed, fast=fast, video=video)
 
 
 @app.command()

@@ -134,12 +134,9 @@ class Snapshotter:
                 out = orig_stop()
             finally:
                 depth[0] -= 1
-            if len(sent) == n and depth[0] == 0:  # a backend whose stop bypasses _send
-                try:
-                    st = robot.state()
-                    sent.append([0.0, 0.0, 0.0, st.head_yaw, st.head_pitch])
-                except Exception:  # robot gone: still a stop
-                    sent.append([0.0, 0.0, 0.0, None, None])
+            if len(sent) == n and depth[0] == 0:  # a backend whose stop bypasses _send (NAOqi)
+                # head unknown here; asking the robot could block the watchdog thread that called us
+                sent.append([0.0, 0.0, 0.0, None, None])
             return out
 
         robot._send = _send

@@ -194,6 +194,13 @@ def test_depth_to_mm_rounds_and_marks_invalid():
     assert mm.tolist() == [[0, 0, 1234, 1235, 65535]]
 
 
+def test_sim_truth_for_metrics(pepper, robot):
+    _, world, _ = pepper
+    tr = wait_for(robot.sim_truth, 2.0)
+    assert tr and set(tr) >= {"t", "target_distance", "target_present", "target_done", "min_person_distance"}
+    assert tr["target_distance"] == pytest.approx(world.distance_to(world.target_id), abs=0.5)
+
+
 def test_head_touch_latches(pepper, robot):
     _, _, vp = pepper
     assert robot.head_touched() is False
@@ -353,3 +360,20 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_slow_responses_age_frames_but_keep_the_robot(pepper):
+    profile, _, vp = pepper
+    r = NaoqiRobot(profile)
+    r.connect()
+    try:
+        vp.faults.slow_s = 0.4
+        time.sleep(1.5)
+        assert r.lost is None
+        assert r.rgb.read_latest(max_age_s=0.3) is None  # every frame is now older than 0.4 s
+        assert r.rgb.read_latest(max_age_s=2.0) is not None
+        r.send(Command(0.1, 0.0, 0.0, 0.0, 0.0))
+        assert wait_for(lambda: vp.base_command()[0] == pytest.approx(0.1), 3.0)
+    finally:
+        vp.faults.slow_s = 0.0
+        r.disconnect()

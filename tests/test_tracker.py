@@ -9,6 +9,7 @@ view, so people are placed by bearing and a head turn moves them by ``fx * tan``
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -287,3 +288,40 @@ def test_ego_motion_sign_convention():
     out = trk.update([Detection(shifted, 0.9)], img, 2 / FPS, EgoMotion(d_yaw=d))
     assert len(out) == 1 and out[0].track_id == 1
     assert abs(out[0].center[0] - (shifted[0] + shifted[2]) / 2) < 3.0
+
+
+REID_MODEL = Path(__file__).resolve().parent.parent / "models" / "reid.onnx"
+
+
+@pytest.mark.skipif(not REID_MODEL.exists(), reason="models/reid.onnx not built (follower train reid)")
+def test_onnx_reid_model_embeds_and_tracks_the_scripted_scenes():
+    emb = OnnxEmbedder(REID_MODEL)
+    rng = np.random.default_rng(3)
+    a = Person(RED, BLUE, [(0.15, 2.5)])
+    b = Person(GREEN, BLACK, [(-0.15, 2.5)])
+    img, dets, truth = render([a, b], 0, 0.0, rng, None)
+    f = emb.embed(img, [d.box for d in dets] + [(400.0, 0.0, 420.0, 40.0)])
+    assert f.shape == (3, emb.dim) and f.dtype == np.float32
+    assert np.allclose(np.linalg.norm(f[:2], axis=1), 1.0, atol=1e-4) and not np.any(f[2])
+    assert emb.embed(img, []).shape == (0, emb.dim)
+    # the look-alike scene with the trained model instead of the histogram
+    n = 100
+    tgt: list = [(0.0, 2.5)] * 10 + linear(0.0, -0.7, 2.5, 2.5, 16) + [None] * 44 + linear(-0.7, -0.1, 2.5, 2.5, 16) + [(-0.1, 2.5)] * 14
+    look: list = [None] * 35 + linear(0.7, -0.25, 3.0, 3.0, 20) + [(-0.25, 3.0)] * 45
+    people = [Person(RED, BLUE, tgt), Person(RED, BLACK, look)]
+    trk = Tracker(TrackerConfig(embedder="cnn"), emb, CAM)
+    hist, trk = run(people, n, tracker=trk)
+    tid = hist[5][0]
+    assert all(h.get(1) != tid for h in hist)
+    assert trk.target_id == tid
+
+
+@pytest.mark.slow
+def test_train_reid_smoke(tmp_path):
+    pytest.importorskip("pybullet")
+    from follower.perception.reid_train import train_reid
+
+    m = train_reid(tmp_path / "reid.onnx", seed=0, n_ids=16, views=3, iterations=3, log=lambda s: None)
+    emb = OnnxEmbedder(tmp_path / "reid.onnx")
+    assert emb.dim == 64 and (tmp_path / "reid.json").exists()
+    assert set(m["cnn"]) >= {"rank1", "same_distance", "different_distance"}

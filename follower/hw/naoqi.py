@@ -374,6 +374,7 @@ class NaoqiRobot(Robot):
         self._rescue_done = threading.Event()
         self._rescue_result = ""
         self._restore: dict[str, Any] = {}
+        self._truth: dict[str, Any] | None = None
         self._connected = False
         self._closed = False
 
@@ -408,10 +409,22 @@ class NaoqiRobot(Robot):
                     self._svc[name] = session.service(name)
                 except RuntimeError:
                     log.warning("robot at %s has no %s service; going on without it", self.url, name)
+            try:  # only the virtual Pepper has it: ground truth for metrics
+                self._svc["FollowerSimControl"] = session.service("FollowerSimControl")
+            except RuntimeError:
+                pass
         except RuntimeError as e:
             session.close()
             raise RobotConnectionError(f"robot at {self.url} does not offer {name}: {_one_line(e)}") from None
         session.disconnected.connect(self._on_disconnected)
+        try:
+            self._start_up(first_frame_timeout_s)
+        except BaseException:
+            self.disconnect()  # restore what was changed; the caller need not call disconnect()
+            raise
+        log.info("connected to the robot at %s", self.url)
+
+    def _start_up(self, first_frame_timeout_s: float) -> None:
         self._quiet_autonomy()
         self._call("ALMotion", "wakeUp", timeout=max(self.call_timeout_s, 10.0))
         self._call("ALMotion", "moveInit", timeout=max(self.call_timeout_s, 10.0))
@@ -419,7 +432,7 @@ class NaoqiRobot(Robot):
         for cam in (self._rgb, self._depth):
             res = RESOLUTIONS[(cam.info.width, cam.info.height)]
             cam.handle = self._call("ALVideoDevice", "subscribeCamera", f"follower_{cam.info.name}", cam.index, res,
-                                    cam.colorspace, int(round(self.profile.camera.fps)))
+                                    cam.colorspace, int(np.clip(round(self.profile.camera.fps), 1, 30)))
         self._poll_state()
         self._connected = True
         for target, name in ((self._state_loop, "naoqi-state"), (self._send_loop, "naoqi-send")):
@@ -435,7 +448,6 @@ class NaoqiRobot(Robot):
         self._check()
         if not (self._rgb._latest and self._depth._latest):
             log.warning("robot at %s: no camera frames within %g s of connecting", self.url, first_frame_timeout_s)
-        log.info("connected to the robot at %s", self.url)
 
     @staticmethod
     def _service(session: Any, name: str, timeout_s: float) -> Any:
@@ -664,11 +676,24 @@ class NaoqiRobot(Robot):
 
     def _state_loop(self) -> None:
         period = 1.0 / self.state_rate_hz
+        ctl = self._svc.get("FollowerSimControl")
         while not self._stopping.wait(period) and self._lost is None:
+            truth = ctl.truth(_async=True) if ctl is not None else None
             try:
                 self._poll_state()
             except RobotConnectionError:
                 return
+            if truth is not None:
+                try:
+                    self._truth = dict(truth.value(int(self.call_timeout_s * 1000)))
+                except RuntimeError:
+                    pass
+
+    def sim_truth(self) -> dict[str, Any] | None:
+        """The virtual Pepper's latest ground truth (``FollowerSimControl.truth()``: t,
+        target_distance (-1 if none), target_present, target_done, min_person_distance), polled
+        with the state; None on a real robot. For run metrics only, never for control."""
+        return self._truth
 
     def state(self) -> RobotState:
         """The newest polled state (``t`` on :meth:`now`'s clock says how fresh it is)."""

@@ -375,11 +375,15 @@ def generate(
 
 
 class _progress:
-    """A rich progress bar, or nothing."""
+    """A rich progress bar on a terminal, a line per 10 % otherwise (logs, CI), or nothing."""
 
     def __init__(self, enabled: bool, what: str, total: int) -> None:
+        import sys
+
         self.p = None
-        if enabled:
+        self.plain = enabled and not sys.stderr.isatty() and not sys.stdout.isatty()
+        self.what, self.total, self.done, self.next = what, max(1, total), 0, 0.1
+        if enabled and not self.plain:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
             self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
@@ -388,6 +392,10 @@ class _progress:
             self.task = self.p.add_task(what, total=total, info="")
 
     def advance(self, n: int = 1, info: str | None = None) -> None:
+        self.done += n
+        if self.plain and self.done / self.total >= self.next - 1e-9:
+            print(f"{self.what}: {self.done}/{self.total} {info or ''}", flush=True)
+            self.next += 0.1
         if self.p is not None:
             self.p.update(self.task, advance=n, **({"info": info} if info is not None else {}))
 

@@ -136,6 +136,7 @@ class _Track:
         self.last_t = t
         self.coexisted_with_target = False
         self.gallery_distances: deque[float] = deque(maxlen=5)
+        self.det_box: np.ndarray | None = None
 
     @property
     def z(self) -> np.ndarray:
@@ -146,7 +147,9 @@ class _Track:
         return np.array([cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0])
 
     def to_track(self) -> Track:
-        b = self.box()
+        # matched now: the detection's box (the person's extent in this image; the filter's
+        # box lags a walking person's changing width); otherwise the filter's prediction
+        b = self.det_box if self.time_since_update == 0 and self.det_box is not None else self.box()
         return Track(
             track_id=self.track_id,
             box=(float(b[0]), float(b[1]), float(b[2]), float(b[3])),
@@ -332,6 +335,7 @@ class Tracker:
         for j, i in matches:
             tr = self._tracks[j]
             self._kf_update(tr, boxes[i], scores[i])
+            tr.det_box = boxes[i].copy()
             tr.time_since_update = 0
             tr.hits += 1
             tr.score = scores[i]
@@ -353,6 +357,7 @@ class Tracker:
                 feats[i] = emb[k] if np.any(emb[k]) else None
         for i in sorted(un_dets):
             tr = _Track(self._next_id, _xyxy_to_z(boxes[i]), scores[i], frame, t)
+            tr.det_box = boxes[i].copy()
             self._next_id += 1
             if feats[i] is not None:
                 tr.add_feature(feats[i], self.cfg.ema_alpha, frame)
@@ -528,29 +533,40 @@ class Tracker:
         tr.kf.update(_xyxy_to_z(box).reshape(4, 1), R=self._measurement_cov(tr, score))
 
     def _merge_duplicates(self) -> None:
-        """Two confirmed tracks on one person (one was born while the other coasted through a
-        crossing) would take turns on the detection; keep the target's or the older track's id,
-        with the state of whichever was matched more recently."""
+        """Two confirmed tracks on one person (one born while the other coasted, or two that take
+        turns on a walking person's box as its width swings with the gait): drop the lost one
+        when it sits on the matched one (IoU, or same centre and height) and looks the same.
+
+        The matched track keeps its id, except that the older id survives when both are not the
+        target; a lost *target* is never merged into another track (that is re-acquisition's job).
+        """
         conf = [tr for tr in self._tracks if tr.state == CONFIRMED]
-        if len(conf) < 2:
+        matched = [tr for tr in conf if tr.time_since_update == 0]
+        lost = [tr for tr in conf if 0 < tr.time_since_update <= 3 and tr.track_id != self.target_id]
+        if not matched or not lost:
             return
-        iou = iou_matrix(np.array([tr.box() for tr in conf]), np.array([tr.box() for tr in conf]))
-        np.fill_diagonal(iou, 0.0)
+        mb = np.array([tr.box() for tr in matched])
+        lb = np.array([tr.box() for tr in lost])
+        iou = iou_matrix(lb, mb)
         drop: set[int] = set()
-        for a, b in zip(*np.nonzero(np.triu(iou) > self.DUPLICATE_IOU)):
-            ta, tb = conf[a], conf[b]
-            if id(ta) in drop or id(tb) in drop or min(ta.time_since_update, tb.time_since_update) > 0:
-                continue
-            if ta.time_since_update == 0 and tb.time_since_update == 0:
-                continue  # both matched now: two people standing one behind the other
-            if tb.track_id == self.target_id or (ta.track_id != self.target_id and tb.first_frame < ta.first_frame):
-                ta, tb = tb, ta
-            keep, other = ta, tb  # keep the id of keep
-            if other.time_since_update < keep.time_since_update:
-                keep.kf, keep.time_since_update, keep.score, keep.last_t = other.kf, 0, other.score, other.last_t
-                if other.feature is not None and keep.feature is None:
-                    keep.feature = other.feature
-            drop.add(id(other))
+        for a, other in enumerate(lost):
+            for b, keep in enumerate(matched):
+                if id(keep) in drop:
+                    continue
+                zl, zm = other.z, keep.z
+                h = max(zm[3], 1.0)
+                same_place = abs(zl[0] - zm[0]) < 0.25 * h and abs(zl[1] - zm[1]) < 0.1 * h and abs(zl[3] - zm[3]) < 0.15 * h
+                if not (iou[a, b] > self.DUPLICATE_IOU or same_place):
+                    continue
+                if other.feature is not None and keep.feature is not None:
+                    if 1.0 - float(other.feature @ keep.feature) > 0.5 * self.cfg.max_appearance_distance:
+                        continue
+                if keep.track_id != self.target_id and other.first_frame < keep.first_frame:
+                    keep.track_id, other.track_id = other.track_id, keep.track_id
+                    keep.first_frame = other.first_frame
+                    keep.coexisted_with_target = keep.coexisted_with_target or other.coexisted_with_target
+                drop.add(id(other))
+                break
         if drop:
             self._tracks = [tr for tr in self._tracks if id(tr) not in drop]
 

@@ -168,6 +168,8 @@ class VirtualPepper:
         self._stall_done = False
         self._step_wall = time.time()
         self._rendered_step = -1
+        self._truth: dict[str, Any] = {}
+        self._update_truth()
 
     # ----------------------------------------------------------------- life cycle
     @property
@@ -294,6 +296,7 @@ class VirtualPepper:
             self._state = self.world.robot_state()
             self._pose = tuple(float(v) for v in self.world.robot_pose())
             touched = self.world.consume_head_touch()
+            self._update_truth()
             self._step_wall = time.time()
         if touched:
             self._raise_touch()
@@ -321,6 +324,24 @@ class VirtualPepper:
     def last_image(self) -> _Image | None:
         """The newest rendered image (what getImageRemote serves now), for tests and tools."""
         return self._image
+
+    def truth(self) -> dict[str, Any]:
+        """Ground truth for metrics of a run against the virtual Pepper (refreshed every step)."""
+        return dict(self._truth)
+
+    def _update_truth(self) -> None:
+        w = self.world
+        tid = getattr(w, "target_id", None)
+        out: dict[str, Any] = {"t": float(w.t), "target_distance": -1.0, "target_present": False, "target_done": False}
+        if tid is not None:
+            person = w.person(tid)
+            out["target_present"] = bool(person.present)
+            if person.present:
+                out["target_distance"] = float(w.distance_to(tid))
+            out["target_done"] = bool(getattr(person.behaviour, "done", False))
+        d = float(w.min_person_distance())
+        out["min_person_distance"] = d if math.isfinite(d) else -1.0
+        self._truth = out
 
     def base_command(self) -> tuple[float, float, float]:
         """The base velocity the clients last commanded (zero after stopMove)."""
@@ -485,6 +506,10 @@ def _resize(a: np.ndarray, w: int, h: int) -> np.ndarray:
 
 
 class _Service:
+    # what @qi.multiThreaded() sets: calls run concurrently (as on a robot), so one slow call
+    # does not queue the others; VirtualPepper's state is guarded by its lock
+    __qi_threading__ = "multi"
+
     def __init__(self, vp: VirtualPepper) -> None:
         self._vp = vp
 
@@ -690,6 +715,10 @@ class _Control(_Service):
         vp = self._vp
         with vp.lock:
             return dict(vp.counts)
+
+    def truth(self):
+        """{t, target_distance (-1: none), target_present, target_done, min_person_distance}"""
+        return self._vp.truth()
 
     def baseCommand(self):
         return [float(v) for v in self._vp.base_command()]

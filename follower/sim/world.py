@@ -13,6 +13,7 @@ import logging
 import os
 import shutil
 import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,19 +50,36 @@ NEAR, FAR = 0.05, 12.0
 
 @contextlib.contextmanager
 def _quiet_stdout():
-    """pybullet's URDF loader prints warnings from C straight to fd 1; keep the terminal clean."""
+    """pybullet prints its build time and URDF warnings from C straight to fds 1 and 2."""
     try:
-        fd = os.dup(1)
+        saved = [os.dup(1), os.dup(2)]
     except OSError:
         yield
         return
     try:
         with open(os.devnull, "w") as null:
+            sys.stdout.flush()
+            sys.stderr.flush()
             os.dup2(null.fileno(), 1)
-            yield
+            os.dup2(null.fileno(), 2)
+            try:
+                yield
+            finally:
+                _libc_fflush()  # C's stdio buffers still hold the text: drop it into /dev/null
     finally:
-        os.dup2(fd, 1)
-        os.close(fd)
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved:
+            os.close(fd)
+
+
+def _libc_fflush() -> None:
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
 
 
 def _palette(rng: np.random.Generator) -> tuple[tuple[float, float, float], tuple[float, float, float]]:

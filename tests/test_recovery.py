@@ -1,0 +1,182 @@
+"""Recovery on the real simulator (oracle perception): which leaf runs when, and where it looks."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from py_trees.common import Status
+
+from follower.app import FollowerApp
+from follower.behaviors import keys
+from follower.config import load_profile
+
+ROOM = {
+    "name": "room",
+    "walls": [[-6, -6, 6, -6], [6, -6, 6, 6], [6, 6, -6, 6], [-6, 6, -6, -6]],
+    "robot": {"x": 0, "y": 0, "theta": 0},
+    "target": {"behaviour": "static", "start": [1.2, 0.0], "yaw": math.pi},
+}
+
+
+def make_app(overrides=()):
+    prof = load_profile(
+        "sim", ["perception=oracle", "controller.kind=proportional", "sim.touch_responder=false", "sim.render_depth=false", *overrides]
+    )
+    app = FollowerApp(prof, scenario=ROOM, seed=0)
+    app.setup()
+    return app
+
+
+def step(app, seconds, before=None):
+    """Tick and advance; per tick the leaves that ran, the search phase and the command sent."""
+    out = []
+    for _ in range(int(round(seconds * app.profile.control_rate_hz))):
+        if before is not None:
+            before()
+        app.tick()
+        ran = {n: s for n, s in app.leaf_statuses().items() if s != Status.INVALID}
+        out.append((ran, app.blackboard(keys.SEARCH_PHASE), app.blackboard(keys.COMMAND), app.blackboard(keys.TARGET_ID)))
+        app.robot.advance(app.profile.dt)
+    return out
+
+
+def place(world, person_id, bearing, dist):
+    """Put a person at ``bearing`` from the camera's gaze, ``dist`` m from the base, facing the robot."""
+    x, y, th = world.robot_pose()
+    g = th + world.robot_state().head_yaw + bearing
+    px, py = x + dist * math.cos(g), y + dist * math.sin(g)
+    world.teleport_person(person_id, px, py, math.atan2(y - py, x - px))
+
+
+def test_short_loss_holds_still_without_searching():
+    app = make_app()
+    try:
+        world = app.world
+        assert step(app, 1.0)[-1][0].get("PolicyStep") == Status.SUCCESS
+        yaw0 = world.robot_state().head_yaw
+        world.remove_person(world.target_id)
+        ran = step(app, 2.0)  # < lost_timeout_s (3 s)
+        assert all("RotateSearch" not in r for r, *_ in ran)
+        assert ran[-1][0].get("Wait") == Status.SUCCESS
+        st = world.robot_state()
+        assert abs(st.vtheta) < 1e-6 and abs(st.vx) < 1e-6
+        assert abs(st.head_yaw - yaw0) < 0.2  # no head sweep either
+    finally:
+        app.shutdown()
+
+
+@pytest.mark.parametrize("side,head_first", [(1, True), (-1, True), (1, False), (-1, False)])
+def test_long_loss_searches_toward_the_last_seen_side(side, head_first):
+    app = make_app(["recovery.lost_timeout_s=1.0", f"recovery.head_first={str(head_first).lower()}"])
+    try:
+        world = app.world
+        tid = world.target_id
+        step(app, 1.0)
+        for b in (0.2, 0.3, 0.4):  # the target steps out of the image on one side ...
+            place(world, tid, side * b, 1.3)
+            step(app, 1 / 15)
+        world.remove_person(tid)  # ... and is gone
+        ran = step(app, 0.6)
+        assert all("RotateSearch" not in r for r, *_ in ran)
+        ran = step(app, 1.6)
+        assert any(r.get("RotateSearch") == Status.RUNNING for r, *_ in ran)
+        yaws = [cmd.head_yaw for r, _, cmd, _ in ran if "RotateSearch" in r]
+        first_side = next(np.sign(y) for y in yaws if abs(y) > 0.5)
+        assert first_side == side  # the head looks toward where the target went first
+        if not head_first:
+            turns = [cmd.vtheta for r, _, cmd, _ in ran if "RotateSearch" in r and abs(cmd.vtheta) > 1e-3]
+            assert turns and np.sign(turns[0]) == side  # the base turns the same way
+            assert np.sign(world.robot_state().vtheta) == side
+    finally:
+        app.shutdown()
+
+
+def test_search_timeout_speaks_without_blocking_and_touch_retargets_most_central():
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0"])
+    try:
+        world = app.world
+        step(app, 1.0)
+        old = world.target_id
+        world.remove_person(old)
+        ran = step(app, 3.5)
+        assert any(r.get("RotateSearch") == Status.FAILURE for r, *_ in ran)
+        assert world.spoken == [app.profile.recovery.speech_text]
+        spoke = [r for r, *_ in ran if r.get("Speak") == Status.SUCCESS]
+        assert spoke and spoke[0].get("WaitForHeadTouch") == Status.RUNNING  # same tick: speech never blocks
+        st = world.robot_state()
+        assert abs(st.head_yaw) < 0.05 and abs(st.vtheta) < 1e-6  # waiting: base still, head forward
+        # two people step in front; nobody is taken before the touch, the central one after it
+        x, y, th = world.robot_pose()
+        fwd, left = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])
+        off = world.spawn_person(*(np.array([x, y]) + 1.5 * fwd + 0.6 * left), yaw=th + math.pi)
+        central = world.spawn_person(*(np.array([x, y]) + 1.2 * fwd - 0.05 * left), yaw=th + math.pi)
+        step(app, 0.5)
+        assert app.blackboard(keys.TARGET) is None and app.blackboard(keys.TARGET_ID) == old
+        world.touch_head()
+        ran = step(app, 0.5)
+        assert app.blackboard(keys.TARGET_ID) == central != off
+        assert ran[-1][0].get("PolicyStep") == Status.SUCCESS
+    finally:
+        app.shutdown()
+
+
+def test_search_that_finds_another_person_does_not_lock_onto_them():
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=6.0"])
+    try:
+        world = app.world
+        step(app, 1.0)
+        old = world.target_id
+        other = world.spawn_person(0.0, 0.0, 0.0)
+        place(world, other, math.radians(100), 1.5)  # out of view, where the head sweep will pass
+        world.remove_person(old)
+        tracker = app.components.tracker
+        locks = []
+        for name in ("lock", "lock_most_central"):
+            orig = getattr(tracker, name)
+            setattr(tracker, name, lambda *a, _o=orig, _n=name: (locks.append(_n), _o(*a))[1])
+        ran = step(app, 4.0)
+        phases = [ph for r, ph, *_ in ran if "RotateSearch" in r]
+        assert "dwell" in phases  # it stopped to look at the newcomer ...
+        assert phases[-1] != "dwell" and ran[-1][0].get("RotateSearch") == Status.RUNNING  # ... and moved on
+        assert all(tid == old for *_, tid in ran)
+        assert all(r.get("PolicyStep") is None for r, *_ in ran)
+        assert locks == []  # the search never locks anyone
+    finally:
+        app.shutdown()
+
+
+def test_drive_to_last_seen_approaches_through_the_safety_layer():
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.drive_to_last_seen=true"])
+    try:
+        world = app.world
+        tid = world.target_id
+        step(app, 1.0)
+        place(world, tid, 0.0, 2.6)
+        step(app, 0.3)
+        last = world.person(tid).xy.copy()
+        world.remove_person(tid)
+        x0 = world.robot_pose()[0]
+        ran = step(app, 3.0)
+        phases = [ph for r, ph, *_ in ran if "RotateSearch" in r]
+        assert phases and phases[0] == "drive"
+        assert world.robot_pose()[0] > x0 + 0.3  # drove toward where the target was
+        assert np.linalg.norm(last - np.array(world.robot_pose()[:2])) > app.profile.distances.min_m
+    finally:
+        app.shutdown()
+
+
+def test_eval_recovery_writes_metrics_and_plot(tmp_path):
+    from follower.eval.recovery import eval_recovery
+
+    prof = load_profile("sim", ["perception=oracle", "controller.kind=proportional", "recovery.lost_timeout_s=0.5",
+                                "recovery.search_timeout_s=0.2", "sim.render_depth=false"])
+    m = eval_recovery(1, 3, tmp_path, prof, distractors=1, progress=False, perception="oracle")
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    for k in ("trials", "first_stage_success_rate", "wrong_person_rate", "median_time_to_reacquire_s",
+              "second_stage_success_rate", "perception"):
+        assert k in saved
+    assert (tmp_path / "recovery.png").stat().st_size > 1000
+    assert m["trials"] == 1 and m["perception"] == "oracle" and m["wrong_person_rate"] == 0.0
+    rec = m["records"][0]
+    assert rec["reached_second_stage"] and rec["second_stage"]  # the scripted helper walked in and touched
