@@ -124,6 +124,172 @@ def tree(profile: ProfileOpt = "sim", set_: SetOpt = None) -> None:
     print(render(build_tree(prof), status=False))
 
 
+OutDir = Annotated[Path, typer.Option("--out", help="Output directory (metrics.json and plots).")]
+
+
+def _print_metrics(metrics: dict, keys: tuple[str, ...], out: Path) -> None:
+    console = Console(highlight=False)
+    shown = ", ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics.get(k), float) else f"{k}={metrics.get(k)}" for k in keys if k in metrics)
+    console.print(f"{shown}\nwritten to {out}")
+
+
+# ---------------------------------------------------------------- train
+@train_app.command("detector")
+def train_detector_cmd(
+    images: Annotated[int, typer.Option(help="Training images to render.")] = 2500,
+    epochs: Annotated[int, typer.Option(help="Training epochs.")] = 6,
+    seed: SeedOpt = 0,
+    out: Annotated[Path, typer.Option("--out", help="Where to write the ONNX model (+ .json metrics).")] = Path("models/detector.onnx"),
+) -> None:
+    """Render a data set in the simulator and train the project's CNN person detector."""
+    from follower.perception.detector_net import train_detector
+
+    m = train_detector(images=images, epochs=epochs, seed=seed, out=out)
+    _print_metrics(m, tuple(k for k in m if isinstance(m[k], (int, float)))[:8], out)
+
+
+@train_app.command("reid")
+def train_reid_cmd(
+    seed: SeedOpt = 0,
+    out: Annotated[Path, typer.Option("--out", help="Where to write the ONNX embedder (+ .json metrics).")] = Path("models/reid.onnx"),
+    identities: Annotated[int, typer.Option(help="Simulated identities (clothing) to train on.")] = 240,
+    iterations: Annotated[int, typer.Option(help="Optimiser iterations.")] = 1500,
+) -> None:
+    """Train the re-identification embedder on person crops rendered by the simulator."""
+    from follower.perception.reid_train import train_reid
+
+    m = train_reid(out=out, seed=seed, n_ids=identities, iterations=iterations)
+    _print_metrics(m.get("cnn", m), ("rank1", "same_distance", "different_distance"), out)
+
+
+@train_app.command("policy")
+def train_policy_cmd(
+    steps: Annotated[Optional[int], typer.Option(help="Environment steps (default: the tuned budget).")] = None,
+    seed: SeedOpt = 0,
+    out: Annotated[Path, typer.Option("--out", help="Where to write the ONNX policy (+ .pt, curve PNG, .json).")] = Path("models/policy.onnx"),
+) -> None:
+    """Train the PPO following policy on the batched kinematic simulation."""
+    from follower.control.train import train_policy
+
+    m = train_policy(steps, seed, out)
+    _print_metrics(m, ("mean_return", "wall_time_s", "steps"), out)
+
+
+# ---------------------------------------------------------------- eval
+@eval_app.command("detector")
+def eval_detector_cmd(
+    images: Annotated[int, typer.Option(help="Held-out images to render.")] = 500,
+    seed: SeedOpt = 0,
+    out: OutDir = Path("out/eval/detector"),
+    model: Annotated[Path, typer.Option(help="ONNX model to evaluate.")] = Path("models/detector.onnx"),
+) -> None:
+    """AP50, precision, recall and speed of the detector on held-out simulator renders."""
+    from follower.eval.detector import eval_detector
+
+    m = eval_detector(images=images, seed=seed, out=out, model=model)
+    _print_metrics(m, ("AP50", "precision", "recall", "recall_border_close", "ms_per_image"), out)
+
+
+@eval_app.command("tracking")
+def eval_tracking_cmd(
+    sequences: Annotated[int, typer.Option(help="Synthetic multi-person sequences.")] = 50,
+    seed: SeedOpt = 0,
+    out: OutDir = Path("out/eval/tracking"),
+    profile: ProfileOpt = "sim",
+    set_: SetOpt = None,
+) -> None:
+    """HOTA, MOTA, IDF1, ID switches and target_kept_rate on scripted crossings and occlusions."""
+    from follower.eval.tracking import eval_tracking
+
+    m = eval_tracking(sequences=sequences, seed=seed, out=out, profile=_profile(profile, set_))
+    _print_metrics(m, ("HOTA", "MOTA", "IDF1", "id_switches", "target_kept_rate", "ms_per_frame"), out)
+
+
+@eval_app.command("distance")
+def eval_distance_cmd(
+    records: Annotated[int, typer.Option(help="People placed at random distances and angles.")] = 25,
+    seed: SeedOpt = 0,
+    out: OutDir = Path("out/eval/distance"),
+    profile: ProfileOpt = "sim",
+    set_: SetOpt = None,
+) -> None:
+    """The paper's distance experiment: estimate from the detected box vs the true distance."""
+    from follower.eval.distance import eval_distance
+
+    m = eval_distance(records, seed, out, _profile(profile, set_))
+    _print_metrics(m, ("records", "mean_abs_error_cm", "std_error_cm", "max_abs_error_cm", "invalid_count"), out)
+
+
+@eval_app.command("recovery")
+def eval_recovery_cmd(
+    trials: Annotated[int, typer.Option(help="Recovery trials.")] = 100,
+    seed: SeedOpt = 0,
+    out: OutDir = Path("out/eval/recovery"),
+    distractors: Annotated[int, typer.Option(help="Other people standing around.")] = 0,
+    profile: ProfileOpt = "sim",
+    set_: SetOpt = None,
+) -> None:
+    """The paper's recovery protocol: the target jumps out of view; does the robot find them again?"""
+    from follower.eval.recovery import eval_recovery
+
+    m = eval_recovery(trials, seed, out, _profile(profile, set_), distractors=distractors)
+    _print_metrics(m, ("trials", "first_stage_success_rate", "wrong_person_rate", "median_time_to_reacquire_s", "second_stage_success_rate"), out)
+
+
+@eval_app.command("follow")
+def eval_follow_cmd(
+    scenario: Annotated[str, typer.Option(help="Scenario: 1, 2, 3 or a path to a scenario YAML.")] = "1",
+    controller: Annotated[str, typer.Option(help="ppo or proportional.")] = "ppo",
+    seed: SeedOpt = 0,
+    out: OutDir = Path("out/eval/follow"),
+    profile: ProfileOpt = "sim",
+    set_: SetOpt = None,
+) -> None:
+    """The paper's following experiment: the person walks the scenario out and back; the full loop runs."""
+    from follower.eval.follow import eval_follow
+
+    m = eval_follow(scenario, controller, seed, out, _profile(profile, set_))
+    _print_metrics(m, ("completed", "in_range_fraction", "mean_abs_distance_error_m", "min_distance_m", "max_distance_m", "lost_events", "target_id_switches"), out)
+
+
+# ---------------------------------------------------------------- calibrate
+@calibrate_app.command("homography")
+def calibrate_homography_cmd(
+    profile: ProfileOpt = "sim",
+    out: Annotated[Path, typer.Option("--out", help="YAML snippet with the matrix (include it in a profile).")] = Path("out/calibration/homography.yaml"),
+    source: Annotated[str, typer.Option(help="sim (a calibration board in the simulator) or images (checkerboard images of both cameras).")] = "sim",
+    images: Annotated[Optional[Path], typer.Option(help="With --source images: a folder of rgb_*.png / depth_*.png pairs.")] = None,
+    set_: SetOpt = None,
+) -> None:
+    """Estimate the RGB -> depth homography and report its reprojection RMSE in pixels."""
+    from follower.perception.calibration import calibrate_homography
+
+    m = calibrate_homography(_profile(profile, set_), out, source=source, images=images)
+    _print_metrics(m, ("rmse_px", "pairs", "points"), out)
+
+
+# ---------------------------------------------------------------- sim
+@sim_app.command("serve-naoqi")
+def serve_naoqi_cmd(
+    scenario: Annotated[str, typer.Option(help="Scenario: 1, 2, 3 or a path to a scenario YAML.")] = "1",
+    port: Annotated[int, typer.Option(help="TCP port to listen on (loopback).")] = 9559,
+    host: Annotated[str, typer.Option(help="Address to listen on; keep 127.0.0.1 unless you know why.")] = "127.0.0.1",
+    seed: SeedOpt = 0,
+    profile: ProfileOpt = "sim",
+    drop_at: Annotated[Optional[float], typer.Option(help="Fault: drop every connection this many seconds after start.")] = None,
+    stall_at: Annotated[Optional[float], typer.Option(help="Fault: freeze the cameras at this time...")] = None,
+    stall_for: Annotated[float, typer.Option(help="...for this long (s).")] = 0.5,
+    malformed_every: Annotated[int, typer.Option(help="Fault: every n-th image buffer is malformed (0 = never).")] = 0,
+    slow: Annotated[float, typer.Option(help="Fault: delay every call by this many seconds.")] = 0.0,
+    set_: SetOpt = None,
+) -> None:
+    """A virtual Pepper: the simulator behind Pepper's NAOqi services, served with qi."""
+    from follower.sim.naoqi_server import NaoqiFaults, serve_naoqi
+
+    faults = NaoqiFaults(drop_at_s=drop_at, stall_at_s=stall_at, stall_for_s=stall_for, malformed_every=malformed_every, slow_s=slow)
+    serve_naoqi(_profile(profile, set_), scenario, port, host=host, seed=seed, faults=faults)
+
+
 @app.command("check-profile")
 def check_profile(profile: ProfileOpt = "sim", set_: SetOpt = None) -> None:
     """Validate a profile and print it with every default filled in."""

@@ -234,9 +234,8 @@ def test_nms_keeps_best_of_overlaps():
 
 def test_targets_roundtrip_through_decoder():
     """Training targets decoded by the runtime decoder give the boxes back (centre cell + offset)."""
-    pytest.importorskip("torch")
     from follower.perception.detector import decode_centernet
-    from follower.perception.detector_net import gaussian_targets
+    from follower.perception.detector_data import gaussian_targets
 
     boxes = np.array([[30.5, 20.0, 90.0, 200.0], [200.0, 0.0, 320.0, 240.0]], np.float32)
     ignore = np.array([[250.0, 100.0, 260.0, 120.0]], np.float32)

@@ -161,7 +161,7 @@ def profile_limit(robot: NaoqiRobot) -> float:
 def test_frames_decode_and_depth_matches_world_to_the_mm(pepper, robot):
     _, world, vp = pepper
     robot.send(Command(0.0, 0.0, 0.0, 0.3, 0.1))  # a still head, so the angles at capture are known
-    assert wait_for(lambda: (im := vp.last_image()) is not None and abs(im.head_yaw - 0.3) < 1e-3
+    assert wait_for(lambda: (im := vp.last_image("top")) is not None and abs(im.head_yaw - 0.3) < 1e-3
                     and abs(im.head_pitch - 0.1) < 1e-3, 4.0)
     time.sleep(0.5)
     f = robot.rgb.read_latest(max_age_s=1.0)
@@ -173,20 +173,55 @@ def test_frames_decode_and_depth_matches_world_to_the_mm(pepper, robot):
     # freeze the camera, wait until the client holds the frozen image, compare with the world's depth
     vp.stall_frames(30.0)
     try:
-        served = vp.last_image()
+        served, served_d = vp.last_image("top"), vp.last_image("depth")
         got = wait_for(lambda: (x := robot.depth.read_latest()) is not None and x.t > 0 and
-                       np.array_equal(np.rint(x.image * 1000).astype(np.uint16), served.depth_mm) and x, 2.0)
+                       np.array_equal(np.rint(x.image * 1000).astype(np.uint16), served_d.data) and x, 2.0)
         assert got, "the client never received the served depth image"
-        world_d = np.nan_to_num(served.depth_m)
+        world_d = np.nan_to_num(served_d.depth_m)
         valid = world_d > 0
         assert valid.mean() > 0.3
         assert np.all(got.image[~valid] == 0.0)
         assert np.max(np.abs(got.image[valid] - world_d[valid])) <= 0.0005 + 1e-6
-        rgb = wait_for(lambda: (x := robot.rgb.read_latest()) is not None and np.array_equal(x.image, served.rgb) and x, 2.0)
+        rgb = wait_for(lambda: (x := robot.rgb.read_latest()) is not None and np.array_equal(x.image, served.data) and x, 2.0)
         assert rgb, "the client never received the served RGB image"
         assert (rgb.head_yaw, rgb.head_pitch) == pytest.approx((served.head_yaw, served.head_pitch), abs=0.05)
     finally:
         vp.stall_frames(0.0)
+
+
+def test_plain_qi_client_sees_naoqi_conventions(pepper):
+    """What anyone's NAOqi code would do, without NaoqiRobot."""
+    import qi
+
+    profile, _, vp = pepper
+    s = qi.Session()
+    s.connect(vp.url)
+    try:
+        video, motion, memory = s.service("ALVideoDevice"), s.service("ALMotion"), s.service("ALMemory")
+        h = video.subscribeCamera("raw_client", 0, 1, 13, 15)  # kTopCamera, kQVGA, kBGRColorSpace
+        assert h.startswith("raw_client")
+        img = wait_for(lambda: _try(video.getImageRemote, h), 3.0)
+        assert img[:4] == (320, 240, 3, 13) or list(img[:4]) == [320, 240, 3, 13]
+        assert isinstance(img[6], bytearray) and len(img[6]) == 320 * 240 * 3 and img[7] == 0
+        assert img[8] > 0 > img[10] and img[9] > 0 > img[11]  # left/top positive, right/bottom negative
+        assert video.unsubscribe(h) is True
+        motion.moveToward(1.0, 0.0, -0.5)
+        assert vp.base_command() == pytest.approx((profile.limits.max_vx, 0.0, -0.5 * profile.limits.max_vtheta))
+        motion.stopMove()
+        assert vp.base_command() == (0.0, 0.0, 0.0)
+        assert motion.getAngles("Head", True) == pytest.approx(motion.getAngles(["HeadYaw", "HeadPitch"], True))
+        assert memory.getData("MiddleTactilTouched") in (0.0, 1.0)
+        with pytest.raises(RuntimeError, match="unknown handle"):
+            video.getImageRemote("nobody_0")
+    finally:
+        s.close()
+
+
+def _try(fn, *args):
+    try:
+        return fn(*args)
+    except RuntimeError:
+        return None
 
 
 def test_depth_to_mm_rounds_and_marks_invalid():

@@ -12,6 +12,7 @@ the target was last seen even after the robot has rotated since.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from py_trees.common import Status
@@ -57,6 +58,7 @@ class RotateSearch(Leaf):
     WRITES = (keys.COMMAND, keys.SEARCH_PHASE)
     HEAD_SWEEP = 1.9  # rad: head yaw used at the side limits (Pepper: 2.0857)
     DWELL_S = 1.0  # hold a newly seen person this long so the tracker can confirm and re-identify
+    MAX_DWELLS = 6  # a crowd (or false detections) must not eat the whole time limit
     AIM_TOL = 0.12  # rad: head counts as "there"
     CHECKED_TOL = 0.3  # rad: a person within this of an already checked bearing is not re-checked
     LEAD_S = 1.0  # s of the target's own motion added to its last bearing
@@ -85,7 +87,7 @@ class RotateSearch(Leaf):
         self._dwell: tuple[float, float] | None = None  # (odom bearing, until t)
         self._checked: list[float] = []
         self._moving = False
-        self._last_seen_t: float | None = None
+        self._history: deque[tuple[float, float]] = deque(maxlen=12)  # (t, odom bearing) of sightings
 
     # ------------------------------------------------------------------ memory
     def remember(self, _tree=None) -> None:
@@ -100,12 +102,35 @@ class RotateSearch(Leaf):
             return
         offset, rate = self._image_angles(target.box, target.velocity)
         gaze = state.theta + frame.head_yaw
+        bearing = _wrap(gaze + offset)
+        hist = self._history
+        if hist and frame.t - hist[-1][0] > 0.5:
+            hist.clear()  # a new sighting episode
+        if not hist or frame.t > hist[-1][0]:
+            hist.append((frame.t, bearing))
+        rate = self._bearing_rate(rate)
         xy = self.sighting.xy if self.sighting is not None else None
         pose: TargetPose | None = self.get(keys.TARGET_POSE)
         if pose is not None and pose.valid and math.isfinite(pose.x) and math.isfinite(pose.y):
             cth, sth = math.cos(state.theta), math.sin(state.theta)
             xy = (state.x + cth * pose.x - sth * pose.y, state.y + sth * pose.x + cth * pose.y)
-        self.sighting = Sighting(frame.t, _wrap(gaze + offset), rate, offset, xy)
+        self.sighting = Sighting(frame.t, bearing, rate, offset, xy)
+
+    def _bearing_rate(self, fallback: float) -> float:
+        """The target's own angular rate: slope of its odom-frame bearing over the last 0.6 s.
+
+        The odom-frame bearing already has the robot's turning taken out, whatever the tracker's
+        velocity estimate does; the tracker's rate is the fallback for a too-short history.
+        """
+        t_last, b_last = self._history[-1]
+        pts = [(t - t_last, _wrap(b - b_last)) for t, b in self._history if t_last - t <= 0.6]
+        if len(pts) < 2 or -pts[0][0] < 0.1:
+            return fallback
+        ts = [p[0] for p in pts]
+        bs = [p[1] for p in pts]
+        tm, bm = sum(ts) / len(ts), sum(bs) / len(bs)
+        den = sum((t - tm) ** 2 for t in ts)
+        return sum((t - tm) * (b - bm) for t, b in zip(ts, bs)) / den if den > 1e-9 else fallback
 
     def _image_angles(self, box, velocity) -> tuple[float, float]:
         """Angle of a box centre from the optical axis (+ left) and its angular rate (+ left)."""
@@ -199,6 +224,8 @@ class RotateSearch(Leaf):
     def _dwell_command(self, now: float, st: RobotState) -> tuple[Command | None, str, str]:
         """Centre and hold a person who just came into view (not the target yet, maybe later)."""
         if self._dwell is None:
+            if len(self._checked) >= self.MAX_DWELLS:
+                return None, "", ""
             b = self._new_person_bearing(st)
             if b is None:
                 return None, "", ""

@@ -21,12 +21,18 @@ import numpy as np
 from follower.control.kinematic_env import BatchedFollowVecEnv, FollowEnvParams
 from follower.control.observation import ACT_DIM, OBS_DIM
 
-DEFAULT_STEPS = 1_000_000
+DEFAULT_STEPS = 1_250_000
 EVAL_SEED = 10_000  # evaluation episode i uses seed EVAL_SEED + i
 EVAL_EPISODES = 32
+VALIDATION_SEED = 20_000  # checkpoints are chosen on these seeds, never on the evaluation seeds
+CHECK_EVERY = 250_000  # steps between checkpoint validations (the best one is exported)
 HIDDEN = (64, 64)
+OBS_CLIP = 10.0  # VecNormalize's default clip_obs
+NORM_OBS = True
+LOG_STD_INIT = -1.0  # exploration std about 0.37 of the action range at the start
+LR_FINAL_FRACTION = 0.05  # learning rate decays linearly to this fraction of its start
 PPO_SETTINGS: dict[str, Any] = dict(
-    n_steps=64, batch_size=512, n_epochs=10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0
+    n_steps=64, batch_size=512, n_epochs=10, learning_rate=1e-3, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0
 )
 N_ENVS = 64
 
@@ -71,10 +77,16 @@ def _build_actor(hidden: tuple[int, ...] = HIDDEN):
     from torch import nn
 
     class Actor(nn.Module):
-        """Deterministic actor: obs -> mean action, clipped to [-1, 1] as SB3's predict does."""
+        """Deterministic actor: normalised obs -> mean action, clipped to [-1, 1] as SB3's predict does.
+
+        The observation normalisation of training (VecNormalize) is folded in as two buffers.
+        """
 
         def __init__(self) -> None:
             super().__init__()
+            self.register_buffer("obs_mean", torch.zeros(OBS_DIM))
+            self.register_buffer("obs_std", torch.ones(OBS_DIM))
+            self.obs_clip = float(OBS_CLIP)
             layers: list[nn.Module] = []
             d = OBS_DIM
             for h in hidden:
@@ -84,16 +96,23 @@ def _build_actor(hidden: tuple[int, ...] = HIDDEN):
             self.net = nn.Sequential(*layers)
 
         def forward(self, obs: torch.Tensor) -> torch.Tensor:
-            return torch.clamp(self.net(obs), -1.0, 1.0)
+            x = torch.clamp((obs - self.obs_mean) / self.obs_std, -self.obs_clip, self.obs_clip)
+            return torch.clamp(self.net(x), -1.0, 1.0)
 
     return Actor()
 
 
-def actor_from_sb3(model: Any):
-    """Copy SB3's policy trunk + action head into a plain :func:`_build_actor` module."""
+def actor_from_sb3(model: Any, vecnorm: Any = None):
+    """Copy SB3's policy trunk + action head (and ``vecnorm``'s obs statistics) into one module."""
     import torch
 
     actor = _build_actor()
+    if vecnorm is not None and vecnorm.norm_obs:
+        rms = vecnorm.obs_rms
+        with torch.no_grad():
+            actor.obs_mean.copy_(torch.as_tensor(rms.mean, dtype=torch.float32))
+            actor.obs_std.copy_(torch.as_tensor(np.sqrt(rms.var + vecnorm.epsilon), dtype=torch.float32))
+        actor.obs_clip = float(vecnorm.clip_obs)
     linears_src = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     linears_src.append(model.policy.action_net)
     linears_dst = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
@@ -111,6 +130,7 @@ def load_torch_actor(path: str | Path):
     blob = torch.load(Path(path), map_location="cpu", weights_only=True)
     actor = _build_actor(tuple(blob["hidden"]))
     actor.load_state_dict(blob["state_dict"])
+    actor.obs_clip = float(blob.get("obs_clip", OBS_CLIP))
     return actor.eval()
 
 
@@ -131,11 +151,18 @@ def export_actor(actor: Any, out: Path) -> tuple[Path, Path]:
         dynamo=False,
     )
     pt = out.with_suffix(".pt")
-    torch.save({"state_dict": actor.state_dict(), "hidden": list(HIDDEN), "obs_dim": OBS_DIM, "act_dim": ACT_DIM}, pt)
+    blob = {"state_dict": actor.state_dict(), "hidden": list(HIDDEN), "obs_clip": actor.obs_clip, "obs_dim": OBS_DIM, "act_dim": ACT_DIM}
+    torch.save(blob, pt)
     return out, pt
 
 
-def plot_curve(returns: list[float], out_png: Path, eval_return: float | None = None, window: int = 100) -> None:
+def plot_curve(
+    returns: list[float],
+    out_png: Path,
+    eval_return: float | None = None,
+    checks: list[tuple[int, int, float]] | None = None,
+    window: int = 100,
+) -> None:
     """Moving average of training episode returns (the paper's Fig. 12)."""
     import matplotlib
 
@@ -148,6 +175,8 @@ def plot_curve(returns: list[float], out_png: Path, eval_return: float | None = 
         w = min(window, r.size)
         ma = np.convolve(r, np.ones(w) / w, mode="valid")
         ax.plot(np.arange(w, r.size + 1), ma, label=f"moving average ({w} episodes)")
+    if checks:
+        ax.plot([c[1] for c in checks], [c[2] for c in checks], "o", color="tab:orange", label="validation (deterministic)")
     ax.axhline(2500.0, color="grey", ls="--", lw=0.8, label="best possible (2500)")
     if eval_return is not None:
         ax.axhline(eval_return, color="tab:green", ls=":", label=f"deterministic eval: {eval_return:.0f}")
@@ -163,7 +192,12 @@ def plot_curve(returns: list[float], out_png: Path, eval_return: float | None = 
 
 
 def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True) -> dict:
-    """Train, evaluate (deterministic, 32 fixed seeds) and export; returns the metrics."""
+    """Train, evaluate (deterministic, 32 fixed seeds) and export; returns the metrics.
+
+    Every ``CHECK_EVERY`` steps the deterministic actor is validated on 32 other fixed seeds and
+    the best checkpoint is kept (PPO here sometimes drops for a while late in training); the
+    reported ``mean_return`` is that checkpoint's return on the evaluation seeds.
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -173,53 +207,74 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True)
     steps = int(steps or DEFAULT_STEPS)
     out = Path(out)
     t0 = time.perf_counter()
-    env = VecNormalize(VecMonitor(BatchedFollowVecEnv(N_ENVS, seed)), norm_obs=False, norm_reward=True, gamma=PPO_SETTINGS["gamma"])
+    env = VecNormalize(
+        VecMonitor(BatchedFollowVecEnv(N_ENVS, seed)), norm_obs=NORM_OBS, norm_reward=True, clip_obs=OBS_CLIP, gamma=PPO_SETTINGS["gamma"]
+    )
+    settings = dict(PPO_SETTINGS)
+    lr0 = settings.pop("learning_rate")
     model = PPO(
         "MlpPolicy",
         env,
-        policy_kwargs=dict(net_arch=dict(pi=list(HIDDEN), vf=list(HIDDEN)), activation_fn=torch.nn.Tanh),
+        learning_rate=lambda remaining: lr0 * (LR_FINAL_FRACTION + (1.0 - LR_FINAL_FRACTION) * remaining),
+        policy_kwargs=dict(net_arch=dict(pi=list(HIDDEN), vf=list(HIDDEN)), activation_fn=torch.nn.Tanh, log_std_init=LOG_STD_INIT),
         seed=seed,
         device="cpu",
         verbose=0,
-        **PPO_SETTINGS,
+        **settings,
     )
     returns: list[float] = []
+    checks: list[tuple[int, int, float]] = []  # (steps, training episodes, validation mean return)
+    best: dict[str, Any] = {"score": -np.inf, "actor": None, "steps": 0}
+
+    def run(actor: Any, seed0: int) -> np.ndarray:
+        def policy(obs: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+        return evaluate(policy, EVAL_EPISODES, seed0)
+
+    def checkpoint() -> None:
+        actor = actor_from_sb3(model, env)
+        score = float(run(actor, VALIDATION_SEED).mean())
+        checks.append((int(model.num_timesteps), len(returns), score))
+        if score > best["score"]:
+            best.update(score=score, actor=actor, steps=int(model.num_timesteps))
 
     class _Cb(BaseCallback):
         def __init__(self, bar: Any, task: Any) -> None:
             super().__init__()
             self.bar, self.task = bar, task
+            self.next_check = CHECK_EVERY
 
         def _on_step(self) -> bool:
             for info in self.locals["infos"]:
                 ep = info.get("episode")
                 if ep is not None:
                     returns.append(float(ep["r"]))
+            if self.num_timesteps >= self.next_check and steps - self.num_timesteps >= CHECK_EVERY // 2:
+                self.next_check += CHECK_EVERY
+                checkpoint()
             if self.bar is not None:
                 ma = np.mean(returns[-100:]) if returns else float("nan")
-                self.bar.update(self.task, completed=self.num_timesteps, description=f"PPO  return(100 ep) {ma:7.0f}")
+                val = f"  validation {checks[-1][2]:6.0f}" if checks else ""
+                self.bar.update(self.task, completed=self.num_timesteps, description=f"PPO  return(100 ep) {ma:6.0f}{val}")
             return True
 
     if progress:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:>9}/{task.total}"),
-                      TimeElapsedColumn(), TimeRemainingColumn()) as bar:
+        columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:>9}/{task.total}"))
+        with Progress(*columns, TimeElapsedColumn(), TimeRemainingColumn()) as bar:
             task = bar.add_task("PPO", total=steps)
             model.learn(total_timesteps=steps, callback=_Cb(bar, task))
     else:
         model.learn(total_timesteps=steps, callback=_Cb(None, None))
+    checkpoint()
     train_s = time.perf_counter() - t0
 
-    actor = actor_from_sb3(model)
-
-    def policy(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
-
-    rets = evaluate(policy)
+    rets = run(best["actor"], EVAL_SEED)
     wall = time.perf_counter() - t0
-    export_actor(actor, out)
+    export_actor(best["actor"], out)
     metrics = {
         "mean_return": float(rets.mean()),
         "wall_time_s": float(wall),
@@ -230,8 +285,11 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True)
         "eval_seed": EVAL_SEED,
         "eval_min_return": float(rets.min()),
         "eval_failures": int((rets < 0).sum()),
+        "selected_checkpoint_steps": best["steps"],
+        "validation": [{"steps": s_, "episodes": e_, "mean_return": v_} for s_, e_, v_ in checks],
         "training_episodes": len(returns),
+        "torch_threads": torch.get_num_threads(),
     }
-    plot_curve(returns, out.with_name(out.stem + "_curve.png"), metrics["mean_return"])
+    plot_curve(returns, out.with_name(out.stem + "_curve.png"), metrics["mean_return"], checks)
     out.with_suffix(".json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

@@ -13,8 +13,9 @@ identity and after how long (from the move), whether the tracker's target ever w
 (``wrong_person``), and, for trials that reach it, whether the second stage (speech, the world's
 scripted responder walks in front and touches the head, Retarget) got the target back.
 
-Identity: with oracle perception a track id is the person id; with the camera the target's box is
-matched to the segmentation truth boxes (best IoU >= ``MIN_IOU``; no match = unknown, not wrong).
+Identity: with oracle perception a track id is the person id; with the camera the body owning most
+of the central pixels of the target's box in the segmentation image (no clear owner = unknown);
+another person counts as taken once shown for ``WRONG_TICKS`` ticks in a row.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from follower.sim.people import BODY_HALF_DEPTH, Static
 SETTLE_S = 2.0  # following before the target is moved
 CONFIRM_S = 1.0  # keep running after a re-acquisition, so that a swap right after it is seen
 HELP_S = 8.0  # room for the second stage after the speech (responder delay, walk, touch)
-MIN_IOU = 0.3
+WRONG_TICKS = 3  # a wrong identity must persist this many ticks (one-frame box lag is not a swap)
 ANGLE_DEG = (60.0, 180.0)
 DISTANCE_M = (0.5, 2.0)
 HALF_ROOM = 6.0
@@ -107,22 +108,28 @@ def choose_perception(profile: Profile, perception: str = "auto") -> tuple[Profi
     return profile.model_copy(update={"perception": "camera"}), camera_label
 
 
-def _identify(box, truth, oracle_id: int | None) -> int | None:
-    """Which simulated person a tracker box shows (None: no clear match)."""
+def _identify(box, seg: np.ndarray, people: dict[int, int], oracle_id: int | None) -> int | None:
+    """Which simulated person a tracker box shows: the body owning most of the box's central pixels.
+
+    ``people`` maps segmentation body ids to person ids. ``None`` when no body clearly dominates
+    (two people overlapping, or mostly background): unknown, not counted either way.
+    """
     if oracle_id is not None:
         return oracle_id
-    best, best_iou = None, MIN_IOU
-    for pt in truth:
-        if pt.box is None:
-            continue
-        x1, y1 = max(box[0], pt.box[0]), max(box[1], pt.box[1])
-        x2, y2 = min(box[2], pt.box[2]), min(box[3], pt.box[3])
-        inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
-        union = (box[2] - box[0]) * (box[3] - box[1]) + (pt.box[2] - pt.box[0]) * (pt.box[3] - pt.box[1]) - inter
-        iou = inter / union if union > 0 else 0.0
-        if iou >= best_iou:
-            best, best_iou = pt.person_id, iou
-    return best
+    h, w = seg.shape
+    x1, y1, x2, y2 = box
+    cx, cy, bw, bh = (x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1
+    u1, u2 = int(max(0, cx - 0.25 * bw)), int(min(w, cx + 0.25 * bw + 1))
+    v1, v2 = int(max(0, cy - 0.35 * bh)), int(min(h, cy + 0.35 * bh + 1))
+    if u2 <= u1 or v2 <= v1:
+        return None
+    ids, counts = np.unique(seg[v1:v2, u1:u2], return_counts=True)
+    ranked = sorted(((int(c), int(i)) for i, c in zip(ids, counts) if int(i) in people), reverse=True)
+    if not ranked or ranked[0][0] < 0.2 * (u2 - u1) * (v2 - v1):
+        return None
+    if len(ranked) > 1 and ranked[0][0] < 1.5 * ranked[1][0]:
+        return None
+    return people[ranked[0][1]]
 
 
 def _free(xy: np.ndarray, others: list[np.ndarray], robot_xy: np.ndarray, clearance: float = 0.8) -> bool:
@@ -166,12 +173,17 @@ def run_trial(profile: Profile, seed: int, index: int, distractors: int = 0) -> 
 
         for _ in range(int(round(SETTLE_S / dt))):
             tick()
+        bodies = {p.body: p.person_id for p in world.people}
+
+        def who_is(track) -> int | None:
+            return _identify(track.box, world.render()[2], bodies, track.track_id if oracle else None)
+
         tr = app.blackboard(keys.TARGET)
-        truth = world.truth()
-        locked = tr is not None and _identify(tr.box, truth, tr.track_id if oracle else None) == tid
+        locked = tr is not None and who_is(tr) == tid
         rec = TrialRecord(index, round(angle, 1), "left" if side > 0 else "right", round(dist, 3), distractors, bool(locked))
         if not locked:
             rec.outcome = "not_locked"
+            rec.sim_s = round(world.t, 2)
             return rec
 
         # move the target out of view, relative to where the camera looks now
@@ -193,6 +205,7 @@ def run_trial(profile: Profile, seed: int, index: int, distractors: int = 0) -> 
         limit = rec_cfg.lost_timeout_s + rec_cfg.search_timeout_s + HELP_S
         searched = False
         lost = False
+        wrong_run = 0  # consecutive ticks the target's box showed somebody else
         t_speech: float | None = None
         t_done: float | None = None
         while world.t - t_move < limit:
@@ -208,10 +221,10 @@ def run_trial(profile: Profile, seed: int, index: int, distractors: int = 0) -> 
             if tr is None:
                 lost = True  # the first tick still shows the frame from before the move
             elif lost:
-                who = _identify(tr.box, world.truth(), tr.track_id if oracle else None)
+                who = who_is(tr)
                 stage = "search" if t_speech is None else "help"
                 if who == tid:
-                    if t_speech is None and not rec.first_stage:
+                    if t_speech is None and not rec.first_stage and not rec.wrong_person:
                         rec.first_stage = True
                         rec.time_to_reacquire_s = round(now, 3)
                         rec.before_search = not searched
@@ -220,11 +233,17 @@ def run_trial(profile: Profile, seed: int, index: int, distractors: int = 0) -> 
                         rec.time_to_second_stage_recovery_s = round(now - t_speech, 3)
                     if t_done is None:
                         t_done = now
-                elif who is not None and not rec.wrong_person:
-                    rec.wrong_person = True
-                    rec.wrong_person_stage = stage
-                    if t_done is None:
-                        t_done = now
+                    wrong_run = 0
+                elif who is not None:
+                    wrong_run += 1
+                    if wrong_run >= WRONG_TICKS and not rec.wrong_person:
+                        rec.wrong_person = True
+                        rec.wrong_person_stage = stage
+                        if stage == "search":  # the search did not bring back the *same* person
+                            rec.first_stage, rec.time_to_reacquire_s = False, None
+                        t_done = now if t_done is None else t_done
+                else:
+                    wrong_run = 0
             if t_done is not None and now - t_done >= CONFIRM_S:
                 break
         if rec.reached_second_stage and rec.second_stage is None:

@@ -99,6 +99,19 @@ def _scene(kind: str, rng: np.random.Generator) -> tuple[dict, list[dict], dict]
         return WaypointWalker([tuple(p) for p in path], speed, False, False, delay)
 
     side = float(rng.choice([-1.0, 1.0]))
+    if kind == "crowd":  # timing: the target and four others walking back and forth, all in view
+        tgt_beh = walker([(d0, -0.6), (d0, 0.6)], 0.3)
+        tgt_beh.loop = True
+        tgt_start = (d0, -0.6)
+        for i in range(4):
+            x = 2.2 + 0.7 * i
+            half = 0.35 * x
+            s2, p2 = _palette(rng)
+            beh = walker([(x, half), (x, -half)], float(rng.uniform(0.3, 0.6)))
+            beh.loop = True
+            people.append({"start": (x, half * (1 if i % 2 else -1)), "yaw": 0.0, "shirt": s2, "pants": p2, "behaviour": beh})
+        target = {"start": tgt_start, "yaw": np.pi, "shirt": shirt, "pants": pants, "behaviour": tgt_beh}
+        return sc, [target, *people], robot
     if kind == "occlusion":
         v = float(rng.uniform(0.35, 0.8))
         span = 1.3
@@ -173,13 +186,13 @@ def _noisy_detections(k: int, gts: list[tuple[int, tuple, float]], rng: np.rando
     return out
 
 
-def generate_sequence(index: int, seed: int, profile: Profile | None = None) -> TrackingSequence:
-    """Run one scripted sequence in the simulator."""
+def generate_sequence(index: int, seed: int, profile: Profile | None = None, kind: str | None = None, seconds: float = SEQ_SECONDS) -> TrackingSequence:
+    """Run one scripted sequence in the simulator (``kind`` defaults to the index's in KINDS)."""
     from follower.sim.world import SimWorld
 
     profile = profile or Profile()
     profile = profile.model_copy(update={"sim": profile.sim.model_copy(update={"render_depth": False})})
-    kind = KINDS[index % len(KINDS)]
+    kind = kind or KINDS[index % len(KINDS)]
     rng = np.random.default_rng([seed, index])
     sc, people, robot = _scene(kind, rng)
     world = SimWorld(profile, sc, seed=int(rng.integers(1 << 30)), distractors=0)
@@ -194,7 +207,7 @@ def generate_sequence(index: int, seed: int, profile: Profile | None = None) -> 
         target_id = ids[0]
         world.light_direction = [float(v) for v in rng.uniform([-2, -2, 1], [2, 2, 4])]
         info = world.rgb_info
-        n = int(SEQ_SECONDS * FPS)
+        n = int(seconds * FPS)
         frames, ts, ego, gt, dets = [], [], [], [], []
         prev = None
         for k in range(n):
@@ -508,3 +521,43 @@ def eval_tracking(
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     log(json.dumps({k: metrics[k] for k in ("HOTA", "MOTA", "IDF1", "id_switches", "target_kept_rate", "ms_per_frame")}))
     return metrics
+
+
+def time_tracking(seconds: float = 10.0, seed: int = 0, profile: Profile | None = None, log: Callable[[str], None] = print) -> dict:
+    """Tracker cost with five people in view at 320x240 (target + 4 walkers), per embedder.
+
+    Wall time (``ms``) and this thread's CPU time (``cpu_ms``, a fairer number on a shared
+    machine), mean and 95th percentile, and how many crops were embedded per frame.
+    """
+    from follower.perception.reid import make_embedder
+    from follower.perception.tracker import Tracker
+
+    profile = profile or Profile()
+    seq = generate_sequence(0, seed, profile, kind="crowd", seconds=seconds)
+    out: dict[str, Any] = {"frames": len(seq), "detections_per_frame": float(len(seq.dets) / len(seq))}
+    images = [seq.image(k) for k in range(len(seq))]
+    for name in ("histogram", "cnn"):
+        cfg = profile.tracker.model_copy(update={"embedder": name})
+        try:
+            emb = make_embedder(cfg, profile.resolve)
+        except Exception as e:  # no model file: report and go on
+            out[name] = {"error": str(e)}
+            continue
+        from follower.perception.tracker import EgoMotion
+
+        trk = Tracker(cfg, emb, seq.camera)
+        ms, cpu, crops = [], [], []
+        for k in range(len(seq)):
+            dets = seq.detections(k)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            trk.update(dets, images[k], float(seq.t[k]), EgoMotion(*seq.ego[k]))
+            ms.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.thread_time() - c0) * 1e3)
+            crops.append(trk.embedded_last)
+        out[name] = {
+            "ms": float(np.mean(ms)), "ms_p95": float(np.percentile(ms, 95)),
+            "cpu_ms": float(np.mean(cpu)), "cpu_ms_p95": float(np.percentile(cpu, 95)),
+            "crops_embedded_per_frame": float(np.mean(crops)),
+        }
+    log(json.dumps(out))
+    return out

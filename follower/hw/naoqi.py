@@ -311,6 +311,11 @@ class NaoqiCamera(Camera):
 
     def _accept(self, img: Any, t_recv: float) -> None:
         r = self._robot
+        try:  # the robot answers with its latest image: skip one we already have before decoding
+            if isinstance(img, (list, tuple)) and len(img) >= 7 and int(img[4]) + int(img[5]) * 1e-6 == self._last_stamp:
+                return
+        except (TypeError, ValueError):
+            pass
         try:
             image, stamp = decode_image(img, self.is_depth, self.info.width, self.info.height)
         except FrameError as e:
@@ -728,8 +733,9 @@ class NaoqiRobot(Robot):
                     if self._stopping.is_set():
                         return
                     if cmd is _STOP:
-                        if not stopped:  # one stopMove per stop, however often the loop asks
+                        if not stopped:  # one stop per stop, however often the loop asks
                             self._call("ALMotion", "stopMove")
+                            self._call("ALMotion", "move", 0.0, 0.0, 0.0)  # also ends a moveToward
                             stopped = True
                         continue
                     if cmd.moving or not stopped:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,43 @@ class DetDataset:
     def load(cls, path: Path) -> DetDataset:
         with np.load(path) as z:
             return cls(**{k: z[k] for k in cls.__dataclass_fields__})
+
+
+def gaussian_targets(
+    boxes: np.ndarray, ignore: np.ndarray, out_h: int, out_w: int, stride: int = 4, alpha: float = 0.54
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """CenterNet targets for one image.
+
+    Returns heat [h, w] (elliptical Gaussians, 1 at centres), neg_weight [h, w] (0 inside ignore
+    boxes, so hidden people are neither positives nor negatives), wh [2, h, w] log sizes, off
+    [2, h, w] and reg_mask [h, w] (1 at centres, where wh/off are supervised).
+    """
+    heat = np.zeros((out_h, out_w), np.float32)
+    negw = np.ones((out_h, out_w), np.float32)
+    wh = np.zeros((2, out_h, out_w), np.float32)
+    off = np.zeros((2, out_h, out_w), np.float32)
+    mask = np.zeros((out_h, out_w), np.float32)
+    for x1, y1, x2, y2 in np.asarray(ignore, np.float32).reshape(-1, 4):
+        a, b = int(np.floor(x1 / stride)), int(np.ceil(x2 / stride))
+        c, d = int(np.floor(y1 / stride)), int(np.ceil(y2 / stride))
+        negw[max(0, c) : max(0, d), max(0, a) : max(0, b)] = 0.0
+    ys = np.arange(out_h, dtype=np.float32)[:, None]
+    xs = np.arange(out_w, dtype=np.float32)[None, :]
+    for x1, y1, x2, y2 in np.asarray(boxes, np.float32).reshape(-1, 4):
+        bw, bh = max(x2 - x1, 1.0), max(y2 - y1, 1.0)
+        cx, cy = (x1 + x2) / 2.0 / stride, (y1 + y2) / 2.0 / stride
+        ix, iy = min(int(cx), out_w - 1), min(int(cy), out_h - 1)
+        sx = max(alpha * bw / stride / 6.0, 0.5)
+        sy = max(alpha * bh / stride / 6.0, 0.5)
+        g = np.exp(-((xs - ix) ** 2) / (2 * sx * sx) - ((ys - iy) ** 2) / (2 * sy * sy))
+        np.maximum(heat, g, out=heat)
+        heat[iy, ix] = 1.0
+        wh[:, iy, ix] = (math.log(bw / stride), math.log(bh / stride))
+        off[:, iy, ix] = (cx - ix - 0.5, cy - iy - 0.5)
+        mask[iy, ix] = 1.0
+    # an ignore box never hides a real positive's neighbourhood
+    negw = np.maximum(negw, (heat > 0.05).astype(np.float32))
+    return heat, negw, wh, off, mask
 
 
 def _rand_color(rng: np.random.Generator, lo: float = 0.05, hi: float = 0.95) -> tuple[float, float, float]:

@@ -6,7 +6,7 @@ the cosine distance ``1 - a @ b`` is small for the same person and large for dif
 * :class:`OnnxEmbedder`: the project's small CNN (trained by ``follower train reid`` on simulator
   crops, see :mod:`follower.perception.reid_train`), run with onnxruntime on one thread.
 * :class:`HistogramEmbedder`: HSV colour histograms of the upper and lower body, the no-model
-  fallback (no file needed, ~20 µs per box).
+  fallback (no file needed).
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ class HistogramEmbedder(Embedder):
     """
 
     def __init__(self, hue_bins: int = 12, crop_size: tuple[int, int] = (20, 8)) -> None:
+        """``crop_size``: (rows, columns) of the pixel grid sampled per box, half of the rows per region."""
         self.hue_bins = hue_bins
         self.crop_h, self.crop_w = crop_size
         self.achromatic_bins = 4
@@ -108,8 +109,8 @@ class HistogramEmbedder(Embedder):
         return out
 
     def _build_projection(self) -> None:
-        # A fine hard histogram (cv2.calcHist, fast) times a fixed soft-assignment matrix equals
-        # the soft histogram up to the fine quantisation, at a fraction of the cost.
+        # Each pixel's fine (30 x 16 x 16) HSV cell looks up its row of soft weights: the soft
+        # histogram up to the fine quantisation, at the cost of one gather.
         self._fine = (30, 16, 16)
         fh, fs, fv = self._fine
         hc = (np.arange(fh) + 0.5) * 180.0 / fh

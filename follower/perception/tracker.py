@@ -18,20 +18,27 @@ Per update:
    the cosine distance to the track's EMA feature and motion the Mahalanobis distance normalised by
    the chi-square 95 % gate; pairs outside the gate or with appearance distance above
    ``max_appearance_distance`` are forbidden.
-5. **Stage 2**: tentative tracks and tracks missed for one frame vs the remaining detections on IoU.
-6. **Update** with NSA (measurement noise ``R * (1 - score)``, score clamped), EMA of features
-   (only from crops not overlapped by another detection, so an occluder does not pollute them),
-   tentative -> confirmed after ``n_init`` hits, deletion after ``max_age_frames`` misses.
+5. **Stage 2**: tentative tracks and tracks missed for one frame vs the remaining detections on
+   IoU (a confirmed track takes a *contested* detection, one overlapping another detection or
+   several tracks, only within twice the motion gate).
+6. **Update** with NSA (measurement noise ``R * (1 - score)``, score clamped; the width's noise is
+   large because a walking person's box width swings with the gait), EMA of features (only from
+   crops not overlapped by another detection, so an occluder does not pollute them), tentative ->
+   confirmed after ``n_init`` hits, deletion after ``max_age_frames`` misses; a lost track sitting
+   on a matched one with the same appearance is merged into it (duplicates from crossings).
 7. **Target lock**: the target's clean features go into a long-term gallery. While the target is
    lost, a confirmed track that never was visible at the same time as the target (so it is
    provably a different person if it was) and whose recent features match the gallery within
    ``reacquire_distance`` becomes the target again *and takes over the target's track id*. A lost
-   target track is only re-matched in stage 1 if the detection also matches the gallery. If no
+   target track is only re-matched, and the target only takes a contested detection, if the crop
+   matches the gallery (and looks no more like a track overlapping it). If no
    target is locked (at start or after :meth:`Tracker.release`) the most central confirmed track is
    locked automatically (``auto_lock=True``); the tree re-targets with :meth:`lock_most_central`.
 
 :meth:`Tracker.update` returns the confirmed tracks matched in this frame (``time_since_update ==
-0``); :meth:`Tracker.tracks` also gives lost ones.
+0``) with the matched detection's box (the filter's box lags a walking person's changing width)
+and the filter's velocity (px/s, ego-motion compensated); :meth:`Tracker.tracks` also gives lost
+ones, with predicted boxes.
 """
 
 from __future__ import annotations
@@ -51,6 +58,11 @@ from follower.types import CameraInfo, Detection, Track
 CHI2_95_4DOF = 9.4877
 _INF = 1e5
 TENTATIVE, CONFIRMED, DELETED = 0, 1, 2
+_EYE8 = np.eye(8)
+_SHIFT8 = np.eye(8, k=4)  # position += dt * velocity
+# DeepSORT's process noise per frame at 30 fps: position 1/20 of the size, velocity 1/160 (in
+# px/frame, so x30 for px/s), squared
+_Q_WEIGHTS = np.array([(1 / 20) ** 2] * 4 + [(30 / 160) ** 2] * 4)
 
 
 @dataclass(frozen=True)
@@ -180,8 +192,8 @@ class Tracker:
     NSA_MIN = 0.1  # lower clamp of (1 - score) so a score of 1 does not make the filter blind
     FEATURE_REFRESH_FRAMES = 5  # re-embed an easy, isolated track at least this often
     CLEAN_OVERLAP = 0.3  # crops covered more than this by another box do not update features
-    GALLERY_EVERY = 2
-    DUPLICATE_IOU = 0.8  # a lost track this close to a matched one is the same person  # add a clean target feature to the gallery every N frames
+    GALLERY_EVERY = 2  # add a clean target feature to the gallery every N frames
+    DUPLICATE_IOU = 0.8  # a lost track this close to a matched one is the same person
 
     def __init__(self, cfg: TrackerConfig, embedder: Embedder, camera: CameraInfo, auto_lock: bool = True) -> None:
         self.cfg = cfg
@@ -233,6 +245,7 @@ class Tracker:
 
         # 3. which crops to embed
         pred = np.array([tr.box() for tr in self._tracks]).reshape(-1, 4)
+        maha_all = self._mahalanobis_all(boxes)  # (tracks, detections)
         iou_dt = iou_matrix(boxes, pred)
         covered = covered_fraction(boxes)
         clean = covered < self.CLEAN_OVERLAP
@@ -275,7 +288,7 @@ class Tracker:
             lam = self.cfg.appearance_weight
             for r, j in enumerate(confirmed):
                 tr = self._tracks[j]
-                maha = self._mahalanobis(tr, boxes)
+                maha = maha_all[j]
                 for i in range(n_det):
                     if maha[i] > CHI2_95_4DOF:
                         continue
@@ -315,7 +328,7 @@ class Tracker:
                 tr = self._tracks[j]
                 # IoU alone is weak evidence where people overlap: a confirmed track takes a
                 # contested detection here only if the motion model finds it plausible
-                maha = self._mahalanobis(tr, boxes[rest]) if tr.state == CONFIRMED else None
+                maha = maha_all[j, rest] if tr.state == CONFIRMED else None
                 for c, i in enumerate(rest):
                     if maha is not None and contested[i] and maha[c] > 2.0 * CHI2_95_4DOF:
                         cost[r, c] = _INF
@@ -399,8 +412,8 @@ class Tracker:
             self._gallery.append(tr.feature.copy())
         self._gallery_mat = None
         self._gallery_added_frame = self._frame
-        for other in self._tracks:
-            other.coexisted_with_target = False
+        for other in self._tracks:  # whoever is in view beside the new target is someone else
+            other.coexisted_with_target = other is not tr and other.time_since_update == 0 and tr.time_since_update == 0
             other.gallery_distances.clear()
         if tr.time_since_update == 0:
             self._target_seen = (tr.last_t, tr.to_track().box, tr.to_track().velocity)
@@ -459,11 +472,6 @@ class Tracker:
                 return False  # the crop looks more like the person overlapping it
         return True
 
-    def _gallery_ok(self, feature: np.ndarray | None) -> bool:
-        if feature is None or not self._gallery:
-            return feature is not None
-        return self.gallery_distance(feature) <= self.cfg.reacquire_distance
-
     def gallery_distance(self, feature: np.ndarray) -> float:
         """Cosine distance of ``feature`` to the target gallery: mean of the 5 nearest entries."""
         if not self._gallery:
@@ -488,12 +496,11 @@ class Tracker:
         kf = tr.kf
         if tr.time_since_update >= 1:
             kf.x[6:8] = 0.0  # a lost box keeps its size
-        F = np.eye(8)
-        F[:4, 4:] = np.eye(4) * dt
+        F = _EYE8 + dt * _SHIFT8
         w, h = max(kf.x[2, 0], 1.0), max(kf.x[3, 0], 1.0)
-        size = np.array([w, h, w, h])
         scale = dt * 30.0  # noise was specified per frame at 30 fps
-        q = np.r_[(self.STD_POS * size) ** 2 * scale, (self.STD_VEL * size * 30.0) ** 2 * scale]
+        size2 = np.array([w * w, h * h, w * w, h * h, w * w, h * h, w * w, h * h])
+        q = size2 * _Q_WEIGHTS * scale
         kf.predict(F=F, Q=np.diag(q))
         kf.x[2, 0] = max(kf.x[2, 0], 2.0)
         kf.x[3, 0] = max(kf.x[3, 0], 2.0)
@@ -522,12 +529,22 @@ class Tracker:
             r = r * max(1.0 - float(score), self.NSA_MIN)
         return np.diag(r)
 
-    def _mahalanobis(self, tr: _Track, boxes: np.ndarray) -> np.ndarray:
-        S = tr.kf.P[:4, :4] + self._measurement_cov(tr, None)
+    def _mahalanobis_all(self, boxes: np.ndarray) -> np.ndarray:
+        """Squared Mahalanobis distance of every detection to every track's prediction, (T, N),
+        in one batched solve (per-track calls cost more in numpy overhead than in arithmetic)."""
+        T, N = len(self._tracks), len(boxes)
+        if T == 0 or N == 0:
+            return np.zeros((T, N))
+        X = np.stack([tr.kf.x[:4, 0] for tr in self._tracks])  # (T, 4)
+        P = np.stack([tr.kf.P[:4, :4] for tr in self._tracks])  # (T, 4, 4)
+        size = np.maximum(np.stack([X[:, 2], X[:, 3], X[:, 2], X[:, 3]], axis=1), 1.0)
+        S = P.copy()
+        idx = np.arange(4)
+        S[:, idx, idx] += (self.MEAS_STD * size) ** 2
         z = np.stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2, boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]], axis=1)
-        d = z - tr.z[None, :]
-        sol = np.linalg.solve(S, d.T)
-        return np.einsum("ij,ji->i", d, sol)
+        d = z[None, :, :] - X[:, None, :]  # (T, N, 4)
+        sol = np.linalg.solve(S, d.transpose(0, 2, 1))  # (T, 4, N)
+        return np.einsum("tni,tin->tn", d, sol)
 
     def _kf_update(self, tr: _Track, box: np.ndarray, score: float) -> None:
         tr.kf.update(_xyxy_to_z(box).reshape(4, 1), R=self._measurement_cov(tr, score))

@@ -68,14 +68,18 @@ class NaoqiFaults:
 
 
 @dataclass
-class _Image:
-    rgb: np.ndarray
-    depth_mm: np.ndarray  # uint16 millimetres, 0 = invalid
-    depth_m: np.ndarray  # the world's depth in metres, kept for tests
-    ts: float  # wall-clock seconds, as a robot stamps its images
+class Shot:
+    """One served camera image: what ``getImageRemote`` sends, plus the world's depth for tests."""
+
+    camera: str  # "top" or "depth"
+    data: np.ndarray  # RGB H×W×3 uint8, or depth H×W uint16 millimetres (0 = invalid)
+    ts: float  # wall-clock seconds of the step it shows, as a robot stamps at exposure
     seq: int
+    step: int
     head_yaw: float
     head_pitch: float
+    depth_m: np.ndarray | None = None  # the world's depth in metres (depth camera only)
+    buffers: dict | None = None  # (w, h, colorspace) -> serialised bytes, made once per image
 
 
 @dataclass
@@ -128,7 +132,8 @@ class VirtualPepper:
 
     ``world`` is a :class:`follower.sim.world.SimWorld` (anything with its API works).
     ``start()`` listens and starts the thread; ``close()`` stops both. All world access happens
-    on the sim thread or under ``self.lock``, since pybullet is not thread-safe.
+    on the sim thread or under ``self.lock``, since pybullet is not thread-safe; service calls
+    touch only the small ``_io`` state, so they answer while a frame renders.
     """
 
     def __init__(self, world: Any, profile: Profile, port: int = 9559, host: str = "127.0.0.1",
@@ -138,7 +143,9 @@ class VirtualPepper:
         self.host, self.port = host, int(port)
         self.faults = faults or NaoqiFaults()
         self.render_enabled = render
-        self.lock = threading.RLock()
+        self.lock = threading.RLock()  # the world (pybullet): sim thread, say(), touch_head()
+        # commands, counters, subscriptions: never held across a render, so calls answer at once
+        self._io = threading.Lock()
         self.counts: dict[str, int] = {}
         self._cmd = [0.0, 0.0, 0.0]  # base velocity command
         st = world.robot_state()
@@ -147,7 +154,7 @@ class VirtualPepper:
         self._head_speed = [HEAD_MAX_SPEED, HEAD_MAX_SPEED]
         self._state = st
         self._pose = tuple(world.robot_pose())
-        self._image: _Image | None = None
+        self._shots: dict[str, Shot | None] = {"top": None, "depth": None}
         self._subs: dict[str, _Sub] = {}
         self._stall_until = -1.0
         self._malformed_left = 0
@@ -169,6 +176,7 @@ class VirtualPepper:
         self._step_wall = time.time()
         self._rendered_step = -1
         self._truth: dict[str, Any] = {}
+        self.render_ms = 0.0  # running mean of one RGB + depth render
         self._update_truth()
 
     # ----------------------------------------------------------------- life cycle
@@ -248,7 +256,7 @@ class VirtualPepper:
     def _run(self) -> None:
         """Step in real time at the control rate; render when a frame is due.
 
-        A render (~40-100 ms for RGB + depth on a busy 2-core machine) holds the steps back;
+        A render (~35-100 ms per camera on a busy 2-core machine) holds the steps back;
         the missed steps are then run at once, so world time keeps up with the wall clock and
         the camera simply delivers fewer, older frames, as a loaded robot would.
         """
@@ -270,7 +278,7 @@ class VirtualPepper:
             if now >= next_frame:
                 if self.render_enabled and self._subs and now >= self._stall_until:
                     self._render()
-                next_frame = max(next_frame + frame_dt, now)
+                next_frame = max(next_frame + frame_dt / 2, now)  # two cameras take turns
             wait = min(next_step, next_frame) - time.monotonic()
             if wait > 0:
                 self._stop.wait(wait)
@@ -285,13 +293,15 @@ class VirtualPepper:
             self.stall_frames(f.stall_for_s)
 
     def _step(self, dt: float) -> None:
-        with self.lock:
+        with self._io:
             for i in range(2):  # head setpoints move at fractionMaxSpeed * max speed
                 err = self._head_target[i] - self._head_set[i]
                 lim = self._head_speed[i] * dt
                 self._head_set[i] += float(np.clip(err, -lim, lim))
             vx, vy, vth = self._cmd
-            self.world.set_command(Command(vx, vy, vth, self._head_set[0], self._head_set[1]))
+            head = list(self._head_set)
+        with self.lock:
+            self.world.set_command(Command(vx, vy, vth, head[0], head[1]))
             self.world.step(dt)
             self._state = self.world.robot_state()
             self._pose = tuple(float(v) for v in self.world.robot_pose())
@@ -302,18 +312,33 @@ class VirtualPepper:
             self._raise_touch()
 
     def _render(self) -> None:
-        """Render the current step once (so the camera rate is at most the step rate)."""
+        """Render one camera: the subscribed one whose image is oldest, once per world step.
+
+        The two cameras take turns (as real, unsynchronised cameras would), so each render
+        holds the GIL half as long and each image reaches clients about a render sooner.
+        """
+        with self._io:
+            wanted = {"depth" if s.camera == K_DEPTH_CAMERA else "top" for s in self._subs.values()}
         with self.lock:  # stall_frames() takes the lock too: no image lands after it returns
-            steps = int(getattr(self.world, "steps", -2))
-            if steps == self._rendered_step or time.monotonic() < self._stall_until:
+            if time.monotonic() < self._stall_until:
                 return
-            self._rendered_step = steps
+            steps = int(getattr(self.world, "steps", 0))
+            due = [c for c in ("top", "depth") if c in wanted and (self._shots[c] is None or self._shots[c].step != steps)]
+            if not due:
+                return
+            cam = min(due, key=lambda c: -1 if self._shots[c] is None else self._shots[c].step)
             st, ts = self._state, self._step_wall
-            rgb, depth = self.world.render()[:2]
-            seq = self._image.seq + 1 if self._image else 0
-            # stamped with the wall-clock time of the step it shows, as a robot stamps at exposure
-            self._image = _Image(np.ascontiguousarray(rgb, dtype=np.uint8), depth_to_mm(depth), depth, ts, seq,
-                                 st.head_yaw, st.head_pitch)
+            t0 = time.perf_counter()
+            depth_m = None
+            if cam == "top":
+                data = np.ascontiguousarray(self.world.render_rgb()[0], dtype=np.uint8)
+            else:
+                depth_m = self.world.render_depth()
+                data = depth_to_mm(depth_m)
+            ms = (time.perf_counter() - t0) * 1000.0
+            self.render_ms = ms if self.render_ms == 0.0 else 0.9 * self.render_ms + 0.1 * ms
+            old = self._shots[cam]
+            self._shots[cam] = Shot(cam, data, ts, old.seq + 1 if old else 0, steps, st.head_yaw, st.head_pitch, depth_m)
 
     def _raise_touch(self) -> None:
         mem = self._services.get("ALMemory")
@@ -321,9 +346,9 @@ class VirtualPepper:
             mem.raiseEvent("MiddleTactilTouched", 1.0)
             mem.raiseEvent("MiddleTactilTouched", 0.0)
 
-    def last_image(self) -> _Image | None:
-        """The newest rendered image (what getImageRemote serves now), for tests and tools."""
-        return self._image
+    def last_image(self, camera: str = "top") -> Shot | None:
+        """The newest image of ``camera`` ("top" or "depth"), what getImageRemote serves now."""
+        return self._shots[camera]
 
     def truth(self) -> dict[str, Any]:
         """Ground truth for metrics of a run against the virtual Pepper (refreshed every step)."""
@@ -345,7 +370,7 @@ class VirtualPepper:
 
     def base_command(self) -> tuple[float, float, float]:
         """The base velocity the clients last commanded (zero after stopMove)."""
-        with self.lock:
+        with self._io:
             return tuple(self._cmd)  # type: ignore[return-value]
 
     # ----------------------------------------------------------------- faults
@@ -362,7 +387,7 @@ class VirtualPepper:
             time.sleep(self.faults.slow_s)
 
     def _count(self, name: str) -> None:
-        with self.lock:
+        with self._io:
             self.counts[name] = self.counts.get(name, 0) + 1
 
     # ----------------------------------------------------------------- service helpers
@@ -370,7 +395,7 @@ class VirtualPepper:
         vals = [float(vx), float(vy), float(vth)]
         if not all(math.isfinite(v) for v in vals):
             raise RuntimeError("ALMotion.move: non-finite velocity")
-        with self.lock:
+        with self._io:
             self._cmd = vals
 
     def set_head(self, names: Any, angles: Any, fraction: float) -> None:
@@ -382,7 +407,7 @@ class VirtualPepper:
             raise RuntimeError(f"ALMotion.setAngles: {len(joints)} joints but {len(vals)} angles")
         frac = float(np.clip(float(fraction), 0.0, 1.0))
         lim = self.profile.limits
-        with self.lock:
+        with self._io:
             for j, a in zip(joints, vals):
                 if not math.isfinite(a):
                     raise RuntimeError("ALMotion.setAngles: non-finite angle")
@@ -405,23 +430,29 @@ class VirtualPepper:
         sub = self._subs.get(handle)
         if sub is None:
             raise RuntimeError(f"ALVideoDevice.getImageRemote: unknown handle '{handle}'")
-        img = self._image
+        img = self._shots["depth" if sub.camera == K_DEPTH_CAMERA else "top"]
         if img is None:
             # Like a real robot before the first frame: the call fails (None is not the layout).
             raise RuntimeError("ALVideoDevice.getImageRemote: no image yet")
         self._frame_calls += 1
         w, h = RESOLUTIONS[sub.resolution]
+        key = (w, h, sub.colorspace)
+        if img.buffers is None:
+            img.buffers = {}
+        raw = img.buffers.get(key)
+        if raw is None:
+            data = _resize(img.data, w, h)
+            if sub.camera == K_DEPTH_CAMERA:
+                raw = data.astype("<u2").tobytes()
+            else:
+                raw = np.ascontiguousarray(data[..., ::-1] if sub.colorspace == K_BGR else data).tobytes()
+            img.buffers[key] = raw
+        buf = bytearray(raw)
         if sub.camera == K_DEPTH_CAMERA:
-            data = _resize(img.depth_mm, w, h)
             layers = 2
-            buf = bytearray(data.astype("<u2").tobytes())
             hf, vf = self.profile.camera.depth_hfov_deg, self.profile.camera.depth_vfov_deg
         else:
-            data = _resize(img.rgb, w, h)
-            if sub.colorspace == K_BGR:
-                data = data[..., ::-1]
             layers = 3
-            buf = bytearray(np.ascontiguousarray(data).tobytes())
             hf, vf = self.profile.camera.rgb_hfov_deg, self.profile.camera.rgb_vfov_deg
         sec = int(img.ts)
         usec = int(round((img.ts - sec) * 1e6))
@@ -450,7 +481,7 @@ class VirtualPepper:
         ok = (K_DEPTH, K_RAW_DEPTH) if camera == K_DEPTH_CAMERA else (K_RGB, K_BGR)
         if colorspace not in ok:
             raise RuntimeError(f"ALVideoDevice.subscribeCamera: colour space {colorspace} not served for camera {camera}")
-        with self.lock:
+        with self._io:
             i = 0
             while f"{name}_{i}" in self._subs:
                 i += 1
@@ -459,7 +490,7 @@ class VirtualPepper:
         return handle
 
     def unsubscribe(self, handle: str) -> bool:
-        with self.lock:
+        with self._io:
             return self._subs.pop(handle, None) is not None
 
     def say(self, text: str) -> None:
@@ -713,8 +744,15 @@ class _Control(_Service):
 
     def counts(self):
         vp = self._vp
-        with vp.lock:
+        with vp._io:
             return dict(vp.counts)
+
+    def simStats(self):
+        """{render_ms (running mean of one camera), frames rendered (both cameras), sim time, wall time since start}"""
+        vp = self._vp
+        shots = [vp.last_image(c) for c in ("top", "depth")]
+        return {"render_ms": float(vp.render_ms), "frames": int(sum(x.seq + 1 for x in shots if x)),
+                "sim_t": float(getattr(vp.world, "t", 0.0)), "wall_t": float(time.monotonic() - vp._t0)}
 
     def truth(self):
         """{t, target_distance (-1: none), target_present, target_done, min_person_distance}"""
@@ -769,4 +807,7 @@ def serve_naoqi(profile: Profile, scenario: str, port: int, host: str = "127.0.0
         finally:
             for sig, h in prev.items():
                 signal.signal(sig, h)
-        print("virtual Pepper stopped", flush=True)
+        try:
+            print("virtual Pepper stopped", flush=True)
+        except OSError:  # whoever read our stdout is gone
+            pass
