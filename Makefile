@@ -18,7 +18,14 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
+	# TrackEval (HOTA) declares opencv-python, which would clash with the headless build: no deps
+	$(BIN)/python -m pip install --quiet --no-deps trackeval==1.3.0 tabulate==0.10.0 pycocotools==2.0.11
 	touch $(STAMP)
+
+# boxmot for bench/trackers.py only, kept out of the project's environment (it would replace
+# filterpy, click and OpenCV there)
+$(VENV)/boxmot-bench: $(STAMP) $(VENV)/boxmot-bench
+	$(BIN)/python -m pip install --quiet --no-deps --target $(VENV)/boxmot-bench boxmot==25.0.0 lapx==0.11.1
 
 setup: $(STAMP)
 
@@ -31,7 +38,7 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
-bench: $(STAMP)
+bench: $(STAMP) $(VENV)/boxmot-bench
 	mkdir -p out/bench
 	for b in bench/*.py; do $(BIN)/python $$b --json out/bench/$$(basename $$b .py).json || exit 1; done
 

@@ -269,6 +269,7 @@ class NaoqiCamera(Camera):
         self._robot = robot
         self._latest: Frame | None = None
         self._last_stamp: float | None = None
+        self._last_key: tuple | None = None  # header + buffer length of the last accepted image
         self._thread: threading.Thread | None = None
 
     def read_latest(self, max_age_s: float | None = None) -> Frame | None:
@@ -311,8 +312,9 @@ class NaoqiCamera(Camera):
 
     def _accept(self, img: Any, t_recv: float) -> None:
         r = self._robot
-        try:  # the robot answers with its latest image: skip one we already have before decoding
-            if isinstance(img, (list, tuple)) and len(img) >= 7 and int(img[4]) + int(img[5]) * 1e-6 == self._last_stamp:
+        try:  # the robot answers with its latest image: skip one we already hold before decoding
+            if (isinstance(img, (list, tuple)) and len(img) >= 7 and self._last_key is not None
+                    and (*(int(v) for v in img[:6]), len(img[6])) == self._last_key):
                 return
         except (TypeError, ValueError):
             pass
@@ -326,6 +328,7 @@ class NaoqiCamera(Camera):
         if stamp == self._last_stamp:
             return  # the robot has no newer image (or its camera stalled): keep the old frame's age
         self._last_stamp = stamp
+        self._last_key = (*(int(v) for v in img[:6]), len(img[6]))
         t = r._clock.to_local(stamp, t_recv)
         yaw, pitch = r._head.at(t)
         self._latest = Frame(image=image, t=t, seq=self.frames, camera=self.info.name, head_yaw=yaw, head_pitch=pitch)

@@ -383,6 +383,7 @@ class VirtualPepper:
         self._malformed_left += int(n)
 
     def slow(self) -> None:
+        """The slow-responses fault: a reply leaves ``slow_s`` after its answer was made."""
         if self.faults.slow_s > 0:
             time.sleep(self.faults.slow_s)
 
@@ -547,7 +548,6 @@ class _Service:
     @_nobind
     def _enter(self, name: str) -> VirtualPepper:
         self._vp._count(f"{type(self).__name__[1:]}.{name}")
-        self._vp.slow()
         return self._vp
 
 
