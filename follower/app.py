@@ -193,6 +193,7 @@ class FollowerApp:
         m = metrics or RunMetrics(p.distances.min_m, p.distances.max_m, p.distances.desired_m)
         advance = getattr(self.robot, "advance", None)
         world = self.world
+        sim_truth = getattr(self.robot, "sim_truth", None)
         old_term = signal.signal(signal.SIGTERM, _raise_terminated)
         # a real robot keeps moving on its last command if this loop hangs: watch it
         watchdog = Watchdog(self.robot.stop, p.safety.watchdog_s).start() if advance is None else None
@@ -221,6 +222,11 @@ class FollowerApp:
                     if tgt.present:
                         m.distances.append(world.distance_to(world.target_id))
                     m.min_any_person_m = min(m.min_any_person_m, world.min_person_distance())
+                elif sim_truth is not None:  # a virtual Pepper over NAOqi: truth for metrics only
+                    truth = sim_truth()
+                    if truth and truth.get("target_present") and truth.get("target_distance", -1) >= 0:
+                        m.distances.append(float(truth["target_distance"]))
+                        m.min_any_person_m = min(m.min_any_person_m, float(truth["min_person_distance"]))
                 for cb in self.on_tick:
                     cb(self)
                 if advance is not None:

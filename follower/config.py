@@ -8,6 +8,7 @@ Errors name the field, the value given and what is allowed, as a :class:`ConfigE
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any, Literal
 
@@ -17,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from follower.errors import ConfigError
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+ROBOT_URL_ENV = "FOLLOWER_ROBOT_URL"
 PROFILES_DIR = REPO_ROOT / "profiles"
 
 
@@ -277,6 +279,9 @@ def load_profile(name_or_path: str, overrides: list[str] | None = None) -> Profi
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"invalid profile {path}: the top level must be a mapping of sections")
+    env_url = os.environ.get(ROBOT_URL_ENV)
+    if env_url:  # the environment beats the file, --set beats both
+        _set_dotted(data, "robot.url", env_url)
     for key, value in parse_overrides(overrides):
         _set_dotted(data, key, value)
     return profile_from_dict(data, str(path))

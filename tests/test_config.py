@@ -74,3 +74,10 @@ def test_cli_tree_lists_the_leaves():
     assert r.returncode == 0, r.stderr
     for leaf in ("Track", "EstimatePose", "PolicyStep", "RotateSearch", "Speak", "WaitForHeadTouch"):
         assert leaf in r.stdout
+
+
+def test_robot_url_from_environment(monkeypatch):
+    monkeypatch.setenv("FOLLOWER_ROBOT_URL", "tcp://10.0.0.5:9559")
+    assert load_profile("pepper").robot.url == "tcp://10.0.0.5:9559"
+    # --set beats the environment
+    assert load_profile("pepper", ["robot.url=tcp://127.0.0.1:9600"]).robot.url == "tcp://127.0.0.1:9600"

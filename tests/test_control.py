@@ -172,40 +172,48 @@ def test_ppo_controller_missing_or_broken_model(tmp_path: Path) -> None:
         PPOController(bad)
 
 
+TINY_STEPS = 60_000  # a few seconds of CPU: enough to leave the random policy far behind
+TINY_THRESHOLD = -1000.0  # zero/random actions score about -1930 (they fail within ~90 steps)
+SMOKE_STEPS = 300_000
+SMOKE_THRESHOLD = 1800.0  # seed 0 reaches about 2100-2200 here; the margin absorbs library drift
+
+
 @pytest.fixture(scope="module")
-def trained_small(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+def trained_tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     from follower.control.train import train_policy
 
     out = tmp_path_factory.mktemp("policy") / "policy.onnx"
-    metrics = train_policy(SMOKE_STEPS, seed=0, out=out, progress=False)
-    return metrics, out
+    return train_policy(TINY_STEPS, seed=0, out=out, progress=False), out
 
 
-SMOKE_STEPS = 150_000
-
-
-def test_training_smoke_learns_and_exports(trained_small: tuple[dict, Path]) -> None:
-    metrics, out = trained_small
-    assert metrics["steps"] >= SMOKE_STEPS
-    assert metrics["mean_return"] > SMOKE_THRESHOLD
+def test_tiny_training_learns_and_writes_all_artifacts(trained_tiny: tuple[dict, Path]) -> None:
+    metrics, out = trained_tiny
+    assert metrics["steps"] >= TINY_STEPS
+    assert metrics["mean_return"] > TINY_THRESHOLD
     for p in (out, out.with_suffix(".pt"), out.with_name("policy_curve.png"), out.with_suffix(".json")):
         assert p.is_file() and p.stat().st_size > 0
 
 
-SMOKE_THRESHOLD = 0.0  # random policy: about -1900; 150k steps of seed 0 reach well above this
+@pytest.mark.slow
+def test_training_smoke_reaches_threshold(tmp_path: Path) -> None:
+    from follower.control.train import train_policy
+
+    metrics = train_policy(SMOKE_STEPS, seed=0, out=tmp_path / "policy.onnx", progress=False)
+    assert metrics["mean_return"] > SMOKE_THRESHOLD
 
 
-def test_onnx_controller_equals_torch_actor(trained_small: tuple[dict, Path]) -> None:
+def test_onnx_controller_equals_torch_actor(trained_tiny: tuple[dict, Path]) -> None:
     import torch
 
     from follower.control.ppo import PPOController
     from follower.control.train import load_torch_actor
 
-    _, out = trained_small
+    _, out = trained_tiny
     actor = load_torch_actor(out.with_suffix(".pt"))
     ctl = PPOController(out)
     env = BatchedFollowVecEnv(16, 3)
     obs = env.reset()
+    assert actor.obs_std.min() > 0 and not np.allclose(actor.obs_std.numpy(), 1.0)  # normalisation folded in
     for _ in range(20):
         with torch.no_grad():
             ref = actor(torch.as_tensor(obs)).numpy()

@@ -139,7 +139,7 @@ def test_commands_move_base_and_head(pepper, robot):
     assert wait_for(lambda: abs(robot.state().vx - 0.3) < 0.03 and abs(robot.state().head_yaw - 0.5) < 0.05, 2.0)
     # clipping happens before the wire: the world never sees more than the limits
     robot.send(Command(5.0, 0.0, 0.0, 9.0, 0.0))
-    assert wait_for(lambda: vp.base_command()[0] == pytest.approx(profile_limit(robot)), 1.0)
+    assert wait_for(lambda: vp.base_command()[0] == pytest.approx(robot.limits.max_vx), 1.0)
     stops = vp.counts.get("ALMotion.stopMove", 0)
     robot.stop()
     robot.stop()  # the loop may ask every tick: one stopMove goes out
@@ -152,10 +152,6 @@ def test_commands_move_base_and_head(pepper, robot):
 
     assert wait_for(same_pose, 3.0)
     assert vp.counts.get("ALMotion.stopMove", 0) == stops + 1
-
-
-def profile_limit(robot: NaoqiRobot) -> float:
-    return robot.limits.max_vx
 
 
 def test_frames_decode_and_depth_matches_world_to_the_mm(pepper, robot):
@@ -362,7 +358,7 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
         "from follower.sim.naoqi_server import NaoqiFaults, serve_naoqi\n"
         f"serve_naoqi(Profile(), '1', {port}, faults=NaoqiFaults(drop_at_s=2.5, drop_for_s=0.0))\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
         url = f"tcp://127.0.0.1:{port}"
@@ -389,7 +385,8 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
         assert ctl.counts()["ALMotion.stopMove"] >= 1 and ctl.baseCommand() == [0.0, 0.0, 0.0]
         s.close()
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+        rc = proc.wait(timeout=10)
+        assert rc == 0, proc.stderr.read()[-2000:]
         assert "stopped" in proc.stdout.read()
     finally:
         if proc.poll() is None:

@@ -158,29 +158,31 @@ def export_actor(actor: Any, out: Path) -> tuple[Path, Path]:
 
 def plot_curve(
     returns: list[float],
+    ends: list[int],
     out_png: Path,
     eval_return: float | None = None,
     checks: list[tuple[int, int, float]] | None = None,
     window: int = 100,
 ) -> None:
-    """Moving average of training episode returns (the paper's Fig. 12)."""
+    """Moving average of training episode returns (the paper's Fig. 12), over training steps."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     r = np.asarray(returns, dtype=np.float64)
+    x = np.asarray(ends, dtype=np.float64)
     fig, ax = plt.subplots(figsize=(7, 4))
     if r.size:
         w = min(window, r.size)
         ma = np.convolve(r, np.ones(w) / w, mode="valid")
-        ax.plot(np.arange(w, r.size + 1), ma, label=f"moving average ({w} episodes)")
+        ax.plot(x[w - 1 :], ma, label=f"training return, moving average of {w} episodes")
     if checks:
-        ax.plot([c[1] for c in checks], [c[2] for c in checks], "o", color="tab:orange", label="validation (deterministic)")
+        ax.plot([c[0] for c in checks], [c[2] for c in checks], "o", color="tab:orange", label="validation (deterministic, 32 seeds)")
     ax.axhline(2500.0, color="grey", ls="--", lw=0.8, label="best possible (2500)")
     if eval_return is not None:
         ax.axhline(eval_return, color="tab:green", ls=":", label=f"deterministic eval: {eval_return:.0f}")
-    ax.set_xlabel("training episode")
+    ax.set_xlabel("training steps")
     ax.set_ylabel("cumulative reward per episode")
     ax.set_title("PPO on the kinematic follow env")
     ax.legend(loc="lower right")
@@ -223,6 +225,7 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True)
         **settings,
     )
     returns: list[float] = []
+    ends: list[int] = []  # training step at which each episode ended
     checks: list[tuple[int, int, float]] = []  # (steps, training episodes, validation mean return)
     best: dict[str, Any] = {"score": -np.inf, "actor": None, "steps": 0}
 
@@ -251,6 +254,7 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True)
                 ep = info.get("episode")
                 if ep is not None:
                     returns.append(float(ep["r"]))
+                    ends.append(int(self.num_timesteps))
             if self.num_timesteps >= self.next_check and steps - self.num_timesteps >= CHECK_EVERY // 2:
                 self.next_check += CHECK_EVERY
                 checkpoint()
@@ -290,6 +294,6 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True)
         "training_episodes": len(returns),
         "torch_threads": torch.get_num_threads(),
     }
-    plot_curve(returns, out.with_name(out.stem + "_curve.png"), metrics["mean_return"], checks)
+    plot_curve(returns, ends, out.with_name(out.stem + "_curve.png"), metrics["mean_return"], checks)
     out.with_suffix(".json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

@@ -14,7 +14,7 @@ interpolated from the poller's recent ``getAngles`` readings.
 Failures: a lost session (``disconnected`` signal), a call that fails on a dead socket, or a
 call the robot does not answer within ``call_timeout_s`` mark the robot lost. We then try to
 stop the base (over the old session if it still answers, else over a fresh connection made
-within about a second), and every later call raises :class:`RobotConnectionError` with one
+within ``rescue_timeout_s``, 1.2 s), and every later call raises :class:`RobotConnectionError` with one
 line naming the robot URL. Malformed images are logged and skipped. Credentials for
 ``tcps://`` come from ``FOLLOWER_NAOQI_USER`` / ``FOLLOWER_NAOQI_PASSWORD`` /
 ``FOLLOWER_NAOQI_TOKEN`` or ``robot.credentials_file`` and are never printed or logged.
@@ -546,6 +546,8 @@ class NaoqiRobot(Robot):
         a remote error on a live connection raises _SoftFailure if ``soft`` else marks lost."""
         if self._lost is not None:
             self._check()
+        if self._closed or service not in self._svc:
+            raise RobotConnectionError(f"robot at {self.url} is not connected")
         timeout = self.call_timeout_s if timeout is None else timeout
         try:
             fut = getattr(self._svc[service], method)(*args, _async=True)
@@ -658,7 +660,9 @@ class NaoqiRobot(Robot):
     # ------------------------------------------------------------------ state
     def _poll_state(self) -> None:
         t0 = time.monotonic()
-        m = self._svc["ALMotion"]
+        m = self._svc.get("ALMotion")
+        if m is None:  # disconnected meanwhile
+            return
         timeout_ms = int(self.call_timeout_s * 1000)
         try:
             fv = m.getRobotVelocity(_async=True)
@@ -818,7 +822,10 @@ class NaoqiRobot(Robot):
                 self._session.close()
             except RuntimeError:
                 pass
+        # drop the qi objects now, not during interpreter shutdown (which can abort the process)
         self._tactile_subs.clear()
+        self._svc = {}
+        self._session = None
         self._connected = False
 
     def __enter__(self) -> NaoqiRobot:

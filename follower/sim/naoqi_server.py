@@ -237,6 +237,10 @@ class VirtualPepper:
             t.start()
 
     def close(self) -> None:
+        """Stop the thread, close the session and drop every qi object while libqi still runs
+        (qi objects destroyed during interpreter shutdown can abort the process)."""
+        import gc
+
         self._stop.set()
         for t in [self._thread, *self._helpers]:
             if t is not None and t is not threading.current_thread():
@@ -245,6 +249,9 @@ class VirtualPepper:
             s, self._session = self._session, None
         if s is not None:
             s.close()
+        del s
+        self._services = {}
+        gc.collect()
 
     def __enter__(self) -> VirtualPepper:
         return self.start()
@@ -343,8 +350,8 @@ class VirtualPepper:
     def _raise_touch(self) -> None:
         mem = self._services.get("ALMemory")
         if mem is not None:
-            mem.raiseEvent("MiddleTactilTouched", 1.0)
-            mem.raiseEvent("MiddleTactilTouched", 0.0)
+            mem._emit("MiddleTactilTouched", 1.0)
+            mem._emit("MiddleTactilTouched", 0.0)
 
     def last_image(self, camera: str = "top") -> Shot | None:
         """The newest image of ``camera`` ("top" or "depth"), what getImageRemote serves now."""
@@ -537,6 +544,28 @@ def _resize(a: np.ndarray, w: int, h: int) -> np.ndarray:
 # Each class holds only the NAOqi methods (qi binds every callable attribute).
 
 
+def _slow_replies(cls):
+    """Class decorator: every public method's reply waits out the slow-responses fault
+    (the answer is made first, so an image served late is also old). qi reads the wrapped
+    signature through ``functools.wraps``."""
+    import functools
+
+    def wrap(f):
+        @functools.wraps(f)
+        def method(self, *args):
+            try:
+                return f(self, *args)
+            finally:
+                self._vp.slow()
+
+        return method
+
+    for name, f in list(vars(cls).items()):
+        if callable(f) and not name.startswith("_"):
+            setattr(cls, name, wrap(f))
+    return cls
+
+
 class _Service:
     # what @qi.multiThreaded() sets: calls run concurrently (as on a robot), so one slow call
     # does not queue the others; VirtualPepper's state is guarded by its lock
@@ -551,6 +580,7 @@ class _Service:
         return self._vp
 
 
+@_slow_replies
 class _ALMotion(_Service):
     @_typed(params="m")
     def move(self, *args):
@@ -617,6 +647,7 @@ class _ALMotion(_Service):
         self._enter("setStiffnesses")
 
 
+@_slow_replies
 class _ALVideoDevice(_Service):
     def subscribeCamera(self, name, cameraIndex, resolution, colorSpace, fps):
         vp = self._enter("subscribeCamera")
@@ -636,6 +667,7 @@ class _ALVideoDevice(_Service):
         return vp.image_remote(str(handle))
 
 
+@_slow_replies
 class _ALTextToSpeech(_Service):
     @_typed(params="m")
     def say(self, *args):
@@ -658,6 +690,7 @@ class _Subscriber:
         self.signal = qi.Signal("m")
 
 
+@_slow_replies
 class _ALMemory(_Service):
     def __init__(self, vp: VirtualPepper) -> None:
         super().__init__(vp)
@@ -680,9 +713,12 @@ class _ALMemory(_Service):
         self._vp._memory[str(key)] = value
 
     def raiseEvent(self, name, value):
-        vp = self._vp
-        vp._memory[str(name)] = value
-        sub = self._subs.get(str(name))
+        self._emit(str(name), value)
+
+    @_nobind
+    def _emit(self, name: str, value: Any) -> None:
+        self._vp._memory[name] = value
+        sub = self._subs.get(name)
         if sub is not None:
             sub.signal(value)
 
@@ -690,6 +726,7 @@ class _ALMemory(_Service):
         return list(TACTILE_EVENTS)
 
 
+@_slow_replies
 class _ALAutonomousLife(_Service):
     def getState(self):
         return self._vp._life_state
@@ -704,6 +741,7 @@ class _ALAutonomousLife(_Service):
             vp._stiff = False  # a real Pepper goes to rest when life is disabled
 
 
+@_slow_replies
 class _ALBasicAwareness(_Service):
     def isEnabled(self):
         return self._vp._awareness
