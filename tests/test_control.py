@@ -173,9 +173,9 @@ def test_ppo_controller_missing_or_broken_model(tmp_path: Path) -> None:
 
 
 TINY_STEPS = 60_000  # a few seconds of CPU: enough to leave the random policy far behind
-TINY_THRESHOLD = -1000.0  # zero/random actions score about -1930 (they fail within ~90 steps)
+TINY_THRESHOLD = -1000.0  # zero actions score about -1930; seed 0 reaches about -460 at 60k steps
 SMOKE_STEPS = 300_000
-SMOKE_THRESHOLD = 1800.0  # seed 0 reaches about 2100-2200 here; the margin absorbs library drift
+SMOKE_THRESHOLD = 1800.0  # seed 0 reaches about 2210 at 300k steps; the margin absorbs library drift
 
 
 @pytest.fixture(scope="module")

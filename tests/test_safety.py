@@ -48,7 +48,7 @@ def test_approach_limited_so_braking_stops_before_min_distance(filt, sim_profile
 def test_sideways_person_limits_only_the_component_toward_them(filt):
     # person to the left at 0.6 m: lateral motion toward them is cut, forward motion is not
     r = filt.filter(Command(0.3, 0.3, 0.0, 0.0, 0.0), STATE, TargetPose(True, 3.0, 3.0, 0.0, 1.0), 0.0, others=[(0.0, 0.6)])
-    assert r.command.vy <= 0.05 and r.command.vx > 0.1
+    assert r.command.vy <= filt.allowed_approach_speed(0.6) + 1e-9 and r.command.vx > 0.1
 
 
 class FullSpeedForward(Controller):
@@ -148,3 +148,11 @@ def test_sigterm_sends_stop(tmp_path):
     assert proc.wait(timeout=30) == 0
     last = out.read_text().splitlines()[-1].split()
     assert float(last[0]) == 0.0 and float(last[1]) == 0.0
+
+
+def test_slow_zone_caps_approach_but_not_retreat(filt, sim_profile):
+    near = TargetPose(True, 0.7, 0.7, 0.0, 1.0)  # inside the 0.8 m slow zone
+    fwd = filt.filter(Command(0.5, 0.0, 0.0, 0.0, 0.0), STATE, near, 0.0)
+    assert fwd.command.vx <= sim_profile.safety.slow_speed + 1e-9
+    back = filt.filter(Command(-0.45, 0.0, 0.0, 0.0, 0.0), STATE, near, 0.0)
+    assert back.command.vx == pytest.approx(-0.45)

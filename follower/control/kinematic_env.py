@@ -36,11 +36,10 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from follower.config import LimitsConfig, Profile
-from follower.control.action import ACTION_SCALE
-from follower.control.observation import ACT_DIM, OBS_DIM, build_observation
-from follower.hw import geometry
-
 from follower.control import ENV_ID
+from follower.control.action import ACTION_SCALE
+from follower.control.observation import ACT_DIM, build_observation
+from follower.hw import geometry
 
 WALK, TURN, STOP = 0, 1, 2
 _N_STEP_DRAWS = 10  # uniforms used per env per step (fixed, so that envs stay reproducible)
@@ -409,7 +408,6 @@ class BatchedFollowVecEnv(VecEnv):
         self.params = params or FollowEnvParams.from_profile(profile)
         self.render_mode = None
         self.core = KinematicFollowCore(n_envs, self.params)
-        self._base_seed = seed
         self._actions: np.ndarray | None = None
         super().__init__(n_envs, self.params.observation_space(), self.params.action_space())
         self.seed(seed)

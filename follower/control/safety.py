@@ -5,7 +5,8 @@ Whatever a controller asks for, the command that reaches the robot
 * never moves the base on non-finite numbers (NaN/inf become zero velocity, head held),
 * never moves the base when perception is older than ``safety.max_perception_age_s``,
 * never approaches the target faster than the robot could brake before ``distances.min_m``,
-* is capped to ``safety.slow_speed`` closer than ``safety.slow_zone_m`` to the target.
+* moves toward or past a person closer than ``safety.slow_zone_m`` at ``safety.slow_speed`` at
+  most; backing away is never slowed (that is how the robot gives way).
 
 Each rule that fires is reported by name so the tree's view and the recorder can show it.
 """
@@ -67,21 +68,32 @@ class SafetyFilter:
             if r > 1e-6:
                 people.append((x, y, r))
         nearest = float("inf")
+        nearest_u: np.ndarray | None = None
         for x, y, gap in people:
             r = float(np.hypot(x, y))
             if r < 1e-6:
                 continue
             u = np.array([x, y]) / r
-            nearest = min(nearest, gap)
+            if gap < nearest:
+                nearest, nearest_u = gap, u
             toward = float(v @ u)
             limit = self.allowed_approach_speed(gap)
             if toward > limit:
                 v -= (toward - limit) * u
                 rules.append("min_distance")
-        if nearest < self.cfg.slow_zone_m:
-            speed = float(np.hypot(*v))
-            if speed > self.cfg.slow_speed:
-                v *= self.cfg.slow_speed / speed
+        if nearest < self.cfg.slow_zone_m and nearest_u is not None:
+            # near someone: cap motion toward them and sideways, never the retreat away from them
+            along = float(v @ nearest_u)
+            side = v - along * nearest_u
+            capped = False
+            if along > self.cfg.slow_speed:
+                along, capped = self.cfg.slow_speed, True
+            side_speed = float(np.hypot(*side))
+            if side_speed > self.cfg.slow_speed:
+                side *= self.cfg.slow_speed / side_speed
+                capped = True
+            if capped:
+                v = along * nearest_u + side
                 rules.append("slow_zone")
         return SafetyResult(Command(float(v[0]), float(v[1]), cmd.vtheta, cmd.head_yaw, cmd.head_pitch), tuple(rules))
 

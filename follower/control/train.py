@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ import numpy as np
 from follower.control.kinematic_env import BatchedFollowVecEnv, FollowEnvParams
 from follower.control.observation import ACT_DIM, OBS_DIM
 
-DEFAULT_STEPS = 1_250_000
+DEFAULT_STEPS = 1_000_000
 EVAL_SEED = 10_000  # evaluation episode i uses seed EVAL_SEED + i
 EVAL_EPISODES = 32
 VALIDATION_SEED = 20_000  # checkpoints are chosen on these seeds, never on the evaluation seeds
@@ -140,16 +141,18 @@ def export_actor(actor: Any, out: Path) -> tuple[Path, Path]:
 
     out.parent.mkdir(parents=True, exist_ok=True)
     dummy = torch.zeros(1, OBS_DIM)
-    torch.onnx.export(
-        actor,
-        (dummy,),
-        str(out),
-        input_names=["obs"],
-        output_names=["action"],
-        dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
-        opset_version=17,
-        dynamo=False,
-    )
+    with warnings.catch_warnings():  # the classic exporter warns that it is legacy; it writes one file
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            actor,
+            (dummy,),
+            str(out),
+            input_names=["obs"],
+            output_names=["action"],
+            dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
+            opset_version=17,
+            dynamo=False,
+        )
     pt = out.with_suffix(".pt")
     blob = {"state_dict": actor.state_dict(), "hidden": list(HIDDEN), "obs_clip": actor.obs_clip, "obs_dim": OBS_DIM, "act_dim": ACT_DIM}
     torch.save(blob, pt)
@@ -273,7 +276,10 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True)
             model.learn(total_timesteps=steps, callback=_Cb(bar, task))
     else:
         model.learn(total_timesteps=steps, callback=_Cb(None, None))
-    checkpoint()
+    if checks:
+        checkpoint()
+    else:  # one candidate only (short runs): nothing to choose between
+        best.update(actor=actor_from_sb3(model, env), steps=int(model.num_timesteps))
     train_s = time.perf_counter() - t0
 
     rets = run(best["actor"], EVAL_SEED)

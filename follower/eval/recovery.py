@@ -4,9 +4,10 @@ Each trial: a fresh world (a 12 m x 12 m room), the target standing ~1.2 m in fr
 ``SETTLE_S`` of following, then the target is teleported ("moved rapidly") to a random gap of
 0.5-2 m (``SimWorld.distance_to`` convention) at a random angle of 60-180 deg on a random side of
 the camera's gaze, facing the robot within +-20 deg: out of view. Optional distractors stand still
-around the robot (1-3.5 m away, never where the target lands). The full tree runs
-(:class:`FollowerApp`, ticked and stepped directly: fast, no sleeping) until the same person is
-followed again or the trial's time is up.
+around the robot (1-3.5 m away, outside the first view, never where the target lands). The full
+tree runs (:class:`FollowerApp`, ticked and stepped directly: fast, no sleeping) until the same
+person is followed again or the trial's time is up. Time to re-acquire counts from the move, so it
+includes ``recovery.lost_timeout_s`` of standing still before the search starts.
 
 Per trial: whether the first stage (RotateSearch, before any speech) re-acquired the *same*
 identity and after how long (from the move), whether the tracker's target ever was another person
@@ -41,6 +42,7 @@ CONFIRM_S = 1.0  # keep running after a re-acquisition, so that a swap right aft
 HELP_S = 8.0  # room for the second stage after the speech (responder delay, walk, touch)
 WRONG_TICKS = 3  # a wrong identity must persist this many ticks (one-frame box lag is not a swap)
 ANGLE_DEG = (60.0, 180.0)
+START_VIEW_CLEAR = 0.6  # rad: distractors stand at least this far off the robot's first view
 DISTANCE_M = (0.5, 2.0)
 HALF_ROOM = 6.0
 ROOM = {
@@ -159,7 +161,9 @@ def run_trial(profile: Profile, seed: int, index: int, distractors: int = 0) -> 
         placed: list[np.ndarray] = [np.array(world.person(tid).xy)]  # the landing spot avoids them later
         for _ in range(distractors):
             for _try in range(100):
-                r, a = rng.uniform(1.0, 3.5), rng.uniform(-math.pi, math.pi)
+                # outside the first view, so the start locks the target (they never share the view
+                # with it before the move: the tracker cannot rule them out for having coexisted)
+                r, a = rng.uniform(1.0, 3.5), rng.uniform(START_VIEW_CLEAR, 2 * math.pi - START_VIEW_CLEAR)
                 xy = robot_xy + r * np.array([math.cos(a), math.sin(a)])
                 if _free(xy, placed, robot_xy):
                     break

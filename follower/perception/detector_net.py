@@ -10,7 +10,6 @@ sigmoid and 3×3 max-pool peak suppression, so only a threshold and a gather rem
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -224,13 +223,13 @@ def _batch(ds, idx: np.ndarray, rng: np.random.Generator, aug: bool) -> tuple[to
 
 def train_detector(
     images: int = 2500,
-    epochs: int = 6,
+    epochs: int = 5,
     seed: int = 0,
     out: Path = Path("models/detector.onnx"),
     progress: bool = True,
     batch_size: int = 16,
     lr: float = 3e-3,
-    threads: int = 2,
+    threads: int = 1,  # 2 threads were 5-10x slower per step when the 2 cores are shared
     val_images: int = 150,
     workers: int = 2,
 ) -> dict:
@@ -281,6 +280,8 @@ def train_detector(
                     run[k] += parts[k]
                 bar.advance(info=f"epoch {ep + 1}/{epochs} loss {run['loss'] / (s + 1):.3f}")
             history.append({k: v / steps_per_epoch for k, v in run.items()})
+            net.eval()  # a usable model after every epoch (long runs can be stopped early)
+            export_onnx(net, out, {"seed": str(seed), "images": str(images), "epochs": f"{ep + 1}/{epochs}"})
     finally:
         bar.stop()
     t_train = time.perf_counter() - t_start - t_data

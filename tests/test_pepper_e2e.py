@@ -1,0 +1,141 @@
+"""`follower run --profile pepper` against the virtual Pepper, over qi on loopback, two processes.
+
+The server is `follower sim serve-naoqi` (the pybullet world behind NAOqi's services); the
+follower is the real CLI with the shipped pepper profile. Faults are switched on through the
+server's FollowerSimControl service, as a misbehaving robot or network would.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(port: int, *extra: str) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [PY, "-m", "follower.cli", "sim", "serve-naoqi", "--port", str(port), "--scenario", "1", *extra],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return proc
+        except OSError:
+            if proc.poll() is not None:
+                raise RuntimeError(f"virtual Pepper exited: {proc.stderr.read()}")
+            time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError("virtual Pepper did not start listening")
+
+
+def stop_server(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def control(port: int):
+    """A qi client of the server's fault-injection service."""
+    import qi
+
+    s = qi.Session()
+    s.connect(f"tcp://127.0.0.1:{port}")
+    return s, s.service("FollowerSimControl")
+
+
+def follower(port: int, *args: str, **kw) -> subprocess.Popen:
+    env = dict(os.environ, FOLLOWER_ROBOT_URL=f"tcp://127.0.0.1:{port}")
+    return subprocess.Popen(
+        [PY, "-m", "follower.cli", "run", "--profile", "pepper", "--no-live", *args],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+    )
+
+
+@pytest.fixture
+def server():
+    port = free_port()
+    proc = start_server(port)
+    yield port
+    stop_server(proc)
+
+
+def test_pepper_profile_follows_the_virtual_pepper(server, tmp_path):
+    m = tmp_path / "m.json"
+    p = follower(server, "--duration", "30", "--metrics-out", str(m))
+    out, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err[-2000:]
+    metrics = json.loads(m.read_text())
+    assert metrics["ticks"] > 200
+    assert metrics["in_range_fraction"] >= 0.95, metrics
+
+
+def test_connection_drop_stops_and_exits_naming_the_url(server):
+    p = follower(server, "--duration", "60")
+    time.sleep(12)
+    assert p.poll() is None
+    session, ctl = control(server)
+    t0 = time.monotonic()
+    ctl.dropConnection(-1.0)  # gone for good, as a robot that lost power
+    try:
+        out, err = p.communicate(timeout=10)
+    finally:
+        session.close()
+    elapsed = time.monotonic() - t0
+    assert p.returncode == 3
+    assert f"127.0.0.1:{server}" in err and "Traceback" not in err
+    assert elapsed < 2.5  # issue: within 2 s of the drop (plus process teardown here)
+
+
+def test_stalled_frames_zero_velocity_until_they_resume(server):
+    p = follower(server, "--duration", "40")
+    try:
+        time.sleep(14)  # following by now: the person walks away from the start
+        session, ctl = control(server)
+        ctl.stallFrames(2.0)
+        time.sleep(1.0)  # > max_frame_age_s after the stall began
+        stalled = [tuple(ctl.baseCommand()) for _ in range(5) if time.sleep(0.1) is None]
+        time.sleep(3.0)
+        resumed = [tuple(ctl.baseCommand()) for _ in range(10) if time.sleep(0.1) is None]
+        session.close()
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.communicate(timeout=30)
+    assert all(abs(c[0]) < 1e-9 and abs(c[1]) < 1e-9 and abs(c[2]) < 1e-9 for c in stalled), stalled
+    assert any(abs(c[0]) > 1e-3 or abs(c[2]) > 1e-3 for c in resumed), resumed
+
+
+def test_sigterm_sends_stop(server):
+    p = follower(server, "--duration", "60")
+    time.sleep(14)
+    session, ctl = control(server)
+    p.send_signal(signal.SIGTERM)
+    p.communicate(timeout=30)
+    time.sleep(0.3)
+    cmd = tuple(ctl.baseCommand())
+    session.close()
+    assert p.returncode == 0
+    assert abs(cmd[0]) < 1e-9 and abs(cmd[1]) < 1e-9 and abs(cmd[2]) < 1e-9, cmd
