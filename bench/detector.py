@@ -65,12 +65,14 @@ def _time(det, images: list[np.ndarray], warm: int = 10) -> dict:
     for im in images[:warm]:
         det.detect(im)
     ts = []
+    c0 = time.process_time()
     for im in images:
         t0 = time.perf_counter()
         det.detect(im)
         ts.append((time.perf_counter() - t0) * 1000.0)
+    cpu = (time.process_time() - c0) * 1000.0 / len(images)  # all threads: what it costs the machine
     ts.sort()
-    return {"ms_median": statistics.median(ts), "ms_p90": ts[int(0.9 * (len(ts) - 1))], "n": len(ts)}
+    return {"ms_median": statistics.median(ts), "ms_p90": ts[int(0.9 * (len(ts) - 1))], "cpu_ms": cpu, "n": len(ts)}
 
 
 def main() -> int:
@@ -96,11 +98,13 @@ def main() -> int:
         det = OnnxDetector(path, threads=1)
         what = f"{path.name}" if args.onnx else "constant [1,84,8400] graph: letterbox+decode+NMS only"
         rows.append({"kind": "onnx", "detail": f"{det.format}: {what}", "threads": 1, **_time(det, images)})
-    print(f"{'kind':6} {'thr':>3} {'ms median':>10} {'ms p90':>8}  detail   (cpu: {os.cpu_count()} cores, 320x240 input)")
+    load = os.getloadavg()[0]
+    print(f"{'kind':6} {'thr':>3} {'ms median':>10} {'ms p90':>8} {'cpu ms':>7}  detail")
     for r in rows:
-        print(f"{r['kind']:6} {r['threads']:>3} {r['ms_median']:>10.2f} {r['ms_p90']:>8.2f}  {r['detail']}")
+        print(f"{r['kind']:6} {r['threads']:>3} {r['ms_median']:>10.2f} {r['ms_p90']:>8.2f} {r['cpu_ms']:>7.2f}  {r['detail']}")
+    print(f"({os.cpu_count()} cores, load average {load:.1f}: wall times grow with other work; cpu ms is per image, all threads)")
     if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "cpu_count": os.cpu_count()}, indent=2) + "\n")
+        Path(args.json).write_text(json.dumps({"rows": rows, "cpu_count": os.cpu_count(), "load_average": load}, indent=2) + "\n")
     return 0
 
 

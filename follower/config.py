@@ -80,7 +80,7 @@ class DetectorConfig(_Section):
     kind: Literal["cnn", "onnx", "hog"] = "cnn"
     model: str = "models/detector.onnx"
     format: Literal["auto", "center", "yolo_nas", "yolo_nas_flat", "yolo_nas_raw", "ultralytics", "ultralytics_nms"] = "auto"
-    score_threshold: float = Field(0.4, ge=0.0, le=1.0)
+    score_threshold: float = Field(0.3, ge=0.0, le=1.0)  # F1-best for models/detector.onnx on its validation split
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
     input_size: int = Field(320, ge=32, le=2048)
     threads: int = Field(1, ge=1, le=64)  # onnxruntime intra-op threads (bench/detector.py: 1 vs 2)

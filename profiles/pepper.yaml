@@ -34,7 +34,7 @@ depth: {enabled: true, min_range_m: 0.4, max_range_m: 8.0}
 detector:
   kind: cnn                   # a YOLO-NAS / YOLOv8 export: kind: onnx, model: path/to/model.onnx, format: auto
   model: models/detector.onnx
-  score_threshold: 0.4
+  score_threshold: 0.3
 
 tracker:
   embedder: cnn

@@ -3,7 +3,7 @@
 # `--set section.field=value`.
 name: sim
 control_rate_hz: 15          # tree ticks per second (camera frames are rendered once per tick)
-perception: oracle           # camera = detector + tracker + depth pose; oracle = simulator truth (ablations)
+perception: camera           # camera = detector + tracker + depth pose; oracle = simulator truth (ablations)
 
 robot:
   backend: sim
@@ -45,7 +45,8 @@ depth:                       # simulated depth sensor model
 detector:
   kind: cnn
   model: models/detector.onnx
-  score_threshold: 0.4
+  score_threshold: 0.3       # best F1 on a validation split
+  threads: 1                 # onnxruntime threads (1 is faster on 2 busy cores)
 
 tracker:
   embedder: cnn
@@ -54,10 +55,16 @@ tracker:
 pose:
   shrink: 0.8                # fraction trimmed from the box in width and height (the paper: 80 %)
   min_valid_pixels: 5
-  homography: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+  statistic: nearest_cluster # median of the nearest surface in the window (median = the paper's plain median)
+  # RGB -> depth homography of the simulated robot: `follower calibrate homography --profile sim`
+  # (fit plane 1.75 m, fit RMSE 0.48 px)
+  homography:
+    - [9.479393e-01, -6.136364e-04, 1.417365e+01]
+    - [1.358707e-04, 9.487526e-01, -4.459707e+00]
+    - [1.136382e-06, -3.823844e-06, 1.0]
 
 controller:
-  kind: proportional
+  kind: ppo                  # ppo = the trained policy; proportional = the baseline
   policy: models/policy.onnx
   k_distance: 1.2
   k_bearing: 1.8

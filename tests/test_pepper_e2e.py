@@ -94,20 +94,31 @@ def test_pepper_profile_follows_the_virtual_pepper(server, tmp_path):
 
 
 def test_connection_drop_stops_and_exits_naming_the_url(server):
+    import threading
+
     p = follower(server, "--duration", "60")
+    lines: list[tuple[float, str]] = []
+
+    def read_stderr() -> None:
+        for line in p.stderr:
+            lines.append((time.monotonic(), line))
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     time.sleep(12)
     assert p.poll() is None
     session, ctl = control(server)
     t0 = time.monotonic()
     ctl.dropConnection(-1.0)  # gone for good, as a robot that lost power
-    try:
-        out, err = p.communicate(timeout=10)
-    finally:
-        session.close()
-    elapsed = time.monotonic() - t0
+    p.wait(timeout=15)
+    reader.join(timeout=5)
+    session.close()
+    errors = [(t, line) for t, line in lines if line.startswith("error:")]
     assert p.returncode == 3
-    assert f"127.0.0.1:{server}" in err and "Traceback" not in err
-    assert elapsed < 2.5  # issue: within 2 s of the drop (plus process teardown here)
+    assert len(errors) == 1 and f"127.0.0.1:{server}" in errors[0][1]
+    assert not any("Traceback" in line for _, line in lines)
+    assert errors[0][0] - t0 < 2.0  # the one-line message within 2 s of the drop
+    assert "stop" in errors[0][1]  # and it says whether the base stop went out
 
 
 def test_stalled_frames_zero_velocity_until_they_resume(server):

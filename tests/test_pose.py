@@ -256,11 +256,12 @@ def test_eval_distance_writes_metrics_and_plot(tmp_path):
     pytest.importorskip("pybullet")
     from follower.eval.distance import eval_distance
 
-    m = eval_distance(4, 3, tmp_path, Profile())
+    m = eval_distance(4, 3, tmp_path, Profile(), use_detector=False)
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     for key in ("records", "mean_abs_error_cm", "std_error_cm", "max_abs_error_cm", "invalid_count", "box_source"):
         assert key in on_disk
     assert on_disk["records"] == 4 and m["invalid_count"] + m["missed_count"] + m["valid"] == 4
+    assert m["box_source"].startswith("truth") and m["missed_count"] == 0
     assert m["valid"] >= 3 and m["mean_abs_error_cm"] < 6.0
     assert (tmp_path / "distance_error_boxplot.png").stat().st_size > 1000
 

@@ -1,16 +1,25 @@
 """The paper's person-following MDP as a fast kinematic simulation (numpy, batched over N envs).
 
 * State: :func:`follower.control.observation.build_observation` of
-  ``(cx, cy, d, vx, vy, vtheta, head_yaw, head_pitch)``. ``cx, cy`` are the person's *body centre*
-  (a point at ``0.52 * height`` above the floor on the person's vertical axis) projected through the
-  top RGB camera (pose from :mod:`follower.hw.geometry`, pinhole from ``Profile().camera``) and
-  normalised to [-1, 1] exactly as :func:`observation.normalised_center` normalises a box centre.
-  ``d`` is the horizontal distance from the base centre to the person's axis. ``vx, vy, vtheta``
-  are the commanded base velocities, ``head_*`` the current head angles.
+  ``(cx, cy, d, vx, vy, vtheta, head_yaw, head_pitch)``. With ``visible_box=False`` (the
+  default, what the committed policy was trained on) ``cx, cy`` are the person's body centre
+  (``0.52 * height`` up the person's axis) projected and normalised as below, and ``d`` is the
+  horizontal distance to the person's axis. With ``visible_box=True`` ``cx, cy`` are the centre of
+  the person's *visible box*, as a detector (or the simulator's segmentation) reports it: the body's extent
+  (elliptic sections at the feet, shoulders and head top, ``body_radius`` half-width across the
+  shoulders, ``body_half_depth`` half-depth along the person's facing) projected through the top RGB camera (pose from
+  :mod:`follower.hw.geometry`, pinhole from ``Profile().camera``), normalised to [-1, 1] as
+  :func:`observation.normalised_center` normalises a box, clipped to the image, then centred.
+  Within 2 m the body is taller than the image, so ``cy`` stays near 0 and ``cx`` is pulled
+  inwards at the border, as in the rendered and real images. ``d`` is the horizontal distance from
+  the base centre to the person's front surface (axis distance less ``body_half_depth``), the
+  convention of ``SimWorld.distance_to`` and of the depth pose. ``vx, vy, vtheta`` are the
+  commanded base velocities, ``head_*`` the current head angles.
 * Action: deltas in [-1, 1]^5, scaled by :data:`follower.control.action.ACTION_SCALE`.
 * Reward ``1 - |d - desired|``; termination with ``-2000`` when ``d < min``, ``d > max`` or the
-  centre projects outside the image (or behind the camera); truncation after ``max_steps`` steps
-  (2500 by default: the best return is 2500, as in the paper).
+  body centre (a point at ``0.52 * height`` on the person's axis) projects outside the image (or
+  behind the camera); truncation after ``max_steps`` steps (2500 by default: the best return is
+  2500, as in the paper).
 * The person is the paper's random walker (walk a random distance at a random speed, turn a random
   angle, or stop for a random time), which now and then turns to face the robot.
 * Domain randomisation, drawn per episode (the paper's robot was too slow on the real floor):
@@ -40,8 +49,11 @@ from follower.control import ENV_ID
 from follower.control.action import ACTION_SCALE
 from follower.control.observation import ACT_DIM, build_observation
 from follower.hw import geometry
+from follower.sim.people import BODY_HALF_DEPTH
 
 WALK, TURN, STOP = 0, 1, 2
+_BODY_LEVELS = ((0.0, 0.7), (0.82, 1.0), (1.0, 0.5))  # (height fraction, width scale): feet, shoulders, head
+_RING = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], axis=-1)  # body outline
 _N_STEP_DRAWS = 10  # uniforms used per env per step (fixed, so that envs stay reproducible)
 _STEP_BLOCK = 128  # steps of uniforms drawn at once per env (one generator call per 128 steps)
 _N_RESET_DRAWS = 20  # uniforms drawn per env per reset
@@ -74,6 +86,12 @@ class FollowEnvParams:
     # the person
     person_height: tuple[float, float] = (1.5, 1.9)
     centre_fraction: float = 0.52
+    # False: the body-centre / axis-distance observation the committed policy was trained on.
+    # True: the visible box and front-surface distance that match the rendered world (see the
+    # module docstring and tests/test_gym_pybullet.py); flip the default with a policy trained on it.
+    visible_box: bool = False
+    body_radius: float = 0.22  # half the shoulder width (arms included): the box's horizontal extent
+    body_half_depth: float = BODY_HALF_DEPTH  # axis to front surface (d is to the surface)
     person_speed: tuple[float, float] = (0.1, 0.45)  # m/s, also capped at 0.9 x the robot's real top speed
     person_accel: float = 1.0  # m/s^2
     walk_distance: tuple[float, float] = (0.5, 5.0)
@@ -176,6 +194,19 @@ def _lerp(rng: tuple[float, float], u: np.ndarray) -> np.ndarray:
     return rng[0] + (rng[1] - rng[0]) * u
 
 
+def reward_and_termination(
+    d: np.ndarray, in_view: np.ndarray, t: np.ndarray, p: FollowEnvParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(reward, terminated, truncated)`` from the true distance, visibility and step count.
+
+    Shared with :class:`follower.sim.gym_env.PybulletFollowEnv`, so both envs are one MDP.
+    """
+    terminated = (d < p.min_m) | (d > p.max_m) | ~in_view
+    truncated = (t >= p.max_steps) & ~terminated
+    reward = np.where(terminated, p.fail_reward, 1.0 - np.abs(d - p.desired_m))
+    return reward, terminated, truncated
+
+
 class KinematicFollowCore:
     """The numpy MDP for ``n`` envs; no auto-reset (the wrappers decide)."""
 
@@ -246,9 +277,33 @@ class KinematicFollowCore:
         zs = np.where(front, zc, 1.0)
         ncx = np.where(front, opt[:, 0] / zs / self.tan_h, np.sign(opt[:, 0] + 1e-12) * 10.0)
         ncy = np.where(front, opt[:, 1] / zs / self.tan_v, np.sign(opt[:, 1] + 1e-12) * 10.0)
-        self.true_d = np.hypot(bx, by)
-        self.true_c = np.stack([ncx, ncy], axis=-1)
+        if self.p.visible_box:
+            self.true_d = np.hypot(bx, by) - self.p.body_half_depth
+            self.true_c = self._visible_box_centre(bx, by)
+        else:
+            self.true_d = np.hypot(bx, by)
+            self.true_c = np.stack([ncx, ncy], axis=-1)
         self.in_view = front & (np.abs(ncx) <= 1.0) & (np.abs(ncy) <= 1.0)
+
+    def _visible_box_centre(self, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+        """Centre of the body's box clipped to the image, normalised; ``(N, 2)``."""
+        n, k = self.n, len(_RING)
+        # the body: elliptic cross-sections (half-depth along the person's facing, half-width
+        # across) at the feet, the shoulders and the top of the head, in units of body_radius
+        ring = np.concatenate([_RING * (w * np.array([self.p.body_half_depth, self.p.body_radius])) for _, w in _BODY_LEVELS])
+        zs = np.repeat([z for z, _ in _BODY_LEVELS], k)  # times height
+        yaw = (self.pyaw - self.rth)[:, None]
+        c, s = np.cos(yaw), np.sin(yaw)
+        pts = np.empty((n, len(zs), 3))
+        pts[:, :, 0] = bx[:, None] + c * ring[None, :, 0] - s * ring[None, :, 1]
+        pts[:, :, 1] = by[:, None] + s * ring[None, :, 0] + c * ring[None, :, 1]
+        pts[:, :, 2] = zs[None, :] * self.height[:, None]
+        opt = project_top(pts.reshape(-1, 3), np.repeat(self.cmd[:, 3], len(zs)), np.repeat(self.cmd[:, 4], len(zs)))
+        opt = opt.reshape(n, len(zs), 3)
+        z = np.maximum(opt[:, :, 2], 0.05)  # a point behind the camera: the centre test ends the episode anyway
+        u = np.clip(opt[:, :, 0] / z / self.tan_h, -1.0, 1.0)
+        v = np.clip(opt[:, :, 1] / z / self.tan_v, -1.0, 1.0)
+        return np.stack([(u.min(axis=1) + u.max(axis=1)) / 2.0, (v.min(axis=1) + v.max(axis=1)) / 2.0], axis=-1)
 
     def _measure(self, u: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
         """Noisy measurement of the current true state (rows ``idx``), from uniforms ``u[:, 0:4]``."""
@@ -359,10 +414,7 @@ class KinematicFollowCore:
         self._person_step(u[:, 4:9])
         self._perceive()
         self.t += 1
-        d = self.true_d
-        terminated = (d < p.min_m) | (d > p.max_m) | ~self.in_view
-        truncated = (self.t >= p.max_steps) & ~terminated
-        reward = np.where(terminated, p.fail_reward, 1.0 - np.abs(d - p.desired_m))
+        reward, terminated, truncated = reward_and_termination(self.true_d, self.in_view, self.t, p)
         # perception: latency (history), noise, dropouts (hold last shown value)
         m = self._measure(u[:, 0:4])
         self.hist = np.roll(self.hist, 1, axis=1)

@@ -21,6 +21,8 @@ the ray misses, ``SimWorld.distance_to`` is used). The mean difference to ``SimW
 Measured (truth boxes, sensor model on): the estimate is ~2.4 cm *beyond* the nearest surface
 point at every distance, std ~0.8 cm: the median of a window on the simulated humanoid's spherical
 pelvis/legs lies behind its nearest point (~0.5 cm of it is the render's sphere tessellation).
+With the project CNN (models/detector.onnx of 02:49, val recall 0.42) 26 % of people are missed
+and the error on the rest grows to 2.8 cm mean |e|, std 1.8 cm (500 records, seed 0).
 """
 
 from __future__ import annotations
@@ -120,7 +122,9 @@ def _settle_head(world: Any, yaw: float, pitch: float, dt: float = 0.05, max_ste
         world.step(dt)
 
 
-def run_records(profile: Profile, records: int, seed: int, world: Any = None) -> tuple[list[DistanceRecord], str]:
+def run_records(
+    profile: Profile, records: int, seed: int, world: Any = None, use_detector: bool = True
+) -> tuple[list[DistanceRecord], str]:
     """Run the experiment; returns the records and the box source used."""
     from follower.sim.people import BODY_HALF_DEPTH
     from follower.sim.world import SimWorld
@@ -129,7 +133,7 @@ def run_records(profile: Profile, records: int, seed: int, world: Any = None) ->
     own = world is None
     if own:
         world = SimWorld(profile, scenario=ROOM, seed=seed, distractors=0)
-    detector, box_source = _make_box_source(profile)
+    detector, box_source = _make_box_source(profile) if use_detector else (None, "truth (segmentation box, by request)")
     est = PoseEstimator(profile.pose, profile.depth, world.rgb_info, world.depth_info)
     half_fov = np.radians(profile.camera.rgb_hfov_deg) / 2.0
     # a pool of people of different heights (a pybullet body's size is fixed when it is loaded);
@@ -262,13 +266,16 @@ def boxplot(recs: list[DistanceRecord], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def eval_distance(records: int, seed: int, out: Path, profile: Profile) -> dict[str, Any]:
-    """Run the experiment and write ``out/metrics.json``, ``out/records.json`` and ``out/distance_error_boxplot.png``."""
+def eval_distance(records: int, seed: int, out: Path, profile: Profile, use_detector: bool = True) -> dict[str, Any]:
+    """Run the experiment and write ``out/metrics.json``, ``out/records.json`` and ``out/distance_error_boxplot.png``.
+
+    ``use_detector=False`` takes the segmentation truth box (isolates the pose estimator's error).
+    """
     if records < 1:
         raise ConfigError(f"--records must be at least 1, got {records}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    recs, box_source = run_records(profile, records, seed)
+    recs, box_source = run_records(profile, records, seed, use_detector=use_detector)
     metrics = summarize(recs)
     metrics.update(
         {

@@ -170,7 +170,7 @@ class CenterNetOnnxDetector(Detector):
     def __init__(
         self,
         model: Path,
-        score_threshold: float = 0.4,
+        score_threshold: float = 0.3,
         threads: int = DEFAULT_THREADS,
         max_detections: int = 50,
     ) -> None:
@@ -424,7 +424,7 @@ class HogDetector(Detector):
         s = self.upscale
         img = cv2.resize(image, (int(w * s), int(h * s))) if s != 1.0 else image
         gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
-        rects, weights = self.hog.detectMultiScale(gray, winStride=(8, 8), padding=(8, 8), scale=1.05)
+        rects, weights = self.hog.detectMultiScale(gray, winStride=(8, 8), padding=(8, 8), scale=1.15)
         if len(rects) == 0:
             return []
         r = np.asarray(rects, dtype=np.float64).reshape(-1, 4) / s

@@ -304,7 +304,9 @@ def train_detector(
         from follower.eval.detector import evaluate
         from follower.perception.detector import CenterNetOnnxDetector
 
-        m = evaluate(CenterNetOnnxDetector(out, score_threshold=0.05), val, threshold=0.4)
+        from follower.config import DetectorConfig
+
+        m = evaluate(CenterNetOnnxDetector(out, score_threshold=0.05), val, threshold=DetectorConfig().score_threshold)
         m.pop("_preds")
         metrics["validation"] = {k: m[k] for k in ("AP50", "precision", "recall", "recall_border_close", "n_people", "n_border_close")}
     metrics["total_seconds"] = round(time.perf_counter() - t_start, 1)

@@ -173,6 +173,8 @@ class VirtualPepper:
         self._t0 = time.monotonic()
         self._drop_done = False
         self._stall_done = False
+        self._started = False
+        self._first_sub_t: float | None = None
         self._step_wall = time.time()
         self._rendered_step = -1
         self._truth: dict[str, Any] = {}
@@ -274,6 +276,7 @@ class VirtualPepper:
         while not self._stop.is_set():
             now = time.monotonic()
             self._scheduled_faults(now - self._t0)
+            self.world.people_paused = not self._world_started(now)
             n = 0
             while next_step <= now and n < 20:
                 self._step(dt)
@@ -289,6 +292,21 @@ class VirtualPepper:
             wait = min(next_step, next_frame) - time.monotonic()
             if wait > 0:
                 self._stop.wait(wait)
+
+    HOLD_AFTER_SUBSCRIBE_S = 20.0
+
+    def _world_started(self, now: float) -> bool:
+        """People wait for the client: until the first non-zero base velocity (or 20 s after the
+        first camera subscription), so the scripted person does not walk off while the follower
+        is still loading its models. The robot and cameras run meanwhile."""
+        if self._started:
+            return True
+        if self._first_sub_t is None and self._subs:
+            self._first_sub_t = now
+        moving = any(abs(v) > 1e-6 for v in self._cmd)
+        if moving or (self._first_sub_t is not None and now - self._first_sub_t > self.HOLD_AFTER_SUBSCRIBE_S):
+            self._started = True
+        return self._started
 
     def _scheduled_faults(self, t: float) -> None:
         f = self.faults

@@ -158,6 +158,7 @@ class SimWorld:
         self.spoken: list[str] = []
         self._responder: dict | None = None
         self._render_cache: tuple[int, tuple] | None = None
+        self.people_paused = False  # a host (the virtual Pepper) may hold people until its client is ready
         self._pose_robot()
         for person in self.people:
             self._pose_person(person)
@@ -468,7 +469,7 @@ class SimWorld:
         self._run_responder()
         ctx = StepContext(self.t, self.segments, self._pose[:2].copy())
         for person in self.people:
-            if not person.present:
+            if not person.present or self.people_paused:
                 continue
             speed, yaw = person.behaviour.step(person.state, dt, ctx)
             person.state = advance(person.state, speed, yaw, dt, self.segments)
