@@ -7,10 +7,13 @@ PolicyStep builds from the rendered (segmentation) box and the oracle pose. Tole
 * ``cx, cy`` within 0.1 (16 px of 320, 12 px of 240): the kinematic env boxes the body by three
   elliptic sections (feet, shoulders, head top); the rendered humanoid's outline differs from
   that by a few cm (arms, head shape), which moves a box edge, and so the centre of a box cut by
-  the image border, by up to ~10 px at 0.7 m. Measured over 48 poses (0.7-2 m, ahead / 20 deg
-  aside / head turned 0.3, pitch 0-0.4, heights 1.6 and 1.85): at most 0.033 for cx and 0.092
-  for cy (0.7 m, pitch 0: the rendered head top ends ~20 px under the image top, the model's at
-  it); mostly under 0.01. The old body-centre projection was off by up to 1.0 in cy and 0.19 in cx.
+  the image border, by up to ~15 px. Measured over 48 poses facing the robot (0.7-2 m, ahead /
+  20 deg aside / head turned 0.3, pitch 0-0.4, heights 1.6 and 1.85): at most 0.033 for cx and
+  0.092 for cy (0.7 m, pitch 0: the rendered head top ends ~20 px under the image top, the
+  model's at it); at the 20 poses here at most 0.092 for cx (1.5 m, person turned side-on, head
+  yawed 0.4) and 0.045 for cy. The old body-centre model (``visible_box=False``) was off by up
+  to 1.0 in cy (the box of a person within 2 m spans the image height, its centre stays near 0)
+  and 0.19 in cx at the border, and by 0.12 m in d (axis vs front surface).
 * ``d`` within 2 cm: both measure to the front surface (``SimWorld.distance_to`` convention).
 * velocities and head angles: exact (both come from the command / the head joints).
 """
@@ -175,7 +178,7 @@ def test_kinematic_and_rendered_observations_agree() -> None:
     env.reset(seed=0)
     core = env.core
     vel = np.array([0.2, -0.05, 0.3])
-    errs = []
+    errs, wheres = [], []
     for height, person_yaw in ((1.65, math.pi), (1.85, 2.0)):  # facing the robot; head turned away
         world = SimWorld(prof, room_scenario(), seed=0, distractors=0)
         try:
@@ -199,6 +202,7 @@ def test_kinematic_and_rendered_observations_agree() -> None:
                 ps = _policy_step_observation(world, prof, Command(*vel, yaw, pitch))
                 err = ps - kin
                 errs.append(err)
+                wheres.append(f"r={r} bearing={bearing} yaw={yaw} pitch={pitch} h={height} person_yaw={person_yaw:.2f}")
                 where = f"r={r} bearing={bearing} yaw={yaw} pitch={pitch} h={height}: kin={kin} policystep={ps}"
                 assert abs(err[0]) <= C_TOL, where
                 assert abs(err[1]) <= C_TOL, where
@@ -207,4 +211,4 @@ def test_kinematic_and_rendered_observations_agree() -> None:
         finally:
             world.close()
     e = np.abs(np.array(errs))
-    print(f"max |err| cx={e[:, 0].max():.3f} cy={e[:, 1].max():.3f} d={e[:, 2].max():.4f}")
+    print(f"max |err| cx={e[:, 0].max():.3f} ({wheres[int(e[:, 0].argmax())]}) cy={e[:, 1].max():.3f} ({wheres[int(e[:, 1].argmax())]}) d={e[:, 2].max():.4f}")

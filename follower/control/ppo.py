@@ -16,6 +16,7 @@ from follower.control.action import apply_action
 from follower.control.base import Controller
 from follower.control.observation import OBS_DIM
 from follower.errors import ModelFileError
+from follower.onnx_session import load_session
 
 TRAIN_COMMAND = "follower train policy --seed 0 --out models/policy.onnx"
 
@@ -29,23 +30,13 @@ class PPOController(Controller):
         self.path = Path(model_path)
         self.limits = limits or LimitsConfig()
         self.dt = float(dt)
-        if not self.path.is_file():
-            raise ModelFileError(f"policy model not found: {self.path} (make it with: {TRAIN_COMMAND})")
-        try:
-            import onnxruntime as ort
-
-            so = ort.SessionOptions()
-            so.intra_op_num_threads = 1
-            so.inter_op_num_threads = 1
-            so.log_severity_level = 3
-            self.session = ort.InferenceSession(str(self.path), sess_options=so, providers=["CPUExecutionProvider"])
-            self._input = self.session.get_inputs()[0].name
-            shape = self.session.get_inputs()[0].shape
-            if len(shape) != 2 or shape[1] != OBS_DIM:
-                raise ValueError(f"expects input shape (N, {OBS_DIM}), model has {shape}")
-        except Exception as e:  # noqa: BLE001 - any failure to load is the same user problem
-            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-            raise ModelFileError(f"cannot read policy model {self.path}: {msg} (remake it with: {TRAIN_COMMAND})") from None
+        self.session = load_session(self.path, "policy", TRAIN_COMMAND)
+        inp = self.session.get_inputs()[0]
+        self._input = inp.name
+        if len(inp.shape) != 2 or inp.shape[1] != OBS_DIM:
+            raise ModelFileError(
+                f"policy model {self.path} expects input shape {inp.shape}, not (N, {OBS_DIM}); remake it with `{TRAIN_COMMAND}`"
+            )
 
     @classmethod
     def from_profile(cls, profile: Profile) -> PPOController:

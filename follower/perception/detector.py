@@ -24,6 +24,7 @@ import numpy as np
 
 from follower.config import DetectorConfig
 from follower.errors import ConfigError, FrameError, ModelFileError
+from follower.onnx_session import load_session
 from follower.types import Detection
 
 log = logging.getLogger(__name__)
@@ -134,24 +135,7 @@ def to_detections(boxes: np.ndarray, scores: np.ndarray, min_size: float = 1.0) 
 
 
 def _session(path: Path, threads: int, what: str, command: str) -> Any:
-    """An onnxruntime session, or a one-line ModelFileError naming the file and how to make it."""
-    if not path.is_file():
-        raise ModelFileError(f"{what} model file not found: {path} (make it with `{command}`)")
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = max(1, int(threads))
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    so.log_severity_level = 3
-    try:
-        return ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
-    except Exception as e:  # onnxruntime raises its own Fail/InvalidGraph/... types
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ModelFileError(
-            f"cannot read {what} model {path} ({first[:120]}); regenerate it with `{command}`"
-        ) from None
+    return load_session(path, what, command, threads)
 
 
 # ----------------------------------------------------------------------------- project CNN

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from follower.errors import ConfigError, ModelFileError
+from follower.onnx_session import load_session
 
 if TYPE_CHECKING:
     from follower.config import TrackerConfig
@@ -161,20 +162,7 @@ class OnnxEmbedder(Embedder):
 
     def __init__(self, path: str | Path) -> None:
         path = Path(path)
-        if not path.is_file():
-            raise ModelFileError(f"re-id model not found: {path} (make it with `{TRAIN_HINT}`)")
-        try:
-            import onnxruntime as ort
-
-            so = ort.SessionOptions()
-            so.intra_op_num_threads = 1
-            so.inter_op_num_threads = 1
-            so.log_severity_level = 3
-            self.session = ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
-        except Exception as e:  # onnxruntime raises its own exception types for a corrupt file
-            raise ModelFileError(
-                f"re-id model {path} is unreadable ({type(e).__name__}); rebuild it with `{TRAIN_HINT}`"
-            ) from None
+        self.session = load_session(path, "re-id", TRAIN_HINT)
         inp = self.session.get_inputs()[0]
         shape = inp.shape
         if len(shape) != 4 or not isinstance(shape[2], int) or not isinstance(shape[3], int):
