@@ -138,8 +138,8 @@ def test_stalled_frames_zero_velocity_until_they_resume(server):
         ctl.stallFrames(2.0)
         time.sleep(1.0)  # > max_frame_age_s after the stall began
         stalled = [tuple(ctl.baseCommand()) for _ in range(5) if time.sleep(0.1) is None]
-        time.sleep(3.0)
-        resumed = [tuple(ctl.baseCommand()) for _ in range(10) if time.sleep(0.1) is None]
+        time.sleep(1.5)
+        resumed = [tuple(ctl.baseCommand()) for _ in range(60) if time.sleep(0.1) is None]  # up to 6 s
         session.close()
     finally:
         p.send_signal(signal.SIGTERM)
