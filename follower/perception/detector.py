@@ -157,8 +157,10 @@ class CenterNetOnnxDetector(Detector):
         score_threshold: float = 0.3,
         threads: int = DEFAULT_THREADS,
         max_detections: int = 50,
+        nms_iou: float | None = 0.5,
     ) -> None:
         self.path = Path(model)
+        self.nms_iou = nms_iou
         self.sess = _session(self.path, threads, "detector", TRAIN_COMMAND)
         inp = self.sess.get_inputs()[0]
         outs = [o.name for o in self.sess.get_outputs()]
@@ -188,7 +190,7 @@ class CenterNetOnnxDetector(Detector):
     def detect(self, image: np.ndarray) -> list[Detection]:
         heat, wh, off, sx, sy = self.raw(image)
         return decode_centernet(heat, wh, off, self.stride, self.score_threshold, sx, sy, self.max_detections,
-                                image.shape[1], image.shape[0])
+                                image.shape[1], image.shape[0], self.nms_iou)
 
 
 def decode_centernet(
@@ -202,8 +204,14 @@ def decode_centernet(
     max_detections: int = 50,
     img_w: int | None = None,
     img_h: int | None = None,
+    nms_iou: float | None = None,
 ) -> list[Detection]:
-    """Peaks of a suppressed heatmap (h×w) -> boxes in image pixels (``sx, sy`` undo a resize)."""
+    """Peaks of a suppressed heatmap (h×w) -> boxes in image pixels (``sx, sy`` undo a resize).
+
+    Max-pool suppression keeps one peak per 3×3 cell only; a person filling the image can still
+    raise two peaks a few cells apart, so box NMS (``nms_iou``) removes the duplicate, which the
+    tracker would otherwise take for a second person standing in the same place.
+    """
     ys, xs = np.nonzero(heat >= threshold)
     if ys.size == 0:
         return []
@@ -220,6 +228,9 @@ def decode_centernet(
     H = img_h if img_h is not None else heat.shape[0] * stride * sy
     boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0.0, W)
     boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0.0, H)
+    if nms_iou is not None and len(scores) > 1:
+        keep = nms(boxes, scores, nms_iou)
+        boxes, scores = boxes[keep], scores[keep]
     return to_detections(boxes, scores)
 
 
@@ -437,7 +448,7 @@ def make_detector(cfg: DetectorConfig, resolve: Callable[[str], Path], threads: 
     if cfg.kind == "cnn":
         if cfg.format not in ("auto", "center"):
             raise ConfigError(f"detector.format '{cfg.format}' needs detector.kind: onnx (kind cnn is the project's CenterNet)")
-        det: Detector = CenterNetOnnxDetector(path, score_threshold=cfg.score_threshold, threads=threads)
+        det: Detector = CenterNetOnnxDetector(path, score_threshold=cfg.score_threshold, threads=threads, nms_iou=cfg.nms_iou)
         log.info("detector: project CenterNet CNN %s (onnxruntime, %d thread(s))", path, threads)
         return det
     det = OnnxDetector(
