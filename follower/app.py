@@ -130,6 +130,13 @@ class RunMetrics:
         return out
 
 
+def _walk_done(world) -> bool:
+    """The target finished a walk that has an end (a scripted detour, e.g. answering the robot's
+    call for help, does not count)."""
+    beh = world.person(world.target_id).behaviour
+    return hasattr(beh, "reached_end") and bool(beh.done)
+
+
 class _Terminated(Exception):
     pass
 
@@ -235,8 +242,7 @@ class FollowerApp:
                 if duration_s is not None and elapsed_robot >= duration_s - 1e-9:
                     break
                 if duration_s is None and world is not None and world.target_id is not None:
-                    beh = world.person(world.target_id).behaviour
-                    if getattr(beh, "done", False) and end_after is None:
+                    if _walk_done(world) and end_after is None:
                         end_after = elapsed_robot + 3.0
                     if end_after is not None and elapsed_robot >= end_after:
                         m.completed = True
@@ -257,8 +263,7 @@ class FollowerApp:
             m.wall_time_s = time.perf_counter() - t_wall0
             self.shutdown()
         if world is not None and world.target_id is not None and m.completed is None:
-            beh = world.person(world.target_id).behaviour
-            m.completed = bool(getattr(beh, "done", False))
+            m.completed = _walk_done(world)
         return m
 
     def shutdown(self) -> None:

@@ -41,14 +41,15 @@ def eval_follow(
         app.shutdown()
         raise ConfigError("eval follow needs the simulator and a scenario with a target path")
     target = world.person(world.target_id)
-    if not hasattr(target.behaviour, "returning"):
+    walker = target.behaviour  # kept: the scripted helper may swap the behaviour for a while
+    if not hasattr(walker, "returning"):
         app.shutdown()
         raise ConfigError(f"scenario {scenario}: the target must be a waypoint walker (out_and_back) for eval follow")
     traj: list[tuple[float, float, float, float, float, bool]] = []
 
     def log(a: FollowerApp) -> None:
         x, y, _ = world.robot_pose()
-        traj.append((world.t, x, y, target.state.x, target.state.y, bool(target.behaviour.returning)))
+        traj.append((world.t, x, y, target.state.x, target.state.y, bool(walker.returning)))
 
     app.on_tick.append(log)
     bar = None

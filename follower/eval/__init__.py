@@ -1,0 +1,1 @@
+"""The paper's experiments (and more): metrics.json and plots."""

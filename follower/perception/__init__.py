@@ -1,0 +1,1 @@
+"""Detection, tracking with re-identification, depth pose, calibration, oracle."""
