@@ -299,8 +299,15 @@ def check_profile(profile: ProfileOpt = "sim", set_: SetOpt = None) -> None:
     print(yaml.safe_dump(prof.model_dump(mode="json"), sort_keys=False))
 
 
+def _sigterm(signum, frame):  # noqa: ARG001 - signal handler signature
+    raise KeyboardInterrupt  # a SIGTERM while loading or connecting unwinds like Ctrl-C: robot stopped
+
+
 def main() -> None:
     """Entry point: user mistakes become one line on stderr and a non-zero exit, never a traceback."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _sigterm)  # the run loop installs its own while it ticks
     try:
         app(standalone_mode=False)
     except FollowerError as e:

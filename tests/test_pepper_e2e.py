@@ -83,6 +83,18 @@ def follower(port: int, *args: str, **kw) -> subprocess.Popen:
     )
 
 
+def wait_until_ticking(p: subprocess.Popen, timeout: float = 90.0) -> None:
+    """Until the follower's loop prints its first summary line (models loaded, tree ticking)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = p.stdout.readline()
+        if "leaf=" in line:
+            return
+        if not line and p.poll() is not None:
+            raise RuntimeError(f"follower exited early: {p.stderr.read()[-2000:]}")
+    raise RuntimeError("follower did not start ticking")
+
+
 @pytest.fixture
 def server():
     port = free_port()
@@ -114,7 +126,8 @@ def test_connection_drop_stops_and_exits_naming_the_url(server):
 
     reader = threading.Thread(target=read_stderr, daemon=True)
     reader.start()
-    time.sleep(12)
+    wait_until_ticking(p)
+    time.sleep(4)
     assert p.poll() is None
     session, ctl = control(server)
     t0 = time.monotonic()
@@ -133,7 +146,8 @@ def test_connection_drop_stops_and_exits_naming_the_url(server):
 def test_stalled_frames_zero_velocity_until_they_resume(server):
     p = follower(server, "--duration", "40")
     try:
-        time.sleep(14)  # following by now: the person walks away from the start
+        wait_until_ticking(p)
+        time.sleep(6)  # following by now: the person walks away from the start
         session, ctl = control(server)
         ctl.stallFrames(2.0)
         time.sleep(1.0)  # > max_frame_age_s after the stall began
@@ -150,7 +164,8 @@ def test_stalled_frames_zero_velocity_until_they_resume(server):
 
 def test_sigterm_sends_stop(server):
     p = follower(server, "--duration", "60")
-    time.sleep(14)
+    wait_until_ticking(p)
+    time.sleep(8)  # following by now
     session, ctl = control(server)
     p.send_signal(signal.SIGTERM)
     p.communicate(timeout=30)
