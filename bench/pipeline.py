@@ -31,7 +31,7 @@ from follower.hw.base import Camera, Robot, SpeechHandle  # noqa: E402
 from follower.sim.people import RandomWalker  # noqa: E402
 from follower.sim.world import SimWorld  # noqa: E402
 from follower.tree import build_tree  # noqa: E402
-from follower.types import Command, Frame  # noqa: E402
+from follower.types import Frame  # noqa: E402
 
 ROOM = {"name": "bench-room", "walls": [[-2, -5, 9, -5], [9, -5, 9, 5], [9, 5, -2, 5], [-2, 5, -2, -5]], "robot": {"x": 0, "y": 0}}
 

@@ -25,7 +25,7 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from follower.app import FollowerApp, RunMetrics  # noqa: E402
+from follower.app import FollowerApp  # noqa: E402
 from follower.config import load_profile  # noqa: E402
 from follower.sim.scenario import load_scenario  # noqa: E402
 
@@ -61,7 +61,6 @@ def main() -> None:
         world._spawn_distractor()
     samples = []
     console = Console()
-    metrics = RunMetrics(profile.distances.min_m, profile.distances.max_m, profile.distances.desired_m)
     total = int(args.minutes * 60 * profile.control_rate_hz)
     per_min = int(60 * profile.control_rate_hz)
     t_wall = time.perf_counter()

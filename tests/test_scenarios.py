@@ -1,6 +1,5 @@
 import pytest
 
-from follower.config import Profile
 from follower.errors import ConfigError
 from follower.sim.scenario import load_scenario
 

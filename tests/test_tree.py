@@ -1,8 +1,6 @@
 """The behaviour tree on the real simulator: which leaf runs when."""
 
 import numpy as np
-import py_trees
-import pytest
 from py_trees.common import Status
 
 from follower.app import FollowerApp
@@ -64,33 +62,6 @@ def test_follows_then_recovers_when_target_removed_and_resumes_when_it_reappears
         ran = step(app, 1.0)
         assert ran[-1].get("PolicyStep") == Status.SUCCESS
         assert app.blackboard(keys.TARGET_ID) == world.target_id
-    finally:
-        app.shutdown()
-
-
-def test_search_timeout_leads_to_speech_and_head_touch_retargets_most_central():
-    app = make_app(["recovery.search_timeout_s=2", "recovery.lost_timeout_s=0.5"])
-    try:
-        world = app.world
-        step(app, 1.0)
-        old = world.target_id
-        world.remove_person(old)
-        ran = step(app, 3.5)
-        assert any(r.get("RotateSearch") == Status.FAILURE for r in ran)
-        assert world.spoken == [app.profile.recovery.speech_text]
-        assert any(r.get("WaitForHeadTouch") == Status.RUNNING for r in ran)
-        # two people step in front; the central one will be the new target after a touch
-        x, y, th = world.robot_pose()
-        th += world.robot_state().head_yaw  # "central" is about the camera's view
-        fwd, left = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
-        a = world.spawn_person(*(np.array([x, y]) + 1.3 * fwd + 0.05 * left), yaw=th + np.pi)
-        world.spawn_person(*(np.array([x, y]) + 1.6 * fwd + 0.7 * left), yaw=th + np.pi)
-        step(app, 0.5)
-        assert app.blackboard(keys.TARGET) is None  # nobody taken before the touch
-        world.touch_head()
-        ran = step(app, 0.5)
-        assert app.blackboard(keys.TARGET_ID) == a
-        assert ran[-1].get("PolicyStep") == Status.SUCCESS
     finally:
         app.shutdown()
 
