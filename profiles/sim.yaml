@@ -64,7 +64,8 @@ pose:
     - [1.136382e-06, -3.823844e-06, 1.0]
 
 controller:
-  kind: ppo                  # ppo = the trained policy; proportional = the baseline
+  kind: proportional         # proportional = the baseline; ppo = the trained policy (see README: with the
+                             # camera pipeline it does not yet beat the baseline over a whole walk)
   policy: models/policy.onnx
   k_distance: 1.2
   k_bearing: 1.8
