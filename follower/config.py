@@ -239,7 +239,8 @@ def find_profile(name_or_path: str) -> Path:
 def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = []
     for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        loc = ".".join(x if isinstance(x, str) and x.isprintable() and x.strip() == x and x else repr(x) for x in e["loc"])
+        loc = loc or "(top level)"
         given = e.get("input")
         given_s = repr(given) if not isinstance(given, dict) else "a mapping"
         if len(given_s) > 60:
@@ -248,7 +249,7 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         if e["type"] == "extra_forbidden":
             msg = "unknown field (check the spelling; see profiles/sim.yaml for all fields)"
         lines.append(f"{loc}: {msg} (given {given_s})")
-    return f"invalid profile {source}: " + "; ".join(lines)
+    return (f"invalid profile {source}: " + "; ".join(lines)).replace("\n", "\\n")
 
 
 def profile_from_dict(data: Any, source: str = "<dict>") -> Profile:
@@ -274,7 +275,8 @@ def load_profile(name_or_path: str, overrides: list[str] | None = None) -> Profi
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(f"profile {path} is not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+        what = " ".join(str(getattr(e, "problem", None) or e).split())  # one line, whatever the parser says
+        raise ConfigError(f"profile {path} is not valid YAML{where}: {what}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
