@@ -356,7 +356,7 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
     code = (
         "from follower.config import Profile\n"
         "from follower.sim.naoqi_server import NaoqiFaults, serve_naoqi\n"
-        f"serve_naoqi(Profile(), '1', {port}, faults=NaoqiFaults(drop_at_s=2.5, drop_for_s=0.0))\n"
+        f"serve_naoqi(Profile(), '1', {port}, faults=NaoqiFaults(drop_at_s=6.0, drop_for_s=0.0))\n"
     )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -369,7 +369,7 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
         try:
             r.send(Command(0.2, 0.0, 0.0, 0.0, 0.0))
             assert r.rgb.read_latest(max_age_s=2.0) is not None
-            err = wait_for(lambda: r.lost, 6.0)  # the scheduled drop
+            err = wait_for(lambda: r.lost, 12.0)  # the scheduled drop (6 s after start: connect first)
             assert err == "connection lost"
             with pytest.raises(RobotConnectionError, match="stop sent after reconnecting"):
                 r.state()
