@@ -60,6 +60,7 @@ def eval_follow(
         task = bar.add_task(f"scenario {scenario}, {controller}", total=None)
         app.on_tick.append(lambda a: bar.update(task, description=f"scenario {scenario}, {controller}: t={a.robot.now():.0f} s"))
         bar.start()
+
     def guard(a: FollowerApp) -> None:
         if a.robot.now() >= max_sim_s:
             raise KeyboardInterrupt  # run() treats this as a clean stop; `completed` stays false
