@@ -418,7 +418,10 @@ class HogDetector(Detector):
         h, w = image.shape[:2]
         s = self.upscale
         img = cv2.resize(image, (int(w * s), int(h * s))) if s != 1.0 else image
-        gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        win_w, win_h = self.hog.winSize
+        if img.shape[1] < win_w or img.shape[0] < win_h:
+            return []  # smaller than one HOG window: nobody fits (and OpenCV 5 crashes on it)
+        gray = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
         rects, weights = self.hog.detectMultiScale(gray, winStride=(8, 8), padding=(8, 8), scale=1.15)
         if len(rects) == 0:
             return []
