@@ -4,7 +4,7 @@ Samples resident memory (peak and current) and the tick rate once per simulated 
 reports how much the peak grew between minute 5 and the end (target: < 5 %) and whether the
 tick rate degraded.
 
-    python bench/soak.py [--minutes 30] [--distractors 3] [--json out/bench/soak.json]
+    python bench/soak.py [--minutes 30] [--distractors 3] [--json out/bench/soak.json] [--set KEY=VALUE]
 """
 
 from __future__ import annotations
@@ -49,8 +49,9 @@ def main() -> None:
     ap.add_argument("--distractors", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], help="profile override, e.g. detector.model=PATH")
     args = ap.parse_args()
-    profile = load_profile(args.profile)
+    profile = load_profile(args.profile, args.overrides)
     sc = load_scenario("3")
     sc.target.behaviour = "random"  # the paper's random walker, for as long as the soak lasts
     sc.target.start = tuple(sc.target.path[0])

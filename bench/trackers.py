@@ -8,7 +8,7 @@ boxmot is a benchmark-only dependency, pinned to 25.0.0. Installing it into the 
 would replace filterpy, click and opencv, so install it beside it, without dependencies::
 
     .venv/bin/pip install --no-deps --target .venv/boxmot-bench boxmot==25.0.0 lapx
-    .venv/bin/python bench/trackers.py --sequences 52 --out runs/bench_trackers
+    .venv/bin/python bench/trackers.py --sequences 52 --out runs/bench_trackers [--boxes detector]
 
 (the script puts ``.venv/boxmot-bench`` on ``sys.path``; boxmot imports torchvision lazily and
 its trackers run without it). BLAS/torch are single-threaded, as on the robot's 2 cores.
@@ -94,6 +94,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/bench_trackers"))
     ap.add_argument("--embedder", choices=["cnn", "histogram"], default=None)
     ap.add_argument("--only", default="", help="comma-separated substrings of tracker names to run")
+    ap.add_argument("--boxes", choices=["noisy-truth", "detector"], default="noisy-truth",
+                    help="detections for every tracker: segmentation boxes with noise, or the project's CNN detector")
+    ap.add_argument("--sequence-dir", type=Path, default=None, help="where the sequences are (or go); default OUT/sequences")
     args = ap.parse_args()
     try:
         import torch
@@ -104,7 +107,12 @@ def main() -> None:
     profile = Profile()
     cfg = profile.tracker if args.embedder is None else profile.tracker.model_copy(update={"embedder": args.embedder})
     embedder = make_embedder(cfg, profile.resolve)
-    seq_dir = Path("runs/eval_tracking/sequences") if (Path("runs/eval_tracking/sequences").is_dir()) else args.out / "sequences"
+    seq_dir = args.sequence_dir or args.out / "sequences"
+    detector = None
+    if args.boxes == "detector":
+        from follower.perception.detector import make_detector
+
+        detector = make_detector(profile.detector, profile.resolve, threads=1)
     seqs = [load_sequence(p) for p in ensure_sequences(args.sequences, args.seed, seq_dir, profile)]
     factories = {"follower (this project)": None}
     try:
@@ -120,7 +128,7 @@ def main() -> None:
         results = []
         for seq in seqs:
             trk = Tracker(cfg, embedder, seq.camera, auto_lock=False) if make is None else BoxmotTracker(make())
-            results.append(run_sequence(seq, trk))
+            results.append(run_sequence(seq, trk, detector))
         m = score(seqs, results)
         m["wall_s"] = time.perf_counter() - t0
         rows[name] = m
@@ -128,7 +136,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench.json").write_text(json.dumps(rows, indent=2))
     hdr = f"{'tracker':26s} {'HOTA':>6s} {'IDF1':>6s} {'MOTA':>6s} {'IDsw':>5s} {'kept':>5s} {'ms/frame':>9s} {'cpu ms':>7s}"
-    print(f"\n{len(seqs)} sequences, {sum(len(s) for s in seqs)} frames, embedder {cfg.embedder}, detections: truth + noise")
+    print(f"\n{len(seqs)} sequences, {sum(len(s) for s in seqs)} frames, embedder {cfg.embedder}, detections: {args.boxes}")
     print(hdr)
     for name, m in rows.items():
         hota = f"{m['HOTA']:.3f}" if m["HOTA"] is not None else "  n/a"

@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 
 from follower.config import Profile, load_profile
-from follower.errors import FollowerError
+from follower.errors import ConfigError, FollowerError
 
 app = typer.Typer(
     help="Make a Pepper-type robot follow a person: simulate it, train its models, evaluate it, run it.",
@@ -197,11 +197,22 @@ def eval_tracking_cmd(
     out: OutDir = Path("out/eval/tracking"),
     profile: ProfileOpt = "sim",
     set_: SetOpt = None,
+    boxes: Annotated[
+        str, typer.Option(help="Where boxes come from: 'detector' (the profile's detector) or 'noisy-truth' (segmentation boxes with noise).")
+    ] = "detector",
 ) -> None:
     """HOTA, MOTA, IDF1, ID switches and target_kept_rate on scripted crossings and occlusions."""
     from follower.eval.tracking import eval_tracking
 
-    m = eval_tracking(sequences=sequences, seed=seed, out=out, profile=_profile(profile, set_))
+    prof = _profile(profile, set_)
+    if boxes not in ("detector", "noisy-truth"):
+        raise ConfigError(f"--boxes must be 'detector' or 'noisy-truth', not {boxes!r}")
+    detector = None
+    if boxes == "detector":
+        from follower.perception.detector import make_detector
+
+        detector = make_detector(prof.detector, prof.resolve)
+    m = eval_tracking(sequences=sequences, seed=seed, out=out, profile=prof, detector=detector)
     _print_metrics(m, ("HOTA", "MOTA", "IDF1", "id_switches", "target_kept_rate", "ms_per_frame"), out)
 
 

@@ -153,6 +153,12 @@ class SimConfig(_Section):
     scenario: str = "1"
     gui: bool = False
     render_depth: bool = True
+    # frame rate of the simulated 3-D sensor (rendered at most once per control tick); below the
+    # control rate the pose reads the latest depth frame, as on a robot whose sensors run apart
+    depth_fps: float = Field(15.0, gt=0.0, le=100.0)
+    # render: a TinyRenderer pass from the 3-D sensor's pose; reproject: the top camera's
+    # z-buffer moved into that pose (half the rendering cost; holes beside silhouettes)
+    depth_source: Literal["render", "reproject"] = "render"
     distractors: int = Field(0, ge=0, le=20)
     speech_tts: bool = False  # speak aloud through espeak-ng if present
     touch_responder: bool = True  # a scripted person reacts to the robot's request for help

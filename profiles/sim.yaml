@@ -65,7 +65,8 @@ pose:
 
 controller:
   kind: proportional         # proportional = the baseline; ppo = the trained policy (see README: with the
-                             # camera pipeline it does not yet beat the baseline over a whole walk)
+                             # camera pipeline it halves the error in scenario 2 but can lose a person
+                             # who walks back past the robot, as in scenarios 1 and 3)
   policy: models/policy.onnx
   k_distance: 1.2
   k_bearing: 1.8
@@ -91,5 +92,12 @@ sim:
   scenario: "1"
   distractors: 0
   render_depth: true
+  # the 3-D sensor's frame rate (Hz; at most one frame per control tick)
+  depth_fps: 15.0
+  # how the 3-D sensor's image is made: "render" (a second TinyRenderer pass from the eye) or
+  # "reproject" (the top camera's z-buffer moved into the eye's pose: identical geometry, no
+  # values where only the eye sees, half the rendering cost; what lets the closed loop run
+  # faster than real time on 2 cores)
+  depth_source: reproject
   speech_tts: false
   touch_responder: true

@@ -28,9 +28,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(port: int, *extra: str) -> subprocess.Popen:
+def start_server(port: int, *extra: str, scenario: str = "1") -> subprocess.Popen:
     proc = subprocess.Popen(
-        [PY, "-m", "follower.cli", "sim", "serve-naoqi", "--port", str(port), "--scenario", "1", *extra],
+        [PY, "-m", "follower.cli", "sim", "serve-naoqi", "--port", str(port), "--scenario", scenario, *extra],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -103,11 +103,21 @@ def server():
     stop_server(proc)
 
 
-@pytest.mark.slow  # fails today (in range ~0.3): see issue 8's note; run with `make test-slow`
-def test_pepper_profile_follows_the_virtual_pepper(server, tmp_path):
+# Scenario 1's person walks at 0.4 m/s, faster than the pepper profile's 0.35 m/s (Pepper's default
+# ALMotion limit): no controller keeps 1 m to them for long. This corridor is the same at 0.3 m/s.
+PEPPER_PACE = str(ROOT / "tests" / "data" / "corridor_pepper_pace.yaml")
+
+
+@pytest.mark.slow  # two processes for 30 s of wall time; `make test-slow`
+def test_pepper_profile_follows_the_virtual_pepper(tmp_path):
+    port = free_port()
+    proc = start_server(port, scenario=PEPPER_PACE)
     m = tmp_path / "m.json"
-    p = follower(server, "--duration", "30", "--metrics-out", str(m))
-    out, err = p.communicate(timeout=180)
+    try:
+        p = follower(port, "--duration", "30", "--metrics-out", str(m))
+        out, err = p.communicate(timeout=180)
+    finally:
+        stop_server(proc)
     assert p.returncode == 0, err[-2000:]
     metrics = json.loads(m.read_text())
     assert metrics["ticks"] > 200

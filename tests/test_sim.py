@@ -144,3 +144,48 @@ def test_robot_does_not_pass_through_walls(world):
         world.step(DT)
     x, _, _ = world.robot_pose()
     assert x < 6.0 - 0.2
+
+
+@pytest.mark.parametrize("head", [(0.0, 0.0), (0.5, -0.2), (-0.4, 0.15)])
+def test_reprojected_depth_matches_a_render_from_the_eye(head):
+    """``depth_source: reproject`` must give the eye's geometry, not the forehead's."""
+    prof = Profile.model_validate({"depth": {"enabled": False}, "sim": {"depth_source": "reproject"}})
+    w = SimWorld(prof, OPEN_ROOM, seed=0)
+    try:
+        yaw, pitch = head
+        pid = w.spawn_person(1.3 * np.cos(yaw), 1.3 * np.sin(yaw), yaw + np.pi)
+        w.set_command(Command(head_yaw=yaw, head_pitch=pitch))
+        for _ in range(30):
+            w.step(DT)
+        _, reproj, _ = w.render()
+        _, rendered, seg_eye = w._render_camera(w.depth_info, "depth", True)
+        person = seg_eye == pid
+        person[:24], person[-24:], person[:, :32], person[:, -32:] = False, False, False, False
+        covered = person & (reproj > 0)  # (the eye sees a little more than the forehead at the borders)
+        assert covered.sum() >= 0.97 * person.sum()  # the person is all there...
+        err = np.abs(reproj[covered] - rendered[covered])
+        assert np.median(err) < 0.003 and np.percentile(err, 90) < 0.01  # ...at the eye's distances
+        # and it is not the forehead's image: that one is shifted against the eye's
+        _, z_top, _ = w._render_camera(w.rgb_info, "top", False)
+        assert np.median(np.abs(z_top[covered] - rendered[covered])) > 2 * np.median(err)
+    finally:
+        w.close()
+
+
+def test_depth_camera_runs_at_its_own_rate():
+    from follower.hw.sim import SimRobot
+
+    prof = Profile.model_validate({"sim": {"depth_fps": 5.0}})
+    robot = SimRobot(prof, scenario="1", seed=0)
+    robot.connect()
+    try:
+        rgb_t, depth_t = [], []
+        for _ in range(15):
+            robot.advance(DT)
+            rgb_t.append(robot.rgb.read_latest().t)
+            depth_t.append(robot.depth.read_latest().t)
+        assert len(set(rgb_t)) == 15  # a top-camera frame every tick
+        assert len(set(depth_t)) == 6  # 5 Hz at 15 Hz control: t = 0 (connect), 0.2, ..., 1.0
+        assert max(r - d for r, d in zip(rgb_t, depth_t)) == pytest.approx(2 * DT)
+    finally:
+        robot.disconnect()

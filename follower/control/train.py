@@ -196,7 +196,7 @@ def plot_curve(
     plt.close(fig)
 
 
-def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True) -> dict:
+def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True, params: FollowEnvParams | None = None) -> dict:
     """Train, evaluate (deterministic, 32 fixed seeds) and export; returns the metrics.
 
     Every ``CHECK_EVERY`` steps the deterministic actor is validated on 32 other fixed seeds and
@@ -213,7 +213,7 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True)
     out = Path(out)
     t0 = time.perf_counter()
     env = VecNormalize(
-        VecMonitor(BatchedFollowVecEnv(N_ENVS, seed)), norm_obs=NORM_OBS, norm_reward=True, clip_obs=OBS_CLIP, gamma=PPO_SETTINGS["gamma"]
+        VecMonitor(BatchedFollowVecEnv(N_ENVS, seed, params=params)), norm_obs=NORM_OBS, norm_reward=True, clip_obs=OBS_CLIP, gamma=PPO_SETTINGS["gamma"]
     )
     settings = dict(PPO_SETTINGS)
     lr0 = settings.pop("learning_rate")
@@ -237,7 +237,7 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True)
             with torch.no_grad():
                 return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
 
-        return evaluate(policy, EVAL_EPISODES, seed0)
+        return evaluate(policy, EVAL_EPISODES, seed0, params)
 
     def checkpoint() -> None:
         actor = actor_from_sb3(model, env)

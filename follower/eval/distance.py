@@ -18,11 +18,11 @@ pybullet ray test against the person's body, so it follows whatever body the sim
 the ray misses, ``SimWorld.distance_to`` is used). The mean difference to ``SimWorld.distance_to``
 (centre less a fixed *chest* depth of 0.12 m) is reported as ``mean_error_vs_world_distance_cm``.
 
-Measured (truth boxes, sensor model on): the estimate is ~2.4 cm *beyond* the nearest surface
-point at every distance, std ~0.8 cm: the median of a window on the simulated humanoid's spherical
-pelvis/legs lies behind its nearest point (~0.5 cm of it is the render's sphere tessellation).
-With the project CNN (models/detector.onnx of 02:49, val recall 0.42) 26 % of people are missed
-and the error on the rest grows to 2.8 cm mean |e|, std 1.8 cm (500 records, seed 0).
+Measured (sensor model on, solid-torso person model, 3-D sensor reprojected from the top
+camera's z-buffer): with truth boxes the mean error is -0.01 cm, mean |e| 0.79 cm, std 1.07 cm
+(60 records, seed 0); with the project CNN (models/detector.onnx, 16 epochs) 0.89 cm mean |e|,
+std 1.18 cm over 25 records and 0.89 / 1.29 cm over 500, none invalid. (On the earlier
+sphere-chain humanoid the median sat ~2.4 cm behind the nearest surface point.)
 """
 
 from __future__ import annotations

@@ -180,7 +180,7 @@ def run_trial(profile: Profile, seed: int, index: int, distractors: int = 0) -> 
         bodies = {p.body: p.person_id for p in world.people}
 
         def who_is(track) -> int | None:
-            return _identify(track.box, world.render()[2], bodies, track.track_id if oracle else None)
+            return _identify(track.box, world.render(depth=False)[2], bodies, track.track_id if oracle else None)
 
         tr = app.blackboard(keys.TARGET)
         locked = tr is not None and who_is(tr) == tid

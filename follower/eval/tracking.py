@@ -37,7 +37,7 @@ from follower.types import CameraInfo, Command, Detection
 FPS = 15.0
 SEQ_SECONDS = 8.0
 KINDS = ("crossing", "occlusion", "turn", "lookalike")
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the solid-torso person model
 GT_MIN_VISIBLE = 0.3
 
 
@@ -229,7 +229,7 @@ def generate_sequence(index: int, seed: int, profile: Profile | None = None, kin
             else:
                 ego.append((float(np.angle(np.exp(1j * (cam[0] - prev[0])))), cam[1] - prev[1]))
             prev = cam
-            rgb, _, _ = world.render()
+            rgb, _, _ = world.render(depth=False)
             ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
             frames.append(jpg.tobytes())
             ts.append(k / FPS)
@@ -514,7 +514,7 @@ def eval_tracking(
     metrics.update({
         "seed": seed,
         "embedder": cfg.embedder,
-        "detections": "project detector" if detector is not None else "ground-truth boxes with noise (no detector yet)",
+        "detections": "project detector" if detector is not None else "ground-truth boxes with noise",
         "ego_motion_compensation": use_ego,
     })
     out.mkdir(parents=True, exist_ok=True)

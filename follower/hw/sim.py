@@ -64,6 +64,7 @@ class SimRobot(Robot):
         self._rgb = SimCamera(w.rgb_info)
         self._depth = SimCamera(w.depth_info)
         self._rgb._now = self._depth._now = self.now
+        self._depth_t: float | None = None
         self.capture()
 
     def disconnect(self) -> None:
@@ -119,11 +120,15 @@ class SimRobot(Robot):
     def capture(self) -> None:
         w = self.world
         assert w is not None and self._rgb is not None and self._depth is not None
-        rgb, depth, _seg = w.render()
+        # the depth camera runs at its own (lower or equal) rate; frames carry their capture time
+        due = self._depth_t is None or w.t - self._depth_t >= 1.0 / w.profile.sim.depth_fps - 1e-6
+        rgb, depth, _seg = w.render(depth=due)
         st = w.robot_state()
         self._seq += 1
         self._rgb.publish(Frame(rgb, w.t, self._seq, "top", st.head_yaw, st.head_pitch))
-        self._depth.publish(Frame(depth, w.t, self._seq, "depth", st.head_yaw, st.head_pitch))
+        if depth is not None:
+            self._depth_t = w.t
+            self._depth.publish(Frame(depth, w.t, self._seq, "depth", st.head_yaw, st.head_pitch))
 
     def truth(self):
         assert self.world is not None

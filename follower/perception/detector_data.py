@@ -28,7 +28,7 @@ from follower.config import REPO_ROOT, Profile
 log = logging.getLogger(__name__)
 
 CACHE_DIR = REPO_ROOT / "out" / "cache"
-DATA_VERSION = 3  # bump when the generator changes, so stale caches are not reused
+DATA_VERSION = 4  # bump when the generator changes, so stale caches are not reused (4: solid torso)
 MIN_VISIBLE = 0.3  # fraction of the (in-image part of the) body; below: ignore region
 MIN_BOX_H = 12.0
 FILL = 0.40  # share of a person's projected cylinder box covered by the body's pixels

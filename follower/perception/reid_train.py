@@ -132,7 +132,7 @@ def render_reid_data(
                         )
                         world._pose_person(person)  # pose with gait phase without stepping time
                     world.steps += 1  # invalidate the render cache
-                    rgb, _, _ = world.render()
+                    rgb, _, _ = world.render(depth=False)
                     for tr in world.truth():
                         k = pids.index(tr.person_id) if tr.person_id in pids else -1
                         if k < 0 or tr.box is None or tr.visible_fraction < 0.35:

@@ -174,7 +174,7 @@ class PybulletFollowEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self.world is None:
             return None
-        rgb, _, _ = self.world.render()
+        rgb, _, _ = self.world.render(depth=False)
         return rgb
 
     def close(self) -> None:

@@ -286,9 +286,11 @@ class VirtualPepper:
                 next_step = now + dt
             now = time.monotonic()
             if now >= next_frame:
+                shot = 0
                 if self.render_enabled and self._subs and now >= self._stall_until:
-                    self._render()
-                next_frame = max(next_frame + frame_dt / 2, now)  # two cameras take turns
+                    shot = self._render()
+                # the two cameras take turns, unless one render shot both
+                next_frame = max(next_frame + frame_dt / (1 if shot == 2 else 2), now)
             wait = min(next_step, next_frame) - time.monotonic()
             if wait > 0:
                 self._stop.wait(wait)
@@ -336,34 +338,40 @@ class VirtualPepper:
         if touched:
             self._raise_touch()
 
-    def _render(self) -> None:
+    def _render(self) -> int:
         """Render one camera: the subscribed one whose image is oldest, once per world step.
 
         The two cameras take turns (as real, unsynchronised cameras would), so each render
-        holds the GIL half as long and each image reaches clients about a render sooner.
+        holds the GIL half as long and each image reaches clients about a render sooner. With
+        ``sim.depth_source: reproject`` one render makes both. Returns the cameras shot.
         """
         with self._io:
             wanted = {"depth" if s.camera == K_DEPTH_CAMERA else "top" for s in self._subs.values()}
         with self.lock:  # stall_frames() takes the lock too: no image lands after it returns
             if time.monotonic() < self._stall_until:
-                return
+                return 0
             steps = int(getattr(self.world, "steps", 0))
             due = [c for c in ("top", "depth") if c in wanted and (self._shots[c] is None or self._shots[c].step != steps)]
             if not due:
-                return
+                return 0
             cam = min(due, key=lambda c: -1 if self._shots[c] is None else self._shots[c].step)
+            # a depth image reprojected from the top camera's z-buffer costs no second render:
+            # then both cameras are shot together
+            cams = due if getattr(self.world.profile.sim, "depth_source", "render") == "reproject" else [cam]
             st, ts = self._state, self._step_wall
             t0 = time.perf_counter()
-            depth_m = None
-            if cam == "top":
-                data = np.ascontiguousarray(self.world.render_rgb()[0], dtype=np.uint8)
-            else:
-                depth_m = self.world.render_depth()
-                data = depth_to_mm(depth_m)
+            for cam in sorted(cams, key=lambda c: c != "top"):  # top first: its z-buffer feeds depth
+                depth_m = None
+                if cam == "top":
+                    data = np.ascontiguousarray(self.world.render_rgb()[0], dtype=np.uint8)
+                else:
+                    depth_m = self.world.render_depth()
+                    data = depth_to_mm(depth_m)
+                old = self._shots[cam]
+                self._shots[cam] = Shot(cam, data, ts, old.seq + 1 if old else 0, steps, st.head_yaw, st.head_pitch, depth_m)
             ms = (time.perf_counter() - t0) * 1000.0
             self.render_ms = ms if self.render_ms == 0.0 else 0.9 * self.render_ms + 0.1 * ms
-            old = self._shots[cam]
-            self._shots[cam] = Shot(cam, data, ts, old.seq + 1 if old else 0, steps, st.head_yaw, st.head_pitch, depth_m)
+            return len(cams)
 
     def _raise_touch(self) -> None:
         mem = self._services.get("ALMemory")

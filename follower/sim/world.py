@@ -17,6 +17,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from follower.config import Profile
@@ -39,7 +40,8 @@ from follower.types import CameraInfo, Command, PersonTruth, RobotState
 
 log = logging.getLogger(__name__)
 
-HUMANOID_HEIGHT = 1.619  # height of pybullet_data's humanoid at globalScaling 0.25
+PERSON_URDF = Path(__file__).parent / "assets" / "person.urdf"  # pybullet_data's humanoid, solid torso
+HUMANOID_HEIGHT = 1.619  # height of that humanoid at globalScaling 0.25
 HUMANOID_BASE_Z = 0.881
 SHIRT_LINKS = (0, 1, 3, 4, 6, 7)
 SKIN_LINKS = (2, 5, 8)
@@ -238,7 +240,7 @@ class SimWorld:
         p = self.p
         with _quiet_stdout():
             body = p.loadURDF(
-                "humanoid/humanoid.urdf",
+                str(PERSON_URDF),
                 [0, 0, -10],
                 globalScaling=0.25 * height / HUMANOID_HEIGHT,
                 useFixedBase=True,
@@ -557,13 +559,73 @@ class SimWorld:
         return rgb, depth.astype(np.float32), segm_a
 
     def render_rgb(self) -> tuple[np.ndarray, np.ndarray]:
-        rgb, _, seg = self._render_camera(self.rgb_info, "top", True)
+        rgb, z_top, seg = self._render_camera(self.rgb_info, "top", True)
+        self._z_top = (self.steps, z_top)  # the z-buffer, for a reprojected depth image
         return rgb, seg  # type: ignore[return-value]
 
     def render_depth(self) -> np.ndarray:
-        """Depth camera image in metres with the sensor model applied (0 = no measurement)."""
-        _, depth, _ = self._render_camera(self.depth_info, "depth", False)
+        """Depth camera image in metres with the sensor model applied (0 = no measurement).
+
+        ``sim.depth_source: reproject`` reuses the top camera's z-buffer of this step (see
+        :meth:`reproject_depth`) instead of a second TinyRenderer pass.
+        """
+        z = getattr(self, "_z_top", None)
+        if self.profile.sim.depth_source == "reproject" and z is not None and z[0] == self.steps:
+            depth = self.reproject_depth(z[1])
+        else:
+            _, depth, _ = self._render_camera(self.depth_info, "depth", False)
         return self.apply_depth_model(depth)
+
+    def reproject_depth(self, z_top: np.ndarray) -> np.ndarray:
+        """The 3-D sensor's view (z-depth, m; 0 = none) made from the top camera's z-buffer.
+
+        Every top-camera pixel is lifted to 3-D with its depth, moved into the depth camera's
+        optical frame (the real offset between forehead and eye for the current head angles) and
+        projected with the depth camera's intrinsics; the nearest point wins each pixel. What
+        the depth camera sees but the top camera does not (strips beside a person's silhouette,
+        the image margins outside the top camera's narrower field of view) has no value, like
+        the shadows of a structured-light sensor. One z-buffer pass instead of a second render:
+        the closed loop's largest cost.
+        """
+        src, dst = self.rgb_info, self.depth_info
+        h, w = z_top.shape
+        grid = getattr(self, "_pix_grid", None)
+        if grid is None or grid[0].shape != z_top.shape:
+            jj, ii = np.meshgrid(np.arange(w, dtype=np.float32) + 0.5 - w / 2.0, np.arange(h, dtype=np.float32) + 0.5 - h / 2.0)
+            grid = self._pix_grid = (jj, ii)
+        # pybullet's projection has square pixels set by the vertical field of view
+        fs = h / 2.0 / np.tan(np.radians(src.vfov_deg) / 2.0)
+        fd = dst.height / 2.0 / np.tan(np.radians(dst.vfov_deg) / 2.0)
+        ok = z_top < FAR * 0.999
+        z = z_top[ok]
+        x, y = grid[0][ok] * z / fs, grid[1][ok] * z / fs
+        yaw, pitch = float(self._head[0]), float(self._head[1])
+        Rs, ts = geometry.camera_pose("top", yaw, pitch)
+        Rd, td = geometry.camera_pose("depth", yaw, pitch)
+        R, t = (Rd.T @ Rs).astype(np.float32), (Rd.T @ (ts - td)).astype(np.float32)
+        # component-wise (a BLAS matmul on an (N, 3) array spins up threads for nothing)
+        qx, qy, zq = (R[k, 0] * x + R[k, 1] * y + R[k, 2] * z + t[k] for k in range(3))
+        front = zq > NEAR
+        zq = zq[front]
+        u = np.floor(qx[front] / zq * fd + dst.width / 2.0).astype(np.int64)
+        v = np.floor(qy[front] / zq * fd + dst.height / 2.0).astype(np.int64)
+        inside = (u >= 0) & (u < dst.width) & (v >= 0) & (v < dst.height)
+        lin, zq = v[inside] * dst.width + u[inside], zq[inside]
+        # nearest point per pixel: sort by (pixel, depth), keep the first of each pixel
+        order = np.argsort(lin * 1_000_000 + np.minimum(zq * 1e4, 999_999).astype(np.int64), kind="stable")
+        lin, zq = lin[order], zq[order]
+        first = np.ones(len(lin), dtype=bool)
+        first[1:] = lin[1:] != lin[:-1]
+        out = np.zeros(dst.height * dst.width, dtype=np.float32)
+        out[lin[first]] = zq[first]
+        out = out.reshape(dst.height, dst.width)
+        # close the one-pixel gaps left by rounding (a surface seen more obliquely from the eye)
+        valid = out > 0
+        hole = ~valid & (cv2.boxFilter(valid.astype(np.float32), -1, (3, 3), normalize=False) >= 6)
+        if hole.any():
+            near = cv2.erode(np.where(valid, out, np.float32(np.inf)), np.ones((3, 3), np.uint8))
+            out[hole] = near[hole]
+        return out
 
     def apply_depth_model(self, depth: np.ndarray) -> np.ndarray:
         cfg = self.profile.depth
@@ -584,14 +646,20 @@ class SimWorld:
         out[(depth < cfg.min_range_m) | (out < cfg.min_range_m) | (out > cfg.max_range_m)] = 0.0
         return out
 
-    def render(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(rgb, depth, seg) for the current step; cached so truth() and cameras share one render."""
-        if self._render_cache is not None and self._render_cache[0] == self.steps:
-            return self._render_cache[1]
-        rgb, seg = self.render_rgb()
-        depth = self.render_depth() if self.profile.sim.render_depth else np.zeros(seg.shape, np.float32)
-        self._render_cache = (self.steps, (rgb, depth, seg))
-        return rgb, depth, seg
+    def render(self, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """(rgb, depth, seg) for the current step, cached so truth() and the cameras share one render.
+
+        ``depth=False`` skips the depth camera (returns ``None`` for it unless it was already
+        rendered this step): the two TinyRenderer passes dominate a simulated tick, and the
+        segmentation truth needs only the top camera.
+        """
+        c = self._render_cache
+        if c is None or c[0] != self.steps:
+            rgb, seg = self.render_rgb()
+            c = self._render_cache = [self.steps, rgb, None, seg]
+        if depth and c[2] is None:
+            c[2] = self.render_depth() if self.profile.sim.render_depth else np.zeros(c[3].shape, np.float32)
+        return c[1], c[2], c[3]
 
     # ------------------------------------------------------------------ ground truth
     def distance_to(self, person_id: int) -> float:
@@ -626,7 +694,7 @@ class SimWorld:
 
     def truth(self) -> list[PersonTruth]:
         """Ground truth for every present person; boxes from the top camera's segmentation."""
-        _, _, seg = self.render()
+        _, _, seg = self.render(depth=False)
         out = []
         for person in self.people:
             if not person.present:
