@@ -18,9 +18,9 @@ pybullet ray test against the person's body, so it follows whatever body the sim
 the ray misses, ``SimWorld.distance_to`` is used). The mean difference to ``SimWorld.distance_to``
 (centre less a fixed *chest* depth of 0.12 m) is reported as ``mean_error_vs_world_distance_cm``.
 
-Measured (sensor model on, solid-torso person model, 3-D sensor reprojected from the top
-camera's z-buffer): with truth boxes the mean error is -0.01 cm, mean |e| 0.79 cm, std 1.07 cm
-(60 records, seed 0); with the project CNN (models/detector.onnx, 16 epochs) 0.89 cm mean |e|,
+Measured (sensor model on, solid-torso person model): with truth boxes and a rendered 3-D
+sensor the mean error is -0.01 cm, mean |e| 0.79 cm, std 1.07 cm (60 records, seed 0); with the
+sim profile's sensor reprojected from the top camera's z-buffer and the project CNN (models/detector.onnx, 16 epochs) 0.89 cm mean |e|,
 std 1.18 cm over 25 records and 0.89 / 1.29 cm over 500, none invalid. (On the earlier
 sphere-chain humanoid the median sat ~2.4 cm behind the nearest surface point.)
 """
