@@ -136,8 +136,8 @@ def _print_metrics(metrics: dict, keys: tuple[str, ...], out: Path) -> None:
 # ---------------------------------------------------------------- train
 @train_app.command("detector")
 def train_detector_cmd(
-    images: Annotated[int, typer.Option(help="Training images to render.")] = 2500,
-    epochs: Annotated[int, typer.Option(help="Training epochs.")] = 6,
+    images: Annotated[int, typer.Option(help="Training images to render.")] = 4000,
+    epochs: Annotated[int, typer.Option(help="Training epochs.")] = 16,
     seed: SeedOpt = 0,
     out: Annotated[Path, typer.Option("--out", help="Where to write the ONNX model (+ .json metrics).")] = Path("models/detector.onnx"),
 ) -> None:

@@ -222,8 +222,8 @@ def _batch(ds, idx: np.ndarray, rng: np.random.Generator, aug: bool) -> tuple[to
 
 
 def train_detector(
-    images: int = 2500,
-    epochs: int = 5,
+    images: int = 4000,
+    epochs: int = 16,
     seed: int = 0,
     out: Path = Path("models/detector.onnx"),
     progress: bool = True,
