@@ -159,7 +159,9 @@ class SimWorld:
         self._touch_pending = False
         self.spoken: list[str] = []
         self._responder: dict | None = None
-        self._render_cache: tuple[int, tuple] | None = None
+        self._render_cache: list | None = None  # [step, rgb, depth | None, seg]
+        self._z_top: tuple[int, np.ndarray] | None = None  # (step, top camera's z-depth)
+        self._pix_grid: tuple[np.ndarray, np.ndarray] | None = None  # pixel-centre offsets, for reprojection
         self.people_paused = False  # a host (the virtual Pepper) may hold people until its client is ready
         self._pose_robot()
         for person in self.people:
@@ -569,7 +571,7 @@ class SimWorld:
         ``sim.depth_source: reproject`` reuses the top camera's z-buffer of this step (see
         :meth:`reproject_depth`) instead of a second TinyRenderer pass.
         """
-        z = getattr(self, "_z_top", None)
+        z = self._z_top
         if self.profile.sim.depth_source == "reproject" and z is not None and z[0] == self.steps:
             depth = self.reproject_depth(z[1])
         else:
@@ -589,7 +591,7 @@ class SimWorld:
         """
         src, dst = self.rgb_info, self.depth_info
         h, w = z_top.shape
-        grid = getattr(self, "_pix_grid", None)
+        grid = self._pix_grid
         if grid is None or grid[0].shape != z_top.shape:
             jj, ii = np.meshgrid(np.arange(w, dtype=np.float32) + 0.5 - w / 2.0, np.arange(h, dtype=np.float32) + 0.5 - h / 2.0)
             grid = self._pix_grid = (jj, ii)
