@@ -5,13 +5,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-slow bench setup clean help
+.PHONY: run test test-slow bench setup clean help models-detector
 
 help:
 	@echo "make run        set up .venv and follow a person in simulation (follower run --profile sim)"
 	@echo "make test       set up .venv and run the default test suite (< 10 min on 2 cores)"
 	@echo "make test-slow  the heavier tests (training smoke runs, long evaluations)"
 	@echo "make bench      the benchmarks in bench/ (tables + JSON in out/bench/)"
+	@echo "make models-detector  retrain models/detector.onnx as committed (2 stages, ~1.5 h on 2 cores)"
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -41,6 +42,14 @@ test-slow: $(STAMP)
 bench: $(STAMP) $(VENV)/boxmot-bench
 	mkdir -p out/bench
 	for b in bench/*.py; do $(BIN)/python $$b --json out/bench/$$(basename $$b .py).json || exit 1; done
+
+# The committed detector: 16 epochs from scratch on 4000 renders (seed 0), then a fine-tune of
+# 8 epochs on 4000 new renders (seed 1). Each stage writes a usable model.
+DET := out/models-detector
+models-detector: $(STAMP)
+	mkdir -p $(DET)
+	$(BIN)/follower train detector --seed 0 --images 4000 --epochs 16 --out $(DET)/stage0.onnx
+	$(BIN)/follower train detector --init $(DET)/stage0.onnx --seed 1 --images 4000 --epochs 8 --lr 1e-3 --out models/detector.onnx
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -140,11 +140,13 @@ def train_detector_cmd(
     epochs: Annotated[int, typer.Option(help="Training epochs.")] = 16,
     seed: SeedOpt = 0,
     out: Annotated[Path, typer.Option("--out", help="Where to write the ONNX model (+ .json metrics).")] = Path("models/detector.onnx"),
+    init: Annotated[Optional[Path], typer.Option(help="Fine-tune this exported model instead of starting from random weights.")] = None,
+    lr: Annotated[float, typer.Option(help="Peak learning rate (one-cycle schedule).", min=1e-6, max=1.0)] = 3e-3,
 ) -> None:
     """Render a data set in the simulator and train the project's CNN person detector."""
     from follower.perception.detector_net import train_detector
 
-    m = train_detector(images=images, epochs=epochs, seed=seed, out=out)
+    m = train_detector(images=images, epochs=epochs, seed=seed, out=out, init=init, lr=lr)
     _print_metrics(m, tuple(k for k in m if isinstance(m[k], (int, float)))[:8], out)
 
 

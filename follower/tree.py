@@ -4,7 +4,7 @@
 
     Follower (Selector)
     ├── Follow (Sequence): Track → EstimatePose → PolicyStep
-    ├── HoldOn: EternalGuard(lost < lost_timeout_s) → StopBase       # brief loss: stand still
+    ├── HoldOn: EternalGuard(lost < lost_timeout_s) → LookWhereLastSeen  # brief loss: base still, eyes on the last sighting
     ├── Recover: EternalGuard(lost ≥ lost_timeout_s) → Selector(memory)
     │   ├── RotateSearch
     │   └── SpeakAndWaitForHeadTouch (Sequence, memory): Speak → WaitForHeadTouch → Retarget
@@ -24,7 +24,7 @@ from py_trees.decorators import EternalGuard
 
 from follower.behaviors import keys
 from follower.behaviors.follow import EstimatePose, PolicyStep, StopBase, Track
-from follower.behaviors.recovery import Retarget, RotateSearch, Speak, WaitForHeadTouch
+from follower.behaviors.recovery import LookWhereLastSeen, Retarget, RotateSearch, Speak, WaitForHeadTouch
 from follower.config import Profile
 
 LOST_KEY = f"{keys.NAMESPACE}/{keys.LOST_FOR_S}"
@@ -45,7 +45,7 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
     follow = Sequence("Follow", memory=False, children=[Track(), EstimatePose(), PolicyStep()])
     hold = EternalGuard(
         name="HoldOn",
-        child=StopBase("Wait", reason="target briefly lost"),
+        child=LookWhereLastSeen("Wait", reason="target briefly lost"),
         condition=lambda blackboard: _lost_for(blackboard) < timeout,
         blackboard_keys=[LOST_KEY],
     )

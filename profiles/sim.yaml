@@ -64,9 +64,8 @@ pose:
     - [1.136382e-06, -3.823844e-06, 1.0]
 
 controller:
-  kind: proportional         # proportional = the baseline; ppo = the trained policy (see README: with the
-                             # camera pipeline it halves the error in scenario 2 but can lose a person
-                             # who walks back past the robot, as in scenarios 1 and 3)
+  kind: ppo                  # ppo = the trained policy; proportional = the baseline (README, "Where it
+                             # stands": scenarios 1-3, camera pipeline, 0.085-0.105 m vs 0.23-0.26 m error)
   policy: models/policy.onnx
   k_distance: 1.2
   k_bearing: 1.8

@@ -246,3 +246,29 @@ def test_committed_policy_if_present() -> None:
     ctl = PPOController(path)
     rets = evaluate(ctl.delta, episodes=4, seed=123)
     assert rets.min() > 2000.0
+
+
+def test_pass_by_walks_past_a_still_robot_at_the_drawn_offset() -> None:
+    """Every turn a pass-by: the person comes at the robot and passes it at 0.7-1.1 m, then goes on."""
+    from follower.control.kinematic_env import KinematicFollowCore
+
+    p = FollowEnvParams.from_profile(
+        None, p_walk=0.0, p_turn=1.0, p_face_robot=1.0, p_pass_by=1.0, randomize=False,
+        init_distance=(2.0, 2.0), person_speed=(0.3, 0.3), max_steps=10_000,
+    )
+    core = KinematicFollowCore(16, p)
+    for i in range(16):
+        core.set_rng(i, np.random.default_rng(i))
+    core.reset_idx(np.arange(16))
+    still = np.zeros((16, 5))  # zero deltas: the base never moves
+    dist, side = [], []
+    for _ in range(int(40 / p.dt)):
+        core.step(still)
+        dist.append(np.hypot(core.px, core.py))
+        side.append(np.arctan2(core.py, core.px))
+    dist = np.array(dist)
+    assert dist.min() > 0.7 - 0.05  # never closer than the smallest offset
+    assert np.all(dist.min(axis=0) < 1.1 + 0.05)  # but every person did come past
+    # ... and went on past the robot: seen on both sides of it (bearing spread over 120 degrees)
+    spread = np.ptp(np.unwrap(np.array(side), axis=0), axis=0)
+    assert np.all(spread > np.radians(120))

@@ -287,3 +287,59 @@ def test_committed_model_finds_sim_people():
     ds = generate(40, seed=99, split="eval", progress=False, workers=1)
     m = evaluate(CenterNetOnnxDetector(model, score_threshold=0.05), ds, threshold=0.4)
     assert m["AP50"] > 0.5  # sanity floor; eval_detector measures the real figure on 300+ images
+
+
+def test_mostly_hidden_people_are_ignored_but_counted_in_ap50_visible30():
+    """A person 40 % visible: missing them costs AP50_visible30, not AP50; finding them is no false alarm."""
+    from types import SimpleNamespace
+
+    from follower.eval.detector import evaluate
+    from follower.types import Detection
+
+    boxes = np.array([[10, 10, 60, 200], [200, 20, 260, 220]], np.float32)
+    class OneImage(SimpleNamespace):
+        def __len__(self):
+            return 1
+
+    ds = OneImage(
+        images=[IMAGE], boxes=boxes, img=np.zeros(2, np.int32), ignore=np.zeros(2, bool),
+        distance=np.array([2.0, 2.0], np.float32), border=np.zeros(2, bool), visible=np.array([1.0, 0.4], np.float32),
+    )
+
+    class Finds:
+        def __init__(self, which):
+            self.which = which
+
+        def detect(self, image):
+            return [Detection(box=tuple(float(v) for v in boxes[i]), score=0.9) for i in self.which]
+
+    only_visible = evaluate(Finds([0]), ds, threshold=0.3)
+    assert only_visible["AP50"] == pytest.approx(1.0) and only_visible["AP50_visible30"] == pytest.approx(0.5)
+    both = evaluate(Finds([0, 1]), ds, threshold=0.3)
+    assert both["precision"] == 1.0 and both["AP50_visible30"] == pytest.approx(1.0)
+
+
+def test_warm_start_from_an_export_reproduces_it(tmp_path):
+    """`train detector --init`: the BN-folded export loads back into the torch net exactly."""
+    torch = pytest.importorskip("torch")
+    from follower.perception.detector_net import CenterNet, ExportWrapper, export_onnx, load_onnx_weights
+
+    torch.manual_seed(0)
+    src = CenterNet()
+    with torch.no_grad():  # non-trivial BN statistics, so that folding matters
+        for m in src.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.2, 0.2)
+                m.running_var.uniform_(0.5, 2.0)
+    path = tmp_path / "det.onnx"
+    export_onnx(src.eval(), path)
+    dst = CenterNet()
+    frozen = load_onnx_weights(dst, path)
+    assert len(frozen) == sum(isinstance(m, torch.nn.BatchNorm2d) for m in dst.modules())
+    image = torch.from_numpy(np.random.default_rng(0).integers(0, 255, (1, 240, 320, 3), dtype=np.uint8))
+    with torch.no_grad():
+        for a, b in zip(ExportWrapper(src.eval())(image), ExportWrapper(dst.eval())(image)):
+            np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-4)
+    bad = _const_graph(tmp_path / "other.onnx", {"x": np.zeros((1, 2), np.float32)})
+    with pytest.raises(ModelFileError, match="not a model of this detector"):
+        load_onnx_weights(CenterNet(), bad)

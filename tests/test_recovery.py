@@ -66,6 +66,38 @@ def test_short_loss_holds_still_without_searching():
         app.shutdown()
 
 
+@pytest.mark.parametrize("side", [1, -1])
+def test_brief_loss_looks_where_the_target_left_the_image(side):
+    """A person last seen at the image border who steps just outside it: the head turns after them
+    (the base stays put) and following resumes before any search; a held head would lose them."""
+    app = make_app()
+    try:
+        world = app.world
+        tid = world.target_id
+        step(app, 1.0)
+        x, y, th = world.robot_pose()
+        gaze = th + world.robot_state().head_yaw
+        half_fov = math.radians(app.profile.camera.rgb_hfov_deg) / 2
+
+        def at(bearing):
+            g = gaze + bearing
+            px, py = x + 1.3 * math.cos(g), y + 1.3 * math.sin(g)
+            world.teleport_person(tid, px, py, math.atan2(y - py, x - px))
+
+        at(side * (half_fov - 0.12))  # at the border: seen there for one tick
+        step(app, 1 / app.profile.control_rate_hz)
+        at(side * (half_fov + 0.3))  # now outside the image the camera had
+        ran = step(app, 2.0)  # < lost_timeout_s (3 s)
+        waits = [r for r in ran if r[0].get("Wait") == Status.SUCCESS]
+        assert waits, "the target was not lost at all: the test does not test the hold"
+        assert all("RotateSearch" not in r for r, *_ in ran)
+        assert all(abs(cmd.vx) < 1e-9 and abs(cmd.vtheta) < 1e-9 for r, _, cmd, _ in waits)  # base still
+        assert side * waits[-1][2].head_yaw > 0.3  # the head went after them
+        assert ran[-1][0].get("PolicyStep") == Status.SUCCESS and ran[-1][3] == tid  # and found them
+    finally:
+        app.shutdown()
+
+
 @pytest.mark.parametrize("side,head_first", [(1, True), (-1, True), (1, False), (-1, False)])
 def test_long_loss_searches_toward_the_last_seen_side(side, head_first):
     app = make_app(["recovery.lost_timeout_s=1.0", f"recovery.head_first={str(head_first).lower()}"])

@@ -189,3 +189,32 @@ def test_depth_camera_runs_at_its_own_rate():
         assert max(r - d for r, d in zip(rgb_t, depth_t)) == pytest.approx(2 * DT)
     finally:
         robot.disconnect()
+
+
+def _walk_to_robot(walls: list, robot_xy: tuple[float, float]) -> list[np.ndarray]:
+    """A person walking +x at a robot that stands just off its path; returns its positions."""
+    from follower.sim.people import PersonState, StepContext, advance
+
+    segs = np.array(walls, float).reshape(-1, 4)
+    walker = WaypointWalker([(0.0, 0.0), (4.0, 0.0)], speed=0.4)
+    s, out = PersonState(0.0, 0.0, 0.0), []
+    for k in range(int(6 / DT)):
+        speed, yaw = walker.step(s, DT, StepContext(k * DT, segs, np.array(robot_xy)))
+        s = advance(s, speed, yaw, DT, segs)
+        out.append(np.array([s.x, s.y]))
+    return out
+
+
+def test_walker_steps_aside_away_from_the_robot_in_the_open():
+    track = _walk_to_robot([], (1.6, -0.15))  # robot a little to the right: pass on the left
+    assert max(p[1] for p in track) > 0.3
+    assert track[-1][0] > 1.9  # got past it
+
+
+def test_walker_never_steps_into_a_door_frame_to_pass_the_robot():
+    # a doorway 1.2 m wide at x = 1.0; the way away from the robot is the frame at y = +0.6
+    frame = [[1.0, 0.6, 1.0, 3.0], [1.0, -0.6, 1.0, -3.0]]
+    track = _walk_to_robot(frame, (1.6, -0.15))
+    stuck = sum(np.linalg.norm(a - b) < 1e-9 for a, b in zip(track, track[1:]))
+    assert stuck < 5  # the old rule pinned the person against the frame for good
+    assert track[-1][0] > 1.9  # through the doorway and past the robot

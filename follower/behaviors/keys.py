@@ -17,8 +17,9 @@ COMMAND = "command"  # Command actually sent
 SAFETY_RULES = "safety_rules"  # tuple[str, ...] rules that changed the last command
 PERCEPTION_AGE_S = "perception_age_s"  # age of the frame used this tick
 SEARCH_PHASE = "search_phase"  # str: what RotateSearch is doing
+SIGHTING = "sighting"  # recovery.Sighting | None: odom-frame bearing of the last sighting
 
 ALL = (
     RGB_FRAME, ROBOT_STATE, DETECTIONS, TRACKS, TARGET, TARGET_ID, LOST_FOR_S, LAST_SEEN, TARGET_POSE,
-    OBSERVATION, ACTION, COMMAND, SAFETY_RULES, PERCEPTION_AGE_S, SEARCH_PHASE,
+    OBSERVATION, ACTION, COMMAND, SAFETY_RULES, PERCEPTION_AGE_S, SEARCH_PHASE, SIGHTING,
 )

@@ -37,6 +37,44 @@ class Sighting:
     xy: tuple[float, float] | None = None  # odom position from the last valid TargetPose
 
 
+class LookWhereLastSeen(Leaf):
+    """Brief loss: base stopped, the head turned to where the target was last seen.
+
+    A person usually drops out of view at the image border while the head lags behind; holding
+    the head still (as a plain stop does) leaves them just outside the frame. The gaze goes to the
+    last sighting's bearing plus up to ``LEAD_S`` of its own angular motion, so the tracker can
+    pick the same track up again before the search would start. The base never moves here.
+
+    [r] sighting, robot_state  [w] command
+    """
+
+    READS = (keys.SIGHTING, keys.ROBOT_STATE)
+    WRITES = (keys.COMMAND,)
+    LEAD_S = 0.5
+    MAX_RATE = 0.6  # rad/s of the target's own motion used for the lead
+
+    def __init__(self, name: str = "LookWhereLastSeen", reason: str = "target briefly lost") -> None:
+        super().__init__(name)
+        self.reason = reason
+
+    def update(self) -> Status:
+        c = self.c
+        assert c is not None
+        st: RobotState = self.get(keys.ROBOT_STATE) or c.robot.state()
+        s: Sighting | None = self.get(keys.SIGHTING)
+        yaw = st.head_yaw
+        if s is not None:
+            rate = max(-self.MAX_RATE, min(self.MAX_RATE, s.rate))
+            lead = rate * min(max(c.robot.now() - s.t, 0.0), self.LEAD_S)
+            lim = c.profile.limits
+            yaw = max(lim.head_yaw_min, min(lim.head_yaw_max, _wrap(s.bearing + lead - st.theta)))
+        sent = c.robot.send(Command(0.0, 0.0, 0.0, yaw, st.head_pitch))
+        self.bb.set(keys.COMMAND, sent)
+        look = f", looking where it was last seen (head yaw {yaw:+.2f})" if s is not None else ""
+        self.feedback_message = f"base stopped ({self.reason}){look}"
+        return Status.SUCCESS
+
+
 class RotateSearch(Leaf):
     """Look where the target was last seen (head first, then base), then sweep the whole circle.
 
@@ -48,14 +86,14 @@ class RotateSearch(Leaf):
     locks anyone. SUCCESS when the target is seen, FAILURE after ``timeout_s`` or a full turn.
 
     [r] target, last_seen, robot_state, rgb_frame, detections, tracks, target_pose,
-    perception_age_s  [w] command, search_phase
+    perception_age_s  [w] command, search_phase, sighting (after every tick, see remember)
     """
 
     READS = (
         keys.TARGET, keys.LAST_SEEN, keys.ROBOT_STATE, keys.RGB_FRAME, keys.DETECTIONS, keys.TRACKS,
         keys.TARGET_POSE, keys.PERCEPTION_AGE_S,
     )
-    WRITES = (keys.COMMAND, keys.SEARCH_PHASE)
+    WRITES = (keys.COMMAND, keys.SEARCH_PHASE, keys.SIGHTING)
     HEAD_SWEEP = 1.9  # rad: head yaw used at the side limits (Pepper: 2.0857)
     DWELL_S = 1.0  # hold a newly seen person this long so the tracker can confirm and re-identify
     MAX_DWELLS = 6  # a crowd (or false detections) must not eat the whole time limit
@@ -115,6 +153,7 @@ class RotateSearch(Leaf):
             cth, sth = math.cos(state.theta), math.sin(state.theta)
             xy = (state.x + cth * pose.x - sth * pose.y, state.y + sth * pose.x + cth * pose.y)
         self.sighting = Sighting(frame.t, bearing, rate, offset, xy)
+        self.bb.set(keys.SIGHTING, self.sighting)
 
     def _bearing_rate(self, fallback: float) -> float:
         """The target's own angular rate: slope of its odom-frame bearing over the last 0.6 s.

@@ -100,6 +100,9 @@ class FollowEnvParams:
     p_walk: float = 0.5
     p_turn: float = 0.25  # the rest stops
     p_face_robot: float = 0.15  # chance a turn is a turn toward the robot
+    p_pass_by: float = 0.0  # chance such a turn aims beside the robot and a walk past it follows
+    pass_offset: tuple[float, float] = (0.7, 1.1)  # m: closest approach to a robot that stays put
+    pass_beyond: tuple[float, float] = (1.0, 2.5)  # m walked beyond the robot
     # start
     init_distance: tuple[float, float] = (0.8, 1.3)
     init_bearing: float = 0.25  # rad, either side
@@ -239,6 +242,8 @@ class KinematicFollowCore:
         self.remaining = z()
         self.target_speed = z()
         self.turn_rate = z()  # signed
+        self.queued = np.zeros(n, dtype=bool)  # a pass-by walk follows the current turn
+        self.queued_dist, self.queued_speed = z(), z()
         # randomisation
         self.latency = np.zeros(n, dtype=np.int64)
         self.sig_c, self.sig_d, self.p_drop = z(), z(), z()
@@ -343,6 +348,7 @@ class KinematicFollowCore:
         self.remaining[idx] = 2.0 * u[:, 5]
         self.target_speed[idx] = 0.0
         self.turn_rate[idx] = 0.0
+        self.queued[idx] = False
         if p.randomize:
             self.latency[idx] = np.minimum((u[:, 6] * (p.latency_max_steps + 1)).astype(np.int64), p.latency_max_steps)
             self.sig_c[idx] = p.noise_c_max * u[:, 7]
@@ -388,9 +394,27 @@ class KinematicFollowCore:
         dist = _lerp(p.walk_distance, uk[:, 2])
         stop = _lerp(p.stop_time, uk[:, 2])
         face = uk[:, 3] < p.p_face_robot
-        to_robot = _wrap(np.arctan2(self.ry[k] - self.py[k], self.rx[k] - self.px[k]) - self.pyaw[k])
-        angle = np.where(face, to_robot, (2.0 * uk[:, 2] - 1.0) * np.pi)
+        dx, dy = self.rx[k] - self.px[k], self.ry[k] - self.py[k]
+        to_robot = _wrap(np.arctan2(dy, dx) - self.pyaw[k])
+        # a pass-by: a line that passes the (still) robot at pass_offset, either side, walked past it
+        # (drawn from the face-robot uniform, so that p_pass_by = 0 leaves every draw as it was)
+        v = uk[:, 3] / max(p.p_face_robot, 1e-12)  # uniform in [0, 1) given `face`
+        pass_by = (choice == TURN) & face & (v < p.p_pass_by)
+        w = v / max(p.p_pass_by, 1e-12)  # uniform in [0, 1) given `pass_by`
+        r = np.hypot(dx, dy)
+        offset = _lerp(p.pass_offset, (w * 2.0) % 1.0)
+        side = np.where(w < 0.5, -1.0, 1.0)
+        tangent = np.arcsin(np.clip(offset / np.maximum(r, 1e-6), 0.0, 1.0))
+        angle = np.where(pass_by, _wrap(to_robot + side * tangent), np.where(face, to_robot, (2.0 * uk[:, 2] - 1.0) * np.pi))
         rate = _lerp(p.turn_rate, uk[:, 4]) * np.where(angle >= 0.0, 1.0, -1.0)
+        # the walk that was queued behind a pass-by turn
+        queued = self.queued[k]
+        choice = np.where(queued, WALK, choice)
+        speed = np.where(queued, self.queued_speed[k], speed)
+        dist = np.where(queued, self.queued_dist[k], dist)
+        self.queued[k] = pass_by & ~queued
+        self.queued_dist[k] = np.sqrt(np.maximum(r * r - offset * offset, 0.0)) + _lerp(p.pass_beyond, uk[:, 2])
+        self.queued_speed[k] = speed
         self.mode[k] = choice
         self.target_speed[k] = np.where(choice == WALK, speed, 0.0)
         self.turn_rate[k] = np.where(choice == TURN, rate, 0.0)

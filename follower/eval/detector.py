@@ -3,7 +3,10 @@
 ``eval_detector`` renders a split the training never saw (other seeds, so other layouts, clothing
 and poses), runs the ONNX detector over it and writes ``metrics.json`` and a PNG grid of
 predictions. Matching is VOC-style at IoU 0.5; people under ``min_height`` px and mostly hidden
-people are *ignore* regions: a detection on them is neither a hit nor a false alarm.
+people (under ``min_visible`` of the body visible) are *ignore* regions: a detection on them is
+neither a hit nor a false alarm. The cut follows the pedestrian benchmarks' "reasonable" setting
+(Caltech, CityPersons: at least 50 px tall and 65 % visible), here less strict on both counts.
+``AP50_visible30`` also counts the people 30-50 % visible (the training labels' cut).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 MIN_HEIGHT = 40.0
+MIN_VISIBLE = 0.5  # under half the body visible: "mostly hidden", an ignore region
 
 
 def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -99,9 +103,9 @@ def average_precision(results: list[ImageResult]) -> float:
     return float(np.sum((mrec[idx + 1] - mrec[idx]) * mpre[idx + 1]))
 
 
-def evaluate(detector, ds, threshold: float, min_height: float = MIN_HEIGHT) -> dict:
+def evaluate(detector, ds, threshold: float, min_height: float = MIN_HEIGHT, min_visible: float = MIN_VISIBLE) -> dict:
     """Metrics of ``detector`` (its own threshold should be low, e.g. 0.05, for AP) on a DetDataset."""
-    all_res, thr_res = [], []
+    all_res, thr_res, v30_res = [], [], []
     border_hit = border_n = 0
     times = []
     preds = []
@@ -109,7 +113,8 @@ def evaluate(detector, ds, threshold: float, min_height: float = MIN_HEIGHT) -> 
         sel = ds.img == i
         boxes, ign, dist, border = ds.boxes[sel], ds.ignore[sel], ds.distance[sel], ds.border[sel]
         h = boxes[:, 3] - boxes[:, 1]
-        pos = ~ign & (h >= min_height)
+        pos30 = ~ign & (h >= min_height)  # the training labels' positives (>= 30 % visible)
+        pos = pos30 & (ds.visible[sel] >= min_visible)
         gt, ignore = boxes[pos], boxes[~pos]
         t0 = time.perf_counter()
         dets = detector.detect(ds.images[i])
@@ -118,6 +123,7 @@ def evaluate(detector, ds, threshold: float, min_height: float = MIN_HEIGHT) -> 
         dsc = np.array([d.score for d in dets], np.float64)
         preds.append((db, dsc))
         all_res.append(match_image(db, dsc, gt, ignore))
+        v30_res.append(match_image(db, dsc, boxes[pos30], boxes[~pos30]))
         k = dsc >= threshold
         thr_res.append(match_image(db[k], dsc[k], gt, ignore))
         # border-cut people close to the robot, at the default threshold
@@ -131,14 +137,17 @@ def evaluate(detector, ds, threshold: float, min_height: float = MIN_HEIGHT) -> 
     n_gt = sum(r.n_gt for r in thr_res)
     return {
         "AP50": average_precision(all_res),
+        "AP50_visible30": average_precision(v30_res),
         "precision": tp / max(tp + fp, 1),
         "recall": tp / max(n_gt, 1),
         "recall_border_close": border_hit / border_n if border_n else float("nan"),
         "n_images": len(ds),
         "n_people": n_gt,
+        "n_people_visible30": sum(r.n_gt for r in v30_res),
         "n_border_close": border_n,
         "threshold": threshold,
         "min_height_px": min_height,
+        "min_visible": min_visible,
         "ms_per_image": 1000.0 * float(np.median(times)) if times else float("nan"),
         "_preds": preds,
     }

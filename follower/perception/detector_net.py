@@ -10,6 +10,7 @@ sigmoid and 3×3 max-pool peak suppression, so only a threshold and a gather rem
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from follower.errors import ModelFileError
 from follower.perception.detector_data import gaussian_targets  # noqa: F401 (numpy; re-exported)
 
 STRIDE = 4
@@ -100,6 +102,71 @@ class ExportWrapper(nn.Module):
         return heat, wh, off
 
 
+def _conv_bn_pairs(net: CenterNet) -> list[tuple[nn.Conv2d, nn.BatchNorm2d | None]]:
+    """Every conv in the order forward() calls it (= the exported graph's order), with its BN."""
+    bn_of = {id(m[0]): m[1] for m in net.modules() if isinstance(m, nn.Sequential) and len(m) == 3
+             and isinstance(m[0], nn.Conv2d) and isinstance(m[1], nn.BatchNorm2d)}
+    order: list[nn.Conv2d] = []
+    hooks = [m.register_forward_hook(lambda mod, *_: order.append(mod)) for m in net.modules() if isinstance(m, nn.Conv2d)]
+    try:
+        with torch.no_grad():
+            net.eval()(torch.zeros(1, 3, NET_H, NET_W))
+    finally:
+        for h in hooks:
+            h.remove()
+    return [(c, bn_of.get(id(c))) for c in order]
+
+
+def load_onnx_weights(net: CenterNet, path: Path) -> list[nn.BatchNorm2d]:
+    """Warm-start ``net`` from an exported model (``train detector --init``).
+
+    The export folds each BatchNorm into its conv, so the statistics are gone: each BN becomes an
+    exact identity plus the folded bias and is returned, to be kept in eval mode (frozen
+    statistics) while fine-tuning. A test checks the loaded net reproduces the ONNX outputs.
+    """
+    import onnx
+    from onnx import numpy_helper
+
+    try:
+        model = onnx.load(str(path))
+    except Exception as e:  # noqa: BLE001 - any unreadable file
+        raise ModelFileError(f"cannot read detector model {path} to start from: {e}") from None
+    weights = {i.name: np.array(numpy_helper.to_array(i)) for i in model.graph.initializer}
+    convs = [n for n in model.graph.node if n.op_type == "Conv"]
+    pairs = _conv_bn_pairs(net)
+    if len(convs) != len(pairs) or any(weights.get(n.input[1]) is None or weights[n.input[1]].shape != tuple(c.weight.shape)
+                                       for n, (c, _) in zip(convs, pairs)):
+        raise ModelFileError(f"{path} is not a model of this detector network; train one from scratch (drop --init)")
+    frozen = []
+    with torch.no_grad():
+        for node, (conv, bn) in zip(convs, pairs):
+            conv.weight.copy_(torch.from_numpy(weights[node.input[1]]))
+            bias = torch.from_numpy(weights[node.input[2]]) if len(node.input) > 2 else torch.zeros(conv.out_channels)
+            if bn is None:
+                conv.bias.copy_(bias)
+                continue
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(bias)
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+            frozen.append(bn)
+    return frozen
+
+
+def _init_description(path: Path) -> str:
+    """What a fine-tuned model started from: the recipe in the starting model's metadata."""
+    import onnx
+
+    if not path.is_file():
+        raise ModelFileError(f"detector model {path} to start from does not exist; produce it with `follower train detector`")
+    try:
+        props = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    except Exception as e:  # noqa: BLE001 - any unreadable file
+        raise ModelFileError(f"cannot read detector model {path} to start from: {e}") from None
+    parts = [f"{k}={props[k]}" for k in ("init", "seed", "images", "epochs") if k in props]
+    return f"{path.name}({', '.join(parts)})"
+
+
 def count_params(net: nn.Module) -> int:
     return sum(p.numel() for p in net.parameters())
 
@@ -113,7 +180,8 @@ def export_onnx(net: CenterNet, path: Path, meta: dict[str, str] | None = None) 
     wrapper = ExportWrapper(net).eval()
     dummy = torch.zeros(1, NET_H, NET_W, 3, dtype=torch.uint8)
     tmp = path.with_suffix(".tmp.onnx")
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():  # the classic exporter warns that it is legacy
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(
             wrapper, (dummy,), str(tmp), input_names=["image"], output_names=["heat", "wh", "offset"],
             opset_version=17, dynamo=False, do_constant_folding=True,
@@ -232,11 +300,13 @@ def train_detector(
     threads: int = 1,  # 2 threads were 5-10x slower per step when the 2 cores are shared
     val_images: int = 150,
     workers: int = 2,
+    init: Path | None = None,
 ) -> dict:
     """Render a training set, train the CenterNet, export ``out`` (+ ``out`` with .json: metrics).
 
     Deterministic from ``seed`` (data, initialisation, batch order, augmentation) on a given
-    machine and thread count.
+    machine and thread count. ``init``: fine-tune an exported model (its BN statistics frozen)
+    instead of starting from random weights; a different ``seed`` then means new images.
     """
     import json
     import random
@@ -246,7 +316,10 @@ def train_detector(
     from follower.perception.detector_data import _progress, generate
 
     t_start = time.perf_counter()
-    out = Path(out) if Path(out).is_absolute() else REPO_ROOT / out
+    _resolve = lambda q: Path(q) if Path(q).is_absolute() else REPO_ROOT / q  # noqa: E731
+    out = _resolve(out)
+    if init is not None:  # checked before the (long) rendering
+        init_desc = _init_description(_resolve(init))
     ds = generate(images, seed=seed, split="train", progress=progress, workers=workers)
     val = generate(val_images, seed=seed, split="test", progress=progress, workers=workers) if val_images else None
     t_data = time.perf_counter() - t_start
@@ -255,16 +328,21 @@ def train_detector(
     torch.manual_seed(seed)
     random.seed(seed)
     rng = np.random.default_rng([seed, 17])
-    net = CenterNet().to(memory_format=torch.channels_last)
+    net = CenterNet()
+    frozen = load_onnx_weights(net, _resolve(init)) if init is not None else []
+    net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     steps_per_epoch = max(1, len(ds) // batch_size)
     total = steps_per_epoch * epochs
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=total, pct_start=0.1)
     bar = _progress(progress, "training detector", total)
     history = []
+    meta = {"seed": str(seed), "images": str(images), **({"init": init_desc} if init is not None else {})}
     try:
         for ep in range(epochs):
             net.train()
+            for bn in frozen:
+                bn.eval()
             order = rng.permutation(len(ds))
             run = {"loss": 0.0, "heat": 0.0, "wh": 0.0, "off": 0.0}
             for s in range(steps_per_epoch):
@@ -281,17 +359,18 @@ def train_detector(
                 bar.advance(info=f"epoch {ep + 1}/{epochs} loss {run['loss'] / (s + 1):.3f}")
             history.append({k: v / steps_per_epoch for k, v in run.items()})
             net.eval()  # a usable model after every epoch (long runs can be stopped early)
-            export_onnx(net, out, {"seed": str(seed), "images": str(images), "epochs": f"{ep + 1}/{epochs}"})
+            export_onnx(net, out, {**meta, "epochs": f"{ep + 1}/{epochs}"})
     finally:
         bar.stop()
     t_train = time.perf_counter() - t_start - t_data
     net.eval()
     n_params = count_params(net)
-    export_onnx(net, out, {"seed": str(seed), "images": str(images), "epochs": str(epochs)})
+    export_onnx(net, out, {**meta, "epochs": str(epochs)})
     metrics: dict = {
         "seed": seed,
         "images": images,
         "epochs": epochs,
+        **({"init": init_desc} if init is not None else {}),
         "params": n_params,
         "onnx_bytes": out.stat().st_size,
         "data_seconds": round(t_data, 1),
@@ -308,7 +387,7 @@ def train_detector(
 
         m = evaluate(CenterNetOnnxDetector(out, score_threshold=0.05), val, threshold=DetectorConfig().score_threshold)
         m.pop("_preds")
-        metrics["validation"] = {k: m[k] for k in ("AP50", "precision", "recall", "recall_border_close", "n_people", "n_border_close")}
+        metrics["validation"] = {k: m[k] for k in ("AP50", "AP50_visible30", "precision", "recall", "recall_border_close", "n_people", "n_border_close")}
     metrics["total_seconds"] = round(time.perf_counter() - t_start, 1)
     out.with_suffix(".json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

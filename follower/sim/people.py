@@ -117,15 +117,31 @@ class WaypointWalker(Behaviour):
                 return 0.0, s.yaw
             goal = self.path[self.index]
         desired = float(np.arctan2(goal[1] - pos[1], goal[0] - pos[0]))
-        # step aside for the robot if it blocks the way ahead
-        to_robot = ctx.robot_xy - pos
-        dist = float(np.linalg.norm(to_robot))
-        if dist < 1.1:
-            rel = wrap(float(np.arctan2(to_robot[1], to_robot[0])) - desired)
-            if abs(rel) < np.radians(50):
-                desired = wrap(desired - np.sign(rel or 1.0) * np.radians(55))
+        desired = self._around_robot(pos, desired, ctx)
         yaw = _turn_towards(s.yaw, desired, 3.0, dt)
         return self.speed, yaw
+
+    @staticmethod
+    def _around_robot(pos: np.ndarray, desired: float, ctx: StepContext) -> float:
+        """Step aside when the robot blocks the way ahead: away from it, else past its other side.
+
+        A side with a wall close ahead is not taken (a person does not walk into a door frame);
+        with both sides blocked the person keeps walking at the robot, which must make way.
+        """
+        to_robot = ctx.robot_xy - pos
+        if float(np.linalg.norm(to_robot)) >= 1.1:
+            return desired
+        rel = wrap(float(np.arctan2(to_robot[1], to_robot[0])) - desired)
+        if abs(rel) >= np.radians(50):
+            return desired
+        away = -np.sign(rel or 1.0)
+        for side in (away, -away):
+            heading = wrap(desired + side * np.radians(55))
+            step = np.array([np.cos(heading), np.sin(heading)])
+            if not any(len(d) and d.min() < PERSON_RADIUS + 0.03
+                       for d, _ in (seg_distance(pos + k * step, ctx.segments) for k in (0.2, 0.4))):
+                return heading
+        return desired
 
     def _advance(self) -> None:
         last = len(self.path) - 1
