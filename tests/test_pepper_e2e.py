@@ -141,7 +141,10 @@ def test_connection_drop_stops_and_exits_naming_the_url(server):
     assert p.poll() is None
     session, ctl = control(server)
     t0 = time.monotonic()
-    ctl.dropConnection(-1.0)  # gone for good, as a robot that lost power
+    try:
+        ctl.dropConnection(-1.0)  # gone for good, as a robot that lost power
+    except RuntimeError as e:  # the drop may close this session too before its reply arrives
+        assert "closed" in str(e).lower(), e
     p.wait(timeout=15)
     reader.join(timeout=5)
     session.close()

@@ -790,7 +790,8 @@ class _Control(_Service):
 
     def dropConnection(self, downtime_s):
         vp = self._vp
-        t = threading.Timer(0.02, vp.drop_connection, args=(float(downtime_s),))  # reply first
+        # reply first: under load 20 ms was not always enough for the reply to leave
+        t = threading.Timer(0.25, vp.drop_connection, args=(float(downtime_s),))
         vp._helpers.append(t)
         t.start()
 
