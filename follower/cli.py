@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -301,6 +302,11 @@ def serve_naoqi_cmd(
 
     faults = NaoqiFaults(drop_at_s=drop_at, stall_at_s=stall_at, stall_for_s=stall_for, malformed_every=malformed_every, slow_s=slow)
     serve_naoqi(_profile(profile, set_), scenario, port, host=host, seed=seed, faults=faults)
+    # Everything is closed by now. libqi's own threads can still abort the interpreter's teardown
+    # (std::terminate, exit status -6) on a loaded machine: skip it, the exit status is the truth.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 @app.command("check-profile")

@@ -347,18 +347,15 @@ def test_unanswered_calls_count_as_lost(pepper):
 
 
 def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
-    """The CLI function in its own process: prints its URL, drops on schedule, exits 0 on SIGTERM."""
+    """`follower sim serve-naoqi` in its own process: prints its URL, drops on schedule, exits 0 on SIGTERM."""
     import signal
     import subprocess
     import sys
 
     port = free_port()
-    code = (
-        "from follower.config import Profile\n"
-        "from follower.sim.naoqi_server import NaoqiFaults, serve_naoqi\n"
-        f"serve_naoqi(Profile(), '1', {port}, faults=NaoqiFaults(drop_at_s=6.0, drop_for_s=0.0))\n"
-    )
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cmd = [sys.executable, "-m", "follower.cli", "sim", "serve-naoqi", "--port", str(port), "--scenario", "1",
+           "--drop-at", "6"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
         url = f"tcp://127.0.0.1:{port}"
