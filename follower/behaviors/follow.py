@@ -236,11 +236,16 @@ class StopBase(Leaf):
         super().__init__(name)
         self.reason = reason
 
+    def head_yaw(self, state) -> tuple[float, str]:
+        """Where the head looks while the base is stopped, and a note for the feedback: held."""
+        return state.head_yaw, ""
+
     def update(self) -> Status:
         c = self.c
         assert c is not None
         st = self.get(keys.ROBOT_STATE) or c.robot.state()
-        sent = c.robot.send(Command(0.0, 0.0, 0.0, st.head_yaw, st.head_pitch))
+        yaw, note = self.head_yaw(st)
+        sent = c.robot.send(Command(0.0, 0.0, 0.0, yaw, st.head_pitch))
         self.bb.set(keys.COMMAND, sent)
-        self.feedback_message = f"base stopped ({self.reason})"
+        self.feedback_message = f"base stopped ({self.reason}){note}"
         return Status.SUCCESS

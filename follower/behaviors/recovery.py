@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from py_trees.common import Status
 
 from follower.behaviors import keys
-from follower.behaviors.follow import Leaf
+from follower.behaviors.follow import Leaf, StopBase
 from follower.types import Command, RobotState, TargetPose
 
 
@@ -37,7 +37,7 @@ class Sighting:
     xy: tuple[float, float] | None = None  # odom position from the last valid TargetPose
 
 
-class LookWhereLastSeen(Leaf):
+class LookWhereLastSeen(StopBase):
     """Brief loss: base stopped, the head turned to where the target was last seen.
 
     A person usually drops out of view at the image border while the head lags behind; holding
@@ -49,30 +49,23 @@ class LookWhereLastSeen(Leaf):
     """
 
     READS = (keys.SIGHTING, keys.ROBOT_STATE)
-    WRITES = (keys.COMMAND,)
     LEAD_S = 0.5
     MAX_RATE = 0.6  # rad/s of the target's own motion used for the lead
 
     def __init__(self, name: str = "LookWhereLastSeen", reason: str = "target briefly lost") -> None:
-        super().__init__(name)
-        self.reason = reason
+        super().__init__(name, reason)
 
-    def update(self) -> Status:
+    def head_yaw(self, state: RobotState) -> tuple[float, str]:
         c = self.c
         assert c is not None
-        st: RobotState = self.get(keys.ROBOT_STATE) or c.robot.state()
         s: Sighting | None = self.get(keys.SIGHTING)
-        yaw = st.head_yaw
-        if s is not None:
-            rate = max(-self.MAX_RATE, min(self.MAX_RATE, s.rate))
-            lead = rate * min(max(c.robot.now() - s.t, 0.0), self.LEAD_S)
-            lim = c.profile.limits
-            yaw = max(lim.head_yaw_min, min(lim.head_yaw_max, _wrap(s.bearing + lead - st.theta)))
-        sent = c.robot.send(Command(0.0, 0.0, 0.0, yaw, st.head_pitch))
-        self.bb.set(keys.COMMAND, sent)
-        look = f", looking where it was last seen (head yaw {yaw:+.2f})" if s is not None else ""
-        self.feedback_message = f"base stopped ({self.reason}){look}"
-        return Status.SUCCESS
+        if s is None:
+            return state.head_yaw, ""
+        rate = max(-self.MAX_RATE, min(self.MAX_RATE, s.rate))
+        lead = rate * min(max(c.robot.now() - s.t, 0.0), self.LEAD_S)
+        lim = c.profile.limits
+        yaw = max(lim.head_yaw_min, min(lim.head_yaw_max, _wrap(s.bearing + lead - state.theta)))
+        return yaw, f", looking where it was last seen (head yaw {yaw:+.2f})"
 
 
 class RotateSearch(Leaf):
