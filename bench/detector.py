@@ -24,12 +24,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from follower.config import REPO_ROOT  # noqa: E402
-from follower.perception.detector import CenterNetOnnxDetector, HogDetector, OnnxDetector  # noqa: E402
+from follower.perception.detector import (  # noqa: E402
+    CenterNetOnnxDetector,
+    HogDetector,
+    OnnxDetector,
+)
 
 
 def _images(n: int) -> list[np.ndarray]:
     try:
-        from follower.perception.detector_data import generate
+        from follower.training.detector_data import generate
 
         ds = generate(min(n, 40), seed=123, split="bench", progress=False, workers=1)
         ims = list(ds.images)

@@ -25,7 +25,7 @@ def main() -> None:
     ap.add_argument("--model", default="models/policy.onnx")
     args = ap.parse_args()
 
-    from follower.control.kinematic_env import BatchedFollowVecEnv, FollowPersonEnv
+    from follower.training.kinematic_env import BatchedFollowVecEnv, FollowPersonEnv
 
     rows: list[tuple[str, float, str]] = []
     vec = BatchedFollowVecEnv(64, 0)

@@ -145,7 +145,7 @@ def train_detector_cmd(
     lr: Annotated[float, typer.Option(help="Peak learning rate (one-cycle schedule).", min=1e-6, max=1.0)] = 3e-3,
 ) -> None:
     """Render a data set in the simulator and train the project's CNN person detector."""
-    from follower.perception.detector_net import train_detector
+    from follower.training.detector_net import train_detector
 
     m = train_detector(images=images, epochs=epochs, seed=seed, out=out, init=init, lr=lr)
     _print_metrics(m, tuple(k for k in m if isinstance(m[k], (int, float)))[:8], out)
@@ -159,7 +159,7 @@ def train_reid_cmd(
     iterations: Annotated[int, typer.Option(help="Optimiser iterations.")] = 1500,
 ) -> None:
     """Train the re-identification embedder on person crops rendered by the simulator."""
-    from follower.perception.reid_train import train_reid
+    from follower.training.reid import train_reid
 
     m = train_reid(out=out, seed=seed, n_ids=identities, iterations=iterations)
     _print_metrics(m.get("cnn", m), ("rank1", "same_distance", "different_distance"), out)
@@ -172,7 +172,7 @@ def train_policy_cmd(
     out: Annotated[Path, typer.Option("--out", help="Where to write the ONNX policy (+ .pt, curve PNG, .json).")] = Path("models/policy.onnx"),
 ) -> None:
     """Train the PPO following policy on the batched kinematic simulation."""
-    from follower.control.train import train_policy
+    from follower.training.policy import train_policy
 
     m = train_policy(steps, seed, out)
     _print_metrics(m, ("mean_return", "wall_time_s", "steps"), out)
@@ -276,7 +276,7 @@ def calibrate_homography_cmd(
     set_: SetOpt = None,
 ) -> None:
     """Estimate the RGB -> depth homography and report its reprojection RMSE in pixels."""
-    from follower.perception.calibration import calibrate_homography
+    from follower.calibration import calibrate_homography
 
     m = calibrate_homography(_profile(profile, set_), out, source=source, images=images)
     _print_metrics(m, ("rmse_px", "pairs", "points"), out)

@@ -24,7 +24,13 @@ from py_trees.decorators import EternalGuard
 
 from follower.behaviors import keys
 from follower.behaviors.follow import EstimatePose, PolicyStep, StopBase, Track
-from follower.behaviors.recovery import LookWhereLastSeen, Retarget, RotateSearch, Speak, WaitForHeadTouch
+from follower.behaviors.recovery import (
+    LookWhereLastSeen,
+    Retarget,
+    RotateSearch,
+    Speak,
+    WaitForHeadTouch,
+)
 from follower.config import Profile
 
 LOST_KEY = f"{keys.NAMESPACE}/{keys.LOST_FOR_S}"

@@ -8,16 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from follower import geometry
 from follower.config import LimitsConfig, Profile
 from follower.control.action import ACTION_SCALE, apply_action
-from follower.control.kinematic_env import (
+from follower.errors import ModelFileError
+from follower.training.kinematic_env import (
     BatchedFollowVecEnv,
     FollowEnvParams,
     FollowPersonEnv,
     project_top,
 )
-from follower.errors import ModelFileError
-from follower.hw import geometry
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -47,7 +47,7 @@ def test_gymnasium_and_sb3_checkers_pass() -> None:
 def test_registered_id_makes_the_env() -> None:
     import gymnasium as gym
 
-    import follower.control  # noqa: F401  (registers the id)
+    import follower.training  # noqa: F401  (registers the id)
 
     env = gym.make("follower/FollowPerson-v0")
     obs, _ = env.reset(seed=3)
@@ -180,7 +180,7 @@ SMOKE_THRESHOLD = 1800.0  # seed 0 reaches about 2210 at 300k steps; the margin 
 
 @pytest.fixture(scope="module")
 def trained_tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
-    from follower.control.train import train_policy
+    from follower.training.policy import train_policy
 
     out = tmp_path_factory.mktemp("policy") / "policy.onnx"
     return train_policy(TINY_STEPS, seed=0, out=out, progress=False), out
@@ -196,7 +196,7 @@ def test_tiny_training_learns_and_writes_all_artifacts(trained_tiny: tuple[dict,
 
 @pytest.mark.slow
 def test_training_smoke_reaches_threshold(tmp_path: Path) -> None:
-    from follower.control.train import train_policy
+    from follower.training.policy import train_policy
 
     metrics = train_policy(SMOKE_STEPS, seed=0, out=tmp_path / "policy.onnx", progress=False)
     assert metrics["mean_return"] > SMOKE_THRESHOLD
@@ -206,7 +206,7 @@ def test_onnx_controller_equals_torch_actor(trained_tiny: tuple[dict, Path]) -> 
     import torch
 
     from follower.control.ppo import PPOController
-    from follower.control.train import load_torch_actor
+    from follower.training.policy import load_torch_actor
 
     _, out = trained_tiny
     actor = load_torch_actor(out.with_suffix(".pt"))
@@ -228,7 +228,7 @@ def test_training_reaches_target() -> None:
     """The full default run (as `follower train policy --seed 0`) reaches the issue's target with margin."""
     import tempfile
 
-    from follower.control.train import train_policy
+    from follower.training.policy import train_policy
 
     with tempfile.TemporaryDirectory() as d:
         metrics = train_policy(None, seed=0, out=Path(d) / "policy.onnx", progress=False)
@@ -241,7 +241,7 @@ def test_committed_policy_if_present() -> None:
     if not path.exists():
         pytest.skip("models/policy.onnx not produced yet")
     from follower.control.ppo import PPOController
-    from follower.control.train import evaluate
+    from follower.training.policy import evaluate
 
     ctl = PPOController(path)
     rets = evaluate(ctl.delta, episodes=4, seed=123)
@@ -250,7 +250,7 @@ def test_committed_policy_if_present() -> None:
 
 def test_pass_by_walks_past_a_still_robot_at_the_drawn_offset() -> None:
     """Every turn a pass-by: the person comes at the robot and passes it at 0.7-1.1 m, then goes on."""
-    from follower.control.kinematic_env import KinematicFollowCore
+    from follower.training.kinematic_env import KinematicFollowCore
 
     p = FollowEnvParams.from_profile(
         None, p_walk=0.0, p_turn=1.0, p_face_robot=1.0, p_pass_by=1.0, randomize=False,

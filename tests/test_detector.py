@@ -235,7 +235,7 @@ def test_nms_keeps_best_of_overlaps():
 def test_targets_roundtrip_through_decoder():
     """Training targets decoded by the runtime decoder give the boxes back (centre cell + offset)."""
     from follower.perception.detector import decode_centernet
-    from follower.perception.detector_data import gaussian_targets
+    from follower.training.detector_data import gaussian_targets
 
     boxes = np.array([[30.5, 20.0, 90.0, 200.0], [200.0, 0.0, 320.0, 240.0]], np.float32)
     ignore = np.array([[250.0, 100.0, 260.0, 120.0]], np.float32)
@@ -263,7 +263,7 @@ def test_ap_matching_with_ignore_regions():
 
 def test_sim_renders_have_consistent_boxes(tmp_path):
     pytest.importorskip("pybullet")
-    from follower.perception.detector_data import generate
+    from follower.training.detector_data import generate
 
     ds = generate(6, seed=3, split="test", cache_dir=tmp_path, progress=False, per_layout=3, workers=1)
     assert ds.images.shape == (6, 240, 320, 3) and ds.images.dtype == np.uint8
@@ -279,7 +279,7 @@ def test_sim_renders_have_consistent_boxes(tmp_path):
 def test_committed_model_finds_sim_people():
     from follower.config import REPO_ROOT
     from follower.eval.detector import evaluate
-    from follower.perception.detector_data import generate
+    from follower.training.detector_data import generate
 
     model = REPO_ROOT / "models" / "detector.onnx"
     if not model.exists():
@@ -322,7 +322,12 @@ def test_mostly_hidden_people_are_ignored_but_counted_in_ap50_visible30():
 def test_warm_start_from_an_export_reproduces_it(tmp_path):
     """`train detector --init`: the BN-folded export loads back into the torch net exactly."""
     torch = pytest.importorskip("torch")
-    from follower.perception.detector_net import CenterNet, ExportWrapper, export_onnx, load_onnx_weights
+    from follower.training.detector_net import (
+        CenterNet,
+        ExportWrapper,
+        export_onnx,
+        load_onnx_weights,
+    )
 
     torch.manual_seed(0)
     src = CenterNet()

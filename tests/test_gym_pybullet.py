@@ -30,10 +30,11 @@ from follower.behaviors import keys
 from follower.behaviors.follow import PolicyStep
 from follower.components import Components, NoDetector
 from follower.config import Profile
-from follower.control.kinematic_env import FollowEnvParams, FollowPersonEnv
 from follower.control.safety import SafetyFilter
 from follower.perception.oracle import OraclePose, OracleTracker
-from follower.sim.gym_env import PYBULLET_ENV_ID, PybulletFollowEnv, room_scenario
+from follower.training import PYBULLET_ENV_ID
+from follower.training.kinematic_env import FollowEnvParams, FollowPersonEnv
+from follower.training.pybullet_env import PybulletFollowEnv, room_scenario
 from follower.types import Command
 
 pytest.importorskip("pybullet")

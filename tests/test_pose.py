@@ -7,14 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from follower.config import DepthSensorConfig, PoseConfig, Profile, profile_from_dict
-from follower.hw.geometry import camera_pose
-from follower.perception.calibration import (
+from follower.calibration import (
     calibrate_homography,
     camera_infos,
     fit_homography,
     projected_correspondences,
 )
+from follower.config import DepthSensorConfig, PoseConfig, Profile, profile_from_dict
+from follower.geometry import camera_pose
 from follower.perception.pose import (
     PoseEstimator,
     apply_homography,

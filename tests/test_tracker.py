@@ -319,7 +319,7 @@ def test_onnx_reid_model_embeds_and_tracks_the_scripted_scenes():
 @pytest.mark.slow
 def test_train_reid_smoke(tmp_path):
     pytest.importorskip("pybullet")
-    from follower.perception.reid_train import train_reid
+    from follower.training.reid import train_reid
 
     m = train_reid(tmp_path / "reid.onnx", seed=0, n_ids=16, views=3, iterations=3, log=lambda s: None)
     emb = OnnxEmbedder(tmp_path / "reid.onnx")

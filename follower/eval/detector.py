@@ -191,7 +191,7 @@ def eval_detector(
     """Render ``images`` held-out images, evaluate ``model``, write ``out/metrics.json`` + ``out/predictions.png``."""
     from follower.config import REPO_ROOT, DetectorConfig
     from follower.perception.detector import CenterNetOnnxDetector
-    from follower.perception.detector_data import generate
+    from follower.training.detector_data import generate
 
     out = Path(out)
     model = Path(model) if Path(model).is_absolute() else REPO_ROOT / model

@@ -126,7 +126,7 @@ def run_records(
     profile: Profile, records: int, seed: int, world: Any = None, use_detector: bool = True
 ) -> tuple[list[DistanceRecord], str]:
     """Run the experiment; returns the records and the box source used."""
-    from follower.sim.people import BODY_HALF_DEPTH
+    from follower.geometry import BODY_HALF_DEPTH
     from follower.sim.world import SimWorld
 
     rng = np.random.default_rng(seed)

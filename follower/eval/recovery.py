@@ -35,7 +35,8 @@ from py_trees.common import Status
 from follower.behaviors import keys
 from follower.config import Profile
 from follower.errors import ConfigError
-from follower.sim.people import BODY_HALF_DEPTH, Static
+from follower.geometry import BODY_HALF_DEPTH
+from follower.sim.people import Static
 
 SETTLE_S = 2.0  # following before the target is moved
 CONFIRM_S = 1.0  # keep running after a re-acquisition, so that a swap right after it is seen
@@ -144,7 +145,9 @@ def _free(xy: np.ndarray, others: list[np.ndarray], robot_xy: np.ndarray, cleara
 
 def run_trial(profile: Profile, seed: int, index: int, distractors: int = 0) -> TrialRecord:
     """One trial on a fresh world; ``profile`` already carries the perception to use."""
-    from follower.app import FollowerApp  # the app pulls in the whole stack; keep imports light
+    from follower.app import (
+        FollowerApp,  # the app pulls in the whole stack; keep imports light
+    )
 
     rng = np.random.default_rng([seed, index])
     app = FollowerApp(profile, scenario=ROOM, seed=int(rng.integers(1 << 30)))
@@ -357,7 +360,13 @@ def eval_recovery(
         return r
 
     if progress:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
 
         with Progress(TextColumn("recovery"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeRemainingColumn()) as bar:

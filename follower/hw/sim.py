@@ -57,7 +57,9 @@ class SimRobot(Robot):
 
     def connect(self) -> None:
         if self.world is None:
-            from follower.sim.world import SimWorld  # lazy: pybullet only when simulating
+            # lazy, and the one import from the runtime back up into follower.sim: this backend *is*
+            # the simulator seen through the HAL (pybullet loads only when simulating)
+            from follower.sim.world import SimWorld
 
             self.world = SimWorld(self.profile, self.scenario, seed=self.seed, gui=self.gui)
         w = self.world

@@ -12,9 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from follower.geometry import BODY_HALF_DEPTH, MIN_VISIBLE_PIXELS
 from follower.types import Detection, PersonTruth, TargetPose, Track
-
-MIN_VISIBLE_PIXELS = 150
 
 
 class OracleTracker:
@@ -82,7 +81,6 @@ class OracleTracker:
 class OraclePose:
     """The target's true position in the base frame, measured to its front surface like a depth camera."""
 
-    BODY_HALF_DEPTH = 0.12  # the same gap-to-surface convention as SimWorld.distance_to
 
     def __init__(self, tracker: OracleTracker) -> None:
         self.tracker = tracker
@@ -99,7 +97,7 @@ class OraclePose:
             if pt.person_id == tid:
                 cx, cy = pt.base_xy
                 r = float(np.hypot(cx, cy))
-                k = max(r - self.BODY_HALF_DEPTH, 0.0) / max(r, 1e-9)
+                k = max(r - BODY_HALF_DEPTH, 0.0) / max(r, 1e-9)
                 x, y = cx * k, cy * k
-                return TargetPose(True, r - self.BODY_HALF_DEPTH, x, y, pt.height * 0.55, valid_pixels=int(pt.extra.get("pixels", 0)))
+                return TargetPose(True, r - BODY_HALF_DEPTH, x, y, pt.height * 0.55, valid_pixels=int(pt.extra.get("pixels", 0)))
         return TargetPose.invalid("target not in ground truth")

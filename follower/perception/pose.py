@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from follower.config import DepthSensorConfig, PoseConfig
-from follower.hw.geometry import camera_pose
+from follower.geometry import camera_pose
 from follower.types import CameraInfo, Frame, TargetPose
 
 Box = tuple[float, float, float, float]

@@ -4,7 +4,7 @@ An :class:`Embedder` turns person boxes in an RGB image into L2-normalised featu
 the cosine distance ``1 - a @ b`` is small for the same person and large for different clothing.
 
 * :class:`OnnxEmbedder`: the project's small CNN (trained by ``follower train reid`` on simulator
-  crops, see :mod:`follower.perception.reid_train`), run with onnxruntime on one thread.
+  crops, see :mod:`follower.training.reid`), run with onnxruntime on one thread.
 * :class:`HistogramEmbedder`: HSV colour histograms of the upper and lower body, the no-model
   fallback (no file needed).
 """

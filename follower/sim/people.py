@@ -10,12 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from follower.geometry import wrap_angle
+
 PERSON_RADIUS = 0.22
-BODY_HALF_DEPTH = 0.12  # centre to chest surface of the simulated humanoid, m
-
-
-def wrap(a: float) -> float:
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
 def seg_distance(p: np.ndarray, segs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -72,8 +69,8 @@ class Static(Behaviour):
 
 
 def _turn_towards(yaw: float, desired: float, max_rate: float, dt: float) -> float:
-    err = wrap(desired - yaw)
-    return wrap(yaw + float(np.clip(err, -max_rate * dt, max_rate * dt)))
+    err = wrap_angle(desired - yaw)
+    return wrap_angle(yaw + float(np.clip(err, -max_rate * dt, max_rate * dt)))
 
 
 class WaypointWalker(Behaviour):
@@ -131,12 +128,12 @@ class WaypointWalker(Behaviour):
         to_robot = ctx.robot_xy - pos
         if float(np.linalg.norm(to_robot)) >= 1.1:
             return desired
-        rel = wrap(float(np.arctan2(to_robot[1], to_robot[0])) - desired)
+        rel = wrap_angle(float(np.arctan2(to_robot[1], to_robot[0])) - desired)
         if abs(rel) >= np.radians(50):
             return desired
         away = -np.sign(rel or 1.0)
         for side in (away, -away):
-            heading = wrap(desired + side * np.radians(55))
+            heading = wrap_angle(desired + side * np.radians(55))
             step = np.array([np.cos(heading), np.sin(heading)])
             if not any(len(d) and d.min() < PERSON_RADIUS + 0.03
                        for d, _ in (seg_distance(pos + k * step, ctx.segments) for k in (0.2, 0.4))):
@@ -214,7 +211,7 @@ class RandomWalker(Behaviour):
         if self._mode == "turn":
             step = min(self._left, 1.5 * dt)
             self._left -= step
-            return 0.0, wrap(s.yaw + self._turn_dir * step)
+            return 0.0, wrap_angle(s.yaw + self._turn_dir * step)
         self._left -= dt
         return 0.0, s.yaw
 

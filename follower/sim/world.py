@@ -20,20 +20,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from follower import geometry
 from follower.config import Profile
-from follower.hw import geometry
+from follower.geometry import BODY_HALF_DEPTH, wrap_angle
 from follower.sim.people import (
     Behaviour,
     GoTo,
     PersonState,
     RandomWalker,
-    StepContext,
     Static,
+    StepContext,
     WaypointWalker,
-    BODY_HALF_DEPTH,
     advance,
     seg_distance,
-    wrap,
 )
 from follower.sim.scenario import PersonSpec, Scenario, load_scenario
 from follower.types import CameraInfo, Command, PersonTruth, RobotState
@@ -426,7 +425,7 @@ class SimWorld:
             "old": person.behaviour,
             "start_t": self.t + delay_s,
             "goal": goal,
-            "face": wrap(th + np.pi),
+            "face": wrap_angle(th + np.pi),
             "touch_t": None,
         }
 
@@ -466,7 +465,7 @@ class SimWorld:
         nx = x + (self._vel[0] * c - self._vel[1] * s) * dt
         ny = y + (self._vel[0] * s + self._vel[1] * c) * dt
         pos = self._collide(np.array([nx, ny]))
-        self._pose = np.array([pos[0], pos[1], wrap(th + self._vel[2] * dt)])
+        self._pose = np.array([pos[0], pos[1], wrap_angle(th + self._vel[2] * dt)])
         hs = lim.head_speed * dt
         if np.all(np.isfinite(self._head_target)):
             self._head = self._head + np.clip(self._head_target - self._head, -hs, hs)

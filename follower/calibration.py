@@ -39,7 +39,7 @@ import numpy as np
 
 from follower.config import Profile
 from follower.errors import ConfigError, FollowerError
-from follower.hw.geometry import camera_pose
+from follower.geometry import camera_pose
 from follower.types import CameraInfo
 
 DEFAULT_DISTANCES = (0.5, 0.7, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0)

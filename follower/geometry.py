@@ -1,4 +1,4 @@
-"""Pepper's kinematic geometry: where the cameras sit for given head angles.
+"""The ground floor of geometry: Pepper's kinematics, the simulated body, angles and frames.
 
 Used by the simulated robot (to place its cameras), by the pose estimator (to turn a pixel and a
 depth into a point in the base frame) and by the kinematic training environment (to project the
@@ -22,8 +22,31 @@ CAMERA_OFFSETS = {
 ROBOT_HEIGHT = 1.21
 BASE_RADIUS = 0.25  # footprint used for collisions
 
+# The person model (shared by the simulator, the training envs, the oracle and the evaluations):
+# distances are measured to the body's front surface, this far in front of its vertical axis.
+BODY_HALF_DEPTH = 0.12
+# A person counts as in view when at least this many of their pixels are in the top camera.
+MIN_VISIBLE_PIXELS = 150
+
 # optical (X right, Y down, Z forward) -> head (x fwd, y left, z up)
 _OPT_TO_HEAD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi); works on floats and numpy arrays alike."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def world_to_base(dx: float, dy: float, theta: float) -> tuple[float, float]:
+    """An odometry-frame offset ``(dx, dy)`` seen from a base heading ``theta``."""
+    c, s = np.cos(theta), np.sin(theta)
+    return float(c * dx + s * dy), float(-s * dx + c * dy)
+
+
+def base_to_world(x: float, y: float, theta: float) -> tuple[float, float]:
+    """A base-frame offset ``(x, y)`` rotated into the odometry frame (add the base position)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return float(c * x - s * y), float(s * x + c * y)
 
 
 def rot_z(a: float) -> np.ndarray:

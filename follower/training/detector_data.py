@@ -219,8 +219,8 @@ class _Scene:
 
     def sample(self) -> tuple[np.ndarray, list[dict]]:
         """Re-pose the scene and render; per-person annotations from the segmentation."""
+        from follower.geometry import BODY_HALF_DEPTH
         from follower.sim.people import seg_distance
-        from follower.sim.people import BODY_HALF_DEPTH
 
         rng, world = self.rng, self.world
         rx, ry = self._free_xy(0.45)
@@ -422,7 +422,13 @@ class _progress:
         self.plain = enabled and not sys.stderr.isatty() and not sys.stdout.isatty()
         self.what, self.total, self.done, self.next = what, max(1, total), 0, 0.1
         if enabled and not self.plain:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeRemainingColumn,
+            )
 
             self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                               TextColumn("{task.fields[info]}"))

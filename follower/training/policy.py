@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from follower.control.kinematic_env import BatchedFollowVecEnv, FollowEnvParams
 from follower.control.observation import ACT_DIM, OBS_DIM
+from follower.training.kinematic_env import BatchedFollowVecEnv, FollowEnvParams
 
 DEFAULT_STEPS = 1_000_000
 EVAL_SEED = 10_000  # evaluation episode i uses seed EVAL_SEED + i
@@ -268,7 +268,13 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True,
             return True
 
     if progress:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:>9}/{task.total}"))
         with Progress(*columns, TimeElapsedColumn(), TimeRemainingColumn()) as bar:

@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from follower.errors import ModelFileError
-from follower.perception.detector_data import gaussian_targets  # noqa: F401 (numpy; re-exported)
+from follower.training.detector_data import gaussian_targets  # noqa: F401 (numpy; re-exported)
 
 STRIDE = 4
 NET_H, NET_W = 240, 320
@@ -313,7 +313,7 @@ def train_detector(
     import time
 
     from follower.config import REPO_ROOT
-    from follower.perception.detector_data import _progress, generate
+    from follower.training.detector_data import _progress, generate
 
     t_start = time.perf_counter()
     _resolve = lambda q: Path(q) if Path(q).is_absolute() else REPO_ROOT / q  # noqa: E731
@@ -380,10 +380,9 @@ def train_detector(
         "train_ignore": int(ds.ignore.sum()),
     }
     if val is not None:
+        from follower.config import DetectorConfig
         from follower.eval.detector import evaluate
         from follower.perception.detector import CenterNetOnnxDetector
-
-        from follower.config import DetectorConfig
 
         m = evaluate(CenterNetOnnxDetector(out, score_threshold=0.05), val, threshold=DetectorConfig().score_threshold)
         m.pop("_preds")

@@ -8,7 +8,7 @@
   the person's *visible box*, as a detector (or the simulator's segmentation) reports it: the body's extent
   (elliptic sections at the feet, shoulders and head top, ``body_radius`` half-width across the
   shoulders, ``body_half_depth`` half-depth along the person's facing) projected through the top RGB camera (pose from
-  :mod:`follower.hw.geometry`, pinhole from ``Profile().camera``), normalised to [-1, 1] as
+  :mod:`follower.geometry`, pinhole from ``Profile().camera``), normalised to [-1, 1] as
   :func:`observation.normalised_center` normalises a box, clipped to the image, then centred.
   Within 2 m the body is taller than the image, so ``cy`` stays near 0 and ``cx`` is pulled
   inwards at the border, as in the rendered and real images. ``d`` is the horizontal distance from
@@ -44,12 +44,11 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from follower import geometry
 from follower.config import LimitsConfig, Profile
-from follower.control import ENV_ID
 from follower.control.action import ACTION_SCALE
 from follower.control.observation import ACT_DIM, build_observation
-from follower.hw import geometry
-from follower.sim.people import BODY_HALF_DEPTH
+from follower.geometry import BODY_HALF_DEPTH, wrap_angle
 
 WALK, TURN, STOP = 0, 1, 2
 _BODY_LEVELS = ((0.0, 0.7), (0.82, 1.0), (1.0, 0.5))  # (height fraction, width scale): feet, shoulders, head
@@ -189,10 +188,6 @@ def _box_muller(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return r * np.cos(2.0 * np.pi * u2), r * np.sin(2.0 * np.pi * u2)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def _lerp(rng: tuple[float, float], u: np.ndarray) -> np.ndarray:
     return rng[0] + (rng[1] - rng[0]) * u
 
@@ -202,7 +197,7 @@ def reward_and_termination(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(reward, terminated, truncated)`` from the true distance, visibility and step count.
 
-    Shared with :class:`follower.sim.gym_env.PybulletFollowEnv`, so both envs are one MDP.
+    Shared with :class:`follower.training.pybullet_env.PybulletFollowEnv`, so both envs are one MDP.
     """
     terminated = (d < p.min_m) | (d > p.max_m) | ~in_view
     truncated = (t >= p.max_steps) & ~terminated
@@ -380,7 +375,7 @@ class KinematicFollowCore:
         self.py = self.py + step * np.sin(self.pyaw)
         turning = self.mode == TURN
         turn = np.where(turning, np.sign(self.turn_rate) * np.minimum(np.abs(self.turn_rate) * dt, self.remaining), 0.0)
-        self.pyaw = _wrap(self.pyaw + turn)
+        self.pyaw = wrap_angle(self.pyaw + turn)
         used = np.where(walking, step, np.where(turning, np.abs(turn), dt))
         self.remaining = self.remaining - used
         new = self.remaining <= 1e-9
@@ -395,7 +390,7 @@ class KinematicFollowCore:
         stop = _lerp(p.stop_time, uk[:, 2])
         face = uk[:, 3] < p.p_face_robot
         dx, dy = self.rx[k] - self.px[k], self.ry[k] - self.py[k]
-        to_robot = _wrap(np.arctan2(dy, dx) - self.pyaw[k])
+        to_robot = wrap_angle(np.arctan2(dy, dx) - self.pyaw[k])
         # a pass-by: a line that passes the (still) robot at pass_offset, either side, walked past it
         # (drawn from the face-robot uniform, so that p_pass_by = 0 leaves every draw as it was)
         v = uk[:, 3] / max(p.p_face_robot, 1e-12)  # uniform in [0, 1) given `face`
@@ -405,7 +400,7 @@ class KinematicFollowCore:
         offset = _lerp(p.pass_offset, (w * 2.0) % 1.0)
         side = np.where(w < 0.5, -1.0, 1.0)
         tangent = np.arcsin(np.clip(offset / np.maximum(r, 1e-6), 0.0, 1.0))
-        angle = np.where(pass_by, _wrap(to_robot + side * tangent), np.where(face, to_robot, (2.0 * uk[:, 2] - 1.0) * np.pi))
+        angle = np.where(pass_by, wrap_angle(to_robot + side * tangent), np.where(face, to_robot, (2.0 * uk[:, 2] - 1.0) * np.pi))
         rate = _lerp(p.turn_rate, uk[:, 4]) * np.where(angle >= 0.0, 1.0, -1.0)
         # the walk that was queued behind a pass-by turn
         queued = self.queued[k]
@@ -434,7 +429,7 @@ class KinematicFollowCore:
         c, s = np.cos(th_mid), np.sin(th_mid)
         self.rx = self.rx + (c * self.vel[:, 0] - s * self.vel[:, 1]) * dt
         self.ry = self.ry + (s * self.vel[:, 0] + c * self.vel[:, 1]) * dt
-        self.rth = _wrap(self.rth + self.vel[:, 2] * dt)
+        self.rth = wrap_angle(self.rth + self.vel[:, 2] * dt)
         self._person_step(u[:, 4:9])
         self._perceive()
         self.t += 1
@@ -531,11 +526,3 @@ class BatchedFollowVecEnv(VecEnv):
     def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
 
-
-def register() -> None:
-    """Register :data:`ENV_ID` with gymnasium (idempotent)."""
-    if ENV_ID not in gym.envs.registry:
-        gym.register(id=ENV_ID, entry_point="follower.control.kinematic_env:FollowPersonEnv")
-
-
-register()

@@ -1,7 +1,7 @@
 """The person-following MDP on the pybullet world, for validating what the kinematic env trains.
 
-Same spaces, action, reward and termination as :mod:`follower.control.kinematic_env` (its
-:func:`~follower.control.kinematic_env.reward_and_termination` and
+Same spaces, action, reward and termination as :mod:`follower.training.kinematic_env` (its
+:func:`~follower.training.kinematic_env.reward_and_termination` and
 :func:`follower.control.action.apply_action`), but the person is a pybullet humanoid driven by
 :class:`follower.sim.people.RandomWalker` in a walled room, and the observation comes from the
 rendered top camera exactly as the tree's PolicyStep builds it:
@@ -33,12 +33,10 @@ import numpy as np
 
 from follower.config import Profile
 from follower.control.action import apply_action
-from follower.control.kinematic_env import FollowEnvParams, reward_and_termination
 from follower.control.observation import build_observation, normalised_center
-from follower.perception.oracle import MIN_VISIBLE_PIXELS
+from follower.geometry import MIN_VISIBLE_PIXELS
+from follower.training.kinematic_env import FollowEnvParams, reward_and_termination
 from follower.types import Command
-
-PYBULLET_ENV_ID = "follower/FollowPersonPybullet-v0"
 
 ROOM_HALF = 4.0  # the default scenario: an empty 8 m x 8 m room, robot in the middle
 
@@ -138,7 +136,7 @@ class PybulletFollowEnv(gym.Env):
 
     def _centre_in_image(self, truth, st) -> bool:
         """The kinematic env's test: the body centre (``centre_fraction`` of the height) projects into the image."""
-        from follower.hw import geometry
+        from follower import geometry
 
         bx, by = truth.base_xy
         x, y, z = geometry.base_to_optical(np.array([bx, by, self.params.centre_fraction * truth.height]), "top", st.head_yaw, st.head_pitch)
@@ -182,11 +180,3 @@ class PybulletFollowEnv(gym.Env):
             self.world.close()
             self.world = None
 
-
-def register() -> None:
-    """Register :data:`PYBULLET_ENV_ID` with gymnasium (idempotent)."""
-    if PYBULLET_ENV_ID not in gym.envs.registry:
-        gym.register(id=PYBULLET_ENV_ID, entry_point="follower.sim.gym_env:PybulletFollowEnv")
-
-
-register()
