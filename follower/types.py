@@ -106,8 +106,16 @@ class Frame:
 
 @dataclass(frozen=True)
 class Detection:
+    """A person found in one RGB image; ``xy`` is filled by the Track leaf from the depth image.
+
+    ``xy``: the person's odometry-frame position (m), from the same pose estimate that
+    EstimatePose makes for the target, or None when the depth gave nothing usable. The tracker
+    gates association on it (a look-alike 2 m away from where the target can be is not the target).
+    """
+
     box: tuple[float, float, float, float]
     score: float
+    xy: tuple[float, float] | None = None
 
     @property
     def center(self) -> tuple[float, float]:
@@ -129,6 +137,7 @@ class Track:
     confirmed: bool = True
     time_since_update: int = 0  # frames since last matched detection (0 = seen this frame)
     velocity: tuple[float, float] = (0.0, 0.0)  # box centre velocity, px per second
+    xy: tuple[float, float] | None = None  # odometry-frame position of the matched detection, m
 
     @property
     def center(self) -> tuple[float, float]:
