@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from follower import geometry
-from follower.config import LimitsConfig, Profile
+from follower.config import DistanceConfig, LimitsConfig, Profile
 from follower.control.action import ACTION_SCALE, apply_action
 from follower.errors import ModelFileError
 from follower.training.kinematic_env import (
@@ -150,7 +150,7 @@ def test_velocities_and_head_respect_limits() -> None:
         cmd = new
     assert cmd.tolist() == pytest.approx([lim.max_vx, lim.max_vy, lim.max_vtheta, lim.head_yaw_max, lim.head_pitch_max])
     # the env clips the same way: pushing every delta to -1 ends at the lower limits
-    env = FollowPersonEnv(FollowEnvParams.from_profile(randomize=False, min_m=0.01, max_m=100.0))
+    env = FollowPersonEnv(FollowEnvParams.from_profile(randomize=False, distances=DistanceConfig.model_construct(desired_m=1.0, min_m=0.01, max_m=100.0)))  # never fails: the test watches the clipping)
     env.reset(seed=1)
     hi = env.observation_space.high
     lo = env.observation_space.low

@@ -35,7 +35,7 @@ exactly what ``FollowPersonEnv().reset(seed=seed + i)`` sees (same convention as
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gymnasium as gym
@@ -45,7 +45,7 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from follower import geometry
-from follower.config import LimitsConfig, Profile
+from follower.config import CameraConfig, DistanceConfig, LimitsConfig, Profile
 from follower.control.action import ACTION_SCALE
 from follower.control.observation import ACT_DIM, build_observation
 from follower.geometry import BODY_HALF_DEPTH, wrap_angle
@@ -60,28 +60,15 @@ _N_RESET_DRAWS = 20  # uniforms drawn per env per reset
 
 @dataclass(frozen=True)
 class FollowEnvParams:
-    """Everything that defines the MDP; :meth:`from_profile` fills the robot/camera part."""
+    """Everything that defines the MDP. The robot's limits, the distances and the camera are the
+    profile's own config models (:meth:`from_profile`), so training and runtime cannot drift."""
 
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    distances: DistanceConfig = field(default_factory=DistanceConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
     dt: float = 1.0 / 15.0
     max_steps: int = 2500
-    desired_m: float = 1.0
-    min_m: float = 0.5
-    max_m: float = 2.0
     fail_reward: float = -2000.0
-    max_vx: float = 0.5
-    max_vy: float = 0.3
-    max_vtheta: float = 1.0
-    max_acc: float = 0.8
-    max_acc_theta: float = 2.5
-    head_yaw_min: float = -2.0857
-    head_yaw_max: float = 2.0857
-    head_pitch_min: float = -0.7068
-    head_pitch_max: float = 0.4451
-    head_speed: float = 2.0
-    cam_width: int = 320
-    cam_height: int = 240
-    hfov_deg: float = 56.3
-    vfov_deg: float = 43.7
     # the person
     person_height: tuple[float, float] = (1.5, 1.9)
     centre_fraction: float = 0.52
@@ -118,40 +105,16 @@ class FollowEnvParams:
     @classmethod
     def from_profile(cls, profile: Profile | None = None, **overrides: Any) -> FollowEnvParams:
         p = profile or Profile()
-        lim, cam, dist = p.limits, p.camera, p.distances
-        base = cls(
-            dt=p.dt,
-            desired_m=dist.desired_m,
-            min_m=dist.min_m,
-            max_m=dist.max_m,
-            max_vx=lim.max_vx,
-            max_vy=lim.max_vy,
-            max_vtheta=lim.max_vtheta,
-            max_acc=lim.max_acc,
-            max_acc_theta=lim.max_acc_theta,
-            head_yaw_min=lim.head_yaw_min,
-            head_yaw_max=lim.head_yaw_max,
-            head_pitch_min=lim.head_pitch_min,
-            head_pitch_max=lim.head_pitch_max,
-            head_speed=lim.head_speed,
-            cam_width=cam.width,
-            cam_height=cam.height,
-            hfov_deg=cam.rgb_hfov_deg,
-            vfov_deg=cam.rgb_vfov_deg,
-        )
-        return replace(base, **overrides)
-
-    def limits(self) -> LimitsConfig:
-        """The limits as the profile section (for :func:`follower.control.action.apply_action`)."""
-        return LimitsConfig(**{k: getattr(self, k) for k in LimitsConfig.model_fields})
+        return replace(cls(limits=p.limits, distances=p.distances, camera=p.camera, dt=p.dt), **overrides)
 
     def observation_space(self) -> spaces.Box:
+        lim = self.limits
         lo = np.array(
-            [-1.0, -1.0, 0.0, -self.max_vx, -self.max_vy, -self.max_vtheta, self.head_yaw_min, self.head_pitch_min],
+            [-1.0, -1.0, 0.0, -lim.max_vx, -lim.max_vy, -lim.max_vtheta, lim.head_yaw_min, lim.head_pitch_min],
             dtype=np.float32,
         )
         hi = np.array(
-            [1.0, 1.0, 5.0, self.max_vx, self.max_vy, self.max_vtheta, self.head_yaw_max, self.head_pitch_max],
+            [1.0, 1.0, 5.0, lim.max_vx, lim.max_vy, lim.max_vtheta, lim.head_yaw_max, lim.head_pitch_max],
             dtype=np.float32,
         )
         return spaces.Box(lo, hi, dtype=np.float32)
@@ -199,9 +162,9 @@ def reward_and_termination(
 
     Shared with :class:`follower.training.pybullet_env.PybulletFollowEnv`, so both envs are one MDP.
     """
-    terminated = (d < p.min_m) | (d > p.max_m) | ~in_view
+    terminated = (d < p.distances.min_m) | (d > p.distances.max_m) | ~in_view
     truncated = (t >= p.max_steps) & ~terminated
-    reward = np.where(terminated, p.fail_reward, 1.0 - np.abs(d - p.desired_m))
+    reward = np.where(terminated, p.fail_reward, 1.0 - np.abs(d - p.distances.desired_m))
     return reward, terminated, truncated
 
 
@@ -216,15 +179,16 @@ class KinematicFollowCore:
         # per-env blocks of step uniforms; ptr == _STEP_BLOCK means "draw a new block first"
         self._ublock = np.zeros((n, _STEP_BLOCK, _N_STEP_DRAWS))
         self._uptr = np.full(n, _STEP_BLOCK, dtype=np.int64)
-        self.cmd_lo = np.array([-p.max_vx, -p.max_vy, -p.max_vtheta, p.head_yaw_min, p.head_pitch_min])
-        self.cmd_hi = np.array([p.max_vx, p.max_vy, p.max_vtheta, p.head_yaw_max, p.head_pitch_max])
-        rate = np.array([p.max_acc, p.max_acc, p.max_acc_theta, p.head_speed, p.head_speed])
+        lim = p.limits
+        self.cmd_lo = np.array([-lim.max_vx, -lim.max_vy, -lim.max_vtheta, lim.head_yaw_min, lim.head_pitch_min])
+        self.cmd_hi = np.array([lim.max_vx, lim.max_vy, lim.max_vtheta, lim.head_yaw_max, lim.head_pitch_max])
+        rate = np.array([lim.max_acc, lim.max_acc, lim.max_acc_theta, lim.head_speed, lim.head_speed])
         self.step_max = np.minimum(ACTION_SCALE, rate * p.dt)
         space = p.observation_space()
         self.obs_lo, self.obs_hi = space.low, space.high
-        self.tan_h = math.tan(math.radians(p.hfov_deg) / 2.0)
-        self.tan_v = math.tan(math.radians(p.vfov_deg) / 2.0)
-        self.vmax = np.array([p.max_vx, p.max_vy, p.max_vtheta])
+        self.tan_h = math.tan(math.radians(p.camera.rgb_hfov_deg) / 2.0)
+        self.tan_v = math.tan(math.radians(p.camera.rgb_vfov_deg) / 2.0)
+        self.vmax = np.array([lim.max_vx, lim.max_vy, lim.max_vtheta])
         z = lambda: np.zeros(n)  # noqa: E731
         # robot
         self.rx, self.ry, self.rth = z(), z(), z()
@@ -384,7 +348,7 @@ class KinematicFollowCore:
         k = np.nonzero(new)[0]
         uk = u[k]
         choice = np.where(uk[:, 0] < p.p_walk, WALK, np.where(uk[:, 0] < p.p_walk + p.p_turn, TURN, STOP))
-        top = np.minimum(p.person_speed[1], 0.9 * self.vscale[k] * p.max_vx)
+        top = np.minimum(p.person_speed[1], 0.9 * self.vscale[k] * p.limits.max_vx)
         speed = p.person_speed[0] + (top - p.person_speed[0]) * uk[:, 1]
         dist = _lerp(p.walk_distance, uk[:, 2])
         stop = _lerp(p.stop_time, uk[:, 2])

@@ -26,6 +26,7 @@ reference the randomised kinematic env must cover. Slow (one TinyRenderer frame 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -73,7 +74,7 @@ class PybulletFollowEnv(gym.Env):
         self.profile = prof.model_copy(update={"sim": prof.sim.model_copy(update={"render_depth": False})})
         self.params = params or FollowEnvParams.from_profile(prof, randomize=False)
         if max_steps is not None:
-            self.params = FollowEnvParams(**{**self.params.__dict__, "max_steps": int(max_steps)})
+            self.params = replace(self.params, max_steps=int(max_steps))
         self.scenario = scenario if scenario is not None else room_scenario()
         self.observation_space = self.params.observation_space()
         self.action_space = self.params.action_space()
@@ -142,8 +143,8 @@ class PybulletFollowEnv(gym.Env):
         x, y, z = geometry.base_to_optical(np.array([bx, by, self.params.centre_fraction * truth.height]), "top", st.head_yaw, st.head_pitch)
         if z <= 1e-3:
             return False
-        tan_h = np.tan(np.radians(self.params.hfov_deg) / 2.0)
-        tan_v = np.tan(np.radians(self.params.vfov_deg) / 2.0)
+        tan_h = np.tan(np.radians(self.params.camera.rgb_hfov_deg) / 2.0)
+        tan_v = np.tan(np.radians(self.params.camera.rgb_vfov_deg) / 2.0)
         return bool(abs(x / z / tan_h) <= 1.0 and abs(y / z / tan_v) <= 1.0)
 
     # ------------------------------------------------------------------ gymnasium API
@@ -160,7 +161,7 @@ class PybulletFollowEnv(gym.Env):
         if self.world is None:
             raise RuntimeError("call reset() before step()")
         p = self.params
-        self.cmd = apply_action(self.cmd, np.asarray(action, dtype=np.float64).reshape(-1), p.limits(), p.dt)
+        self.cmd = apply_action(self.cmd, np.asarray(action, dtype=np.float64).reshape(-1), p.limits, p.dt)
         self.world.set_command(Command.from_array(self.cmd))
         self.world.step(p.dt)
         self.t += 1
