@@ -61,3 +61,10 @@ def test_a_simulated_run_imports_neither_torch_nor_gymnasium() -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "LOADED []" in r.stdout, r.stdout[-2000:]
+
+
+def test_top_level_cli_runs_from_a_checkout() -> None:
+    root = PKG.parent
+    r = subprocess.run([sys.executable, str(root / "cli.py"), "tree", "--profile", "sim"], capture_output=True, text=True, timeout=120, cwd=root)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Follow" in r.stdout and "RotateSearch" in r.stdout
