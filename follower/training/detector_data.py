@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from follower.config import REPO_ROOT, Profile
+from follower.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -378,7 +379,7 @@ def generate(
         jobs.append((int(root.integers(1 << 62)), min(per_layout, images - start), start))
     ims = np.zeros((images, profile.camera.height, profile.camera.width, 3), np.uint8)
     rows: list[tuple[int, dict]] = []
-    bar = _progress(progress, f"rendering {split} images", images)
+    bar = ProgressBar(progress, f"rendering {split} images", images)
     try:
         if workers > 1 and len(jobs) > 1:
             import multiprocessing as mp
@@ -410,40 +411,3 @@ def generate(
     if use_cache:
         ds.save(path)
     return ds
-
-
-class _progress:
-    """A rich progress bar on a terminal, a line per 10 % otherwise (logs, CI), or nothing."""
-
-    def __init__(self, enabled: bool, what: str, total: int) -> None:
-        import sys
-
-        self.p = None
-        self.plain = enabled and not sys.stderr.isatty() and not sys.stdout.isatty()
-        self.what, self.total, self.done, self.next = what, max(1, total), 0, 0.1
-        if enabled and not self.plain:
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeRemainingColumn,
-            )
-
-            self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                              TextColumn("{task.fields[info]}"))
-            self.p.start()
-            self.task = self.p.add_task(what, total=total, info="")
-
-    def advance(self, n: int = 1, info: str | None = None) -> None:
-        self.done += n
-        if self.plain and self.done / self.total >= self.next - 1e-9:
-            print(f"{self.what}: {self.done}/{self.total} {info or ''}", flush=True)
-            self.next += 0.1
-        if self.p is not None:
-            self.p.update(self.task, advance=n, **({"info": info} if info is not None else {}))
-
-    def stop(self) -> None:
-        if self.p is not None:
-            self.p.stop()
-            self.p = None

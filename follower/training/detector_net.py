@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from follower.errors import ModelFileError
+from follower.progress import ProgressBar
 from follower.training.detector_data import gaussian_targets  # noqa: F401 (numpy; re-exported)
 
 STRIDE = 4
@@ -313,7 +314,7 @@ def train_detector(
     import time
 
     from follower.config import REPO_ROOT
-    from follower.training.detector_data import _progress, generate
+    from follower.training.detector_data import generate
 
     t_start = time.perf_counter()
     _resolve = lambda q: Path(q) if Path(q).is_absolute() else REPO_ROOT / q  # noqa: E731
@@ -335,7 +336,7 @@ def train_detector(
     steps_per_epoch = max(1, len(ds) // batch_size)
     total = steps_per_epoch * epochs
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=total, pct_start=0.1)
-    bar = _progress(progress, "training detector", total)
+    bar = ProgressBar(progress, "training detector", total)
     history = []
     meta = {"seed": str(seed), "images": str(images), **({"init": init_desc} if init is not None else {})}
     try:

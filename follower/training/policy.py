@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from follower.control.observation import ACT_DIM, OBS_DIM
+from follower.progress import ProgressBar
 from follower.training.kinematic_env import BatchedFollowVecEnv, FollowEnvParams
 
 DEFAULT_STEPS = 1_000_000
@@ -247,9 +248,9 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True,
             best.update(score=score, actor=actor, steps=int(model.num_timesteps))
 
     class _Cb(BaseCallback):
-        def __init__(self, bar: Any, task: Any) -> None:
+        def __init__(self, bar: ProgressBar) -> None:
             super().__init__()
-            self.bar, self.task = bar, task
+            self.bar = bar
             self.next_check = CHECK_EVERY
 
         def _on_step(self) -> bool:
@@ -261,27 +262,13 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True,
             if self.num_timesteps >= self.next_check and steps - self.num_timesteps >= CHECK_EVERY // 2:
                 self.next_check += CHECK_EVERY
                 checkpoint()
-            if self.bar is not None:
-                ma = np.mean(returns[-100:]) if returns else float("nan")
-                val = f"  validation {checks[-1][2]:6.0f}" if checks else ""
-                self.bar.update(self.task, completed=self.num_timesteps, description=f"PPO  return(100 ep) {ma:6.0f}{val}")
+            ma = np.mean(returns[-100:]) if returns else float("nan")
+            val = f"  validation {checks[-1][2]:6.0f}" if checks else ""
+            self.bar.update(int(self.num_timesteps), info=f"return(100 ep) {ma:6.0f}{val}")
             return True
 
-    if progress:
-        from rich.progress import (
-            BarColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:>9}/{task.total}"))
-        with Progress(*columns, TimeElapsedColumn(), TimeRemainingColumn()) as bar:
-            task = bar.add_task("PPO", total=steps)
-            model.learn(total_timesteps=steps, callback=_Cb(bar, task))
-    else:
-        model.learn(total_timesteps=steps, callback=_Cb(None, None))
+    with ProgressBar(progress, "PPO", steps) as bar:
+        model.learn(total_timesteps=steps, callback=_Cb(bar))
     if checks:
         checkpoint()
     else:  # one candidate only (short runs): nothing to choose between
