@@ -297,7 +297,7 @@ def rendered_correspondences(
     """Render the board with both cameras and match the corners found in the two renders.
 
     The board lives in the simulator's own pybullet client and both views are rendered with the
-    simulator's camera matrices (``SimWorld._view_proj``), so the homography fits the renders a run
+    simulator's camera matrices (``SimWorld.view_proj``), so the homography fits the renders a run
     sees; without the simulator a bare DIRECT client with :func:`view_matrix` and
     :func:`projection_matrix` stands in.
     """
@@ -307,8 +307,8 @@ def rendered_correspondences(
     world = _calibration_world(profile)
     if world is not None:
         client = world.client
-        vp_rgb = world._view_proj(rgb_info, "top")
-        vp_depth = world._view_proj(depth_info, "depth")
+        vp_rgb = world.view_proj(rgb_info, "top")
+        vp_depth = world.view_proj(depth_info, "depth")
     else:
         client = p.connect(p.DIRECT)
         vp_rgb = (view_matrix("top", 0.0, 0.0), projection_matrix(rgb_info))

@@ -32,6 +32,7 @@ from follower.sim.people import (
     StepContext,
     WaypointWalker,
     advance,
+    random_clothes,
     seg_distance,
 )
 from follower.sim.scenario import PersonSpec, Scenario, load_scenario
@@ -50,7 +51,7 @@ NEAR, FAR = 0.05, 12.0
 
 
 @contextlib.contextmanager
-def _quiet_stdout():
+def quiet_stdout():
     """pybullet prints its build time and URDF warnings from C straight to fds 1 and 2."""
     try:
         saved = [os.dup(1), os.dup(2)]
@@ -81,12 +82,6 @@ def _libc_fflush() -> None:
         ctypes.CDLL(None).fflush(None)
     except (OSError, AttributeError):
         pass
-
-
-def _palette(rng: np.random.Generator) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    shirt = tuple(float(v) for v in rng.uniform(0.05, 0.95, 3))
-    pants = tuple(float(v) for v in rng.uniform(0.05, 0.6, 3))
-    return shirt, pants  # type: ignore[return-value]
 
 
 @dataclass
@@ -121,7 +116,7 @@ class SimWorld:
         gui: bool = False,
         distractors: int | None = None,
     ) -> None:
-        with _quiet_stdout():  # pybullet prints its build time on import
+        with quiet_stdout():  # pybullet prints its build time on import
             import pybullet as p  # lazy: only the sim backend needs pybullet
             import pybullet_data
 
@@ -239,7 +234,7 @@ class SimWorld:
 
     def _load_humanoid(self, height: float) -> int:
         p = self.p
-        with _quiet_stdout():
+        with quiet_stdout():
             body = p.loadURDF(
                 str(PERSON_URDF),
                 [0, 0, -10],
@@ -275,7 +270,7 @@ class SimWorld:
         is_target: bool = False,
     ) -> int:
         """Add a person; returns its id (also the pybullet body id seen in the segmentation)."""
-        s0, p0 = _palette(self.rng)
+        s0, p0 = random_clothes(self.rng)
         shirt = shirt or s0
         pants = pants or p0
         body = self._load_humanoid(height)
@@ -531,7 +526,7 @@ class SimWorld:
         Rwb = geometry.rot_z(th)
         return Rwb @ R_bc, Rwb @ t_bc + np.array([x, y, 0.0])
 
-    def _view_proj(self, info: CameraInfo, camera: str) -> tuple[list, list]:
+    def view_proj(self, info: CameraInfo, camera: str) -> tuple[list, list]:
         p = self.p
         R, t = self.camera_world_pose(camera)
         forward, down = R[:, 2], R[:, 1]
@@ -541,7 +536,7 @@ class SimWorld:
 
     def _render_camera(self, info: CameraInfo, camera: str, seg: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         p = self.p
-        view, proj = self._view_proj(info, camera)
+        view, proj = self.view_proj(info, camera)
         flags = 0 if seg else p.ER_NO_SEGMENTATION_MASK
         w, h, rgba, zbuf, segm = p.getCameraImage(
             info.width,

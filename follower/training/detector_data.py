@@ -188,9 +188,9 @@ class _Scene:
                      "sphere2.urdf": 0.5, "cube.urdf": 0.6}[name]
             scale *= float(self.rng.uniform(0.7, 1.4))
             try:
-                from follower.sim.world import _quiet_stdout
+                from follower.sim.world import quiet_stdout
 
-                with _quiet_stdout():
+                with quiet_stdout():
                     body = p.loadURDF(name, [x, y, 0.5 * scale], p.getQuaternionFromEuler([0, 0, float(self.rng.uniform(-3, 3))]),
                                       globalScaling=scale, useFixedBase=True, physicsClientId=cid)
             except Exception:  # a prop missing from this pybullet_data build is no loss
