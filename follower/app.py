@@ -22,6 +22,8 @@ from follower.config import Profile
 from follower.control.base import Controller
 from follower.control.safety import SafetyFilter, Watchdog
 from follower.errors import ConfigError, FollowerError, RobotConnectionError
+from follower.eval.identity import RULE as IDENTITY_RULE
+from follower.eval.identity import IdentityLog
 from follower.hw.base import Robot
 from follower.tree import build_tree, leaves
 
@@ -101,6 +103,7 @@ class RunMetrics:
     tick_ms: list[float] = field(default_factory=list)
     completed: bool | None = None
     target_ids: list[int | None] = field(default_factory=list)
+    identity: IdentityLog | None = None  # simulator only: whom the followed box covered, per tick
     extra: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
@@ -126,6 +129,9 @@ class RunMetrics:
         }
         if self.completed is not None:
             out["completed"] = self.completed
+        if self.identity is not None:
+            out.update(self.identity.summary())
+            out["identity_rule"] = IDENTITY_RULE
         out.update(self.extra)
         return out
 
@@ -225,6 +231,10 @@ class FollowerApp:
                 was_seen = seen
                 m.target_ids.append(self.blackboard(keys.TARGET_ID))
                 if world is not None and world.target_id is not None:
+                    if m.identity is None:
+                        m.identity = IdentityLog(dt)
+                    box = getattr(self.blackboard(keys.TARGET), "box", None)
+                    m.identity.add_truth(world.t, box, world.truth(), world.target_id)  # same step as the frame
                     tgt = world.person(world.target_id)
                     if tgt.present:
                         m.distances.append(world.distance_to(world.target_id))

@@ -245,3 +245,67 @@ def advance(s: PersonState, speed: float, yaw: float, dt: float, segments: np.nd
         nx, ny, speed = s.x, s.y, 0.0
     phase = (s.phase + speed * dt / 0.35 * np.pi) % (2 * np.pi)
     return PersonState(float(nx), float(ny), float(yaw), float(speed), float(phase))
+
+
+# ---------------------------------------------------------------------------- clothes
+
+RGB = tuple[float, float, float]
+
+
+def random_clothes(rng: np.random.Generator) -> tuple[RGB, RGB]:
+    """A random (shirt, pants) pair, sRGB in 0..1: the one palette of the simulator."""
+    shirt = tuple(float(v) for v in rng.uniform(0.05, 0.95, 3))
+    pants = tuple(float(v) for v in rng.uniform(0.05, 0.6, 3))
+    return shirt, pants  # type: ignore[return-value]
+
+
+_D65 = np.array([0.95047, 1.0, 1.08883])
+_RGB2XYZ = np.array([[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750], [0.0193339, 0.1191920, 0.9503041]])
+
+
+def srgb_to_lab(rgb) -> np.ndarray:
+    """CIE L*a*b* (D65) of sRGB colours in 0..1, shape (..., 3)."""
+    c = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    xyz = lin @ _RGB2XYZ.T / _D65
+    e = 216 / 24389
+    f = np.where(xyz > e, np.cbrt(xyz), (24389 / 27 * xyz + 16) / 116)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], axis=-1)
+
+
+def lab_to_srgb(lab) -> np.ndarray:
+    """Inverse of :func:`srgb_to_lab` (not clipped: out-of-gamut colours leave 0..1)."""
+    lab = np.asarray(lab, dtype=np.float64)
+    fy = (lab[..., 0] + 16) / 116
+    f = np.stack([fy + lab[..., 1] / 500, fy, fy - lab[..., 2] / 200], axis=-1)
+    e = 6 / 29
+    xyz = np.where(f > e, f**3, (116 * f - 16) * 27 / 24389) * _D65
+    lin = xyz @ np.linalg.inv(_RGB2XYZ).T
+    lin_c = np.clip(lin, 0.0, None)
+    return np.where(lin_c <= 0.0031308, 12.92 * lin, 1.055 * lin_c ** (1 / 2.4) - 0.055)
+
+
+def delta_e76(a, b) -> float:
+    """CIE76 colour difference (Euclidean distance in L*a*b*) of two sRGB colours in 0..1."""
+    return float(np.linalg.norm(srgb_to_lab(a) - srgb_to_lab(b)))
+
+
+LOOKALIKE_MAX_DE = 15.0
+
+
+def lookalike_colour(rgb, rng: np.random.Generator, max_de: float = LOOKALIKE_MAX_DE, min_de: float = 2.0) -> RGB:
+    """A colour within CIE76 ΔE < ``max_de`` of ``rgb`` (and at least ``min_de`` from it)."""
+    lab0 = srgb_to_lab(rgb)
+    for _ in range(100):
+        d = rng.normal(size=3)
+        d /= max(np.linalg.norm(d), 1e-9)
+        c = np.clip(lab_to_srgb(lab0 + d * rng.uniform(min_de, 0.95 * max_de)), 0.0, 1.0)
+        de = delta_e76(c, rgb)
+        if min_de <= de < max_de:
+            return tuple(float(v) for v in c)  # type: ignore[return-value]
+    return tuple(float(v) for v in np.clip(rgb, 0.0, 1.0))  # type: ignore[return-value]
+
+
+def lookalike_clothes(shirt, pants, rng: np.random.Generator, max_de: float = LOOKALIKE_MAX_DE) -> tuple[RGB, RGB]:
+    """Shirt and pants each within ΔE < ``max_de`` (CIE76) of the given ones."""
+    return lookalike_colour(shirt, rng, max_de), lookalike_colour(pants, rng, max_de)
