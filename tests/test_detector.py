@@ -249,7 +249,7 @@ def test_targets_roundtrip_through_decoder():
 
 
 def test_ap_matching_with_ignore_regions():
-    from follower.eval.detector import average_precision, match_image
+    from follower.training.detector_metrics import average_precision, match_image
 
     gt = np.array([[0, 0, 10, 40], [50, 0, 60, 40]], float)
     ign = np.array([[100, 0, 110, 40]], float)
@@ -278,7 +278,7 @@ def test_sim_renders_have_consistent_boxes(tmp_path):
 @pytest.mark.slow
 def test_committed_model_finds_sim_people():
     from follower.config import REPO_ROOT
-    from follower.eval.detector import evaluate
+    from follower.training.detector_metrics import evaluate
     from follower.training.detector_data import generate
 
     model = REPO_ROOT / "models" / "detector.onnx"
@@ -293,7 +293,7 @@ def test_mostly_hidden_people_are_ignored_but_counted_in_ap50_visible30():
     """A person 40 % visible: missing them costs AP50_visible30, not AP50; finding them is no false alarm."""
     from types import SimpleNamespace
 
-    from follower.eval.detector import evaluate
+    from follower.training.detector_metrics import evaluate
     from follower.types import Detection
 
     boxes = np.array([[10, 10, 60, 200], [200, 20, 260, 220]], np.float32)

@@ -382,8 +382,8 @@ def train_detector(
     }
     if val is not None:
         from follower.config import DetectorConfig
-        from follower.eval.detector import evaluate
         from follower.perception.detector import CenterNetOnnxDetector
+        from follower.training.detector_metrics import evaluate
 
         m = evaluate(CenterNetOnnxDetector(out, score_threshold=0.05), val, threshold=DetectorConfig().score_threshold)
         m.pop("_preds")
