@@ -1,15 +1,7 @@
-"""The NAOqi backend: a Pepper driven over the network through ``qi`` (libqi, Python 3).
+"""NaoqiRobot: the session, the state poller, the command sender and what happens on failure.
 
-Everything the app calls returns at once: camera frames are pulled by one grabber thread per
-camera (the paper's continuous stream), the robot's state by a poller thread, and base/head
-commands go out on a sender thread where the newest command replaces one still waiting. So a
-slow or stalled robot shows up as *old* frames and state, which the tree's safety checks turn
-into a stopped base, never as a blocked control loop.
-
-Clocks: :meth:`NaoqiRobot.now` is this computer's monotonic clock. Image timestamps (the
-robot's wall clock) are mapped onto it exactly when both wall clocks agree, else through the
-smallest observed ``receive time - stamp`` (see ``_ClockMap``); head angles at capture are
-interpolated from the poller's recent ``getAngles`` readings.
+Clocks: :meth:`NaoqiRobot.now` is this computer's monotonic clock; frames are placed on it by
+:class:`~follower.hw.naoqi.clock.FrameClock` (fed by the poller's ``getAngles`` readings).
 
 Failures: a lost session (``disconnected`` signal), a call that fails on a dead socket, or a
 call the robot does not answer within ``call_timeout_s`` mark the robot lost. We then try to
@@ -22,157 +14,47 @@ line naming the robot URL. Malformed images are logged and skipped. Credentials 
 
 from __future__ import annotations
 
-import bisect
-import collections
 import logging
-import os
 import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit
 
 import numpy as np
 
 from follower.config import Profile
-from follower.errors import ConfigError, FrameError, RobotConnectionError
+from follower.errors import ConfigError, RobotConnectionError
 from follower.hw.base import Camera, Robot, SpeechHandle
-from follower.types import CameraInfo, Command, Frame, RobotState
+from follower.hw.naoqi.autonomy import quiet_autonomy, restore_autonomy
+from follower.hw.naoqi.camera import NaoqiCamera
+from follower.hw.naoqi.clock import FrameClock
+from follower.hw.naoqi.credentials import (
+    AuthenticatorFactory,
+    Credentials,
+    resolve_credentials,
+)
+from follower.hw.naoqi.images import (
+    K_DEPTH,
+    K_DEPTH_CAMERA,
+    K_RGB,
+    K_TOP_CAMERA,
+    RESOLUTIONS,
+)
+from follower.hw.naoqi.qicalls import (
+    DEAD_CONNECTION,
+    SoftFailure,
+    is_connected,
+    one_line,
+)
+from follower.types import CameraInfo, Command, RobotState
+from follower.urls import check_robot_url, redact_url
 
 log = logging.getLogger(__name__)
 
-K_TOP_CAMERA, K_DEPTH_CAMERA = 0, 2
-RESOLUTIONS = {(160, 120): 0, (320, 240): 1, (640, 480): 2, (1280, 960): 3}
-K_RGB, K_BGR, K_DEPTH, K_RAW_DEPTH = 11, 13, 17, 23
 TACTILE_EVENTS = ("FrontTactilTouched", "MiddleTactilTouched", "RearTactilTouched")
 HEAD_JOINTS = ["HeadYaw", "HeadPitch"]
 HEAD_MAX_SPEED = 7.0  # rad/s behind fractionMaxSpeed = 1 (Pepper's head joints)
 
 
-# --------------------------------------------------------------------------- decoding
-def decode_image(img: Any, depth: bool, width: int | None = None, height: int | None = None) -> tuple[np.ndarray, float]:
-    """``getImageRemote``'s result -> (image, robot timestamp in s); raises :class:`FrameError`.
-
-    RGB: H×W×3 uint8 (kRGB, or kBGR converted). Depth: H×W float32 metres from 16-bit
-    little-endian millimetres (kDepth / kRawDepth), 0 = no measurement.
-    """
-    if not isinstance(img, (list, tuple)) or len(img) < 7:
-        raise FrameError(f"expected the 12-field image array, got {type(img).__name__}"
-                         f"{'' if not isinstance(img, (list, tuple)) else f' of {len(img)} fields'}")
-    try:
-        w, h, layers, cs, sec, usec = (int(v) for v in img[:6])
-    except (TypeError, ValueError):
-        raise FrameError("image header fields are not integers") from None
-    buf = img[6]
-    if isinstance(buf, str):
-        raise FrameError("image buffer arrived as a string (the server did not declare a binary return type)")
-    if not isinstance(buf, (bytes, bytearray, memoryview)):
-        raise FrameError(f"image buffer has type {type(buf).__name__}")
-    if width is not None and (w, h) != (width, height):
-        raise FrameError(f"image is {w}x{h}, expected {width}x{height}")
-    if w <= 0 or h <= 0:
-        raise FrameError(f"image size {w}x{h}")
-    if depth:
-        if layers != 2 or cs not in (K_DEPTH, K_RAW_DEPTH):
-            raise FrameError(f"depth image has {layers} layers in colour space {cs}, expected 2 in kDepthColorSpace (17)")
-        if len(buf) != w * h * 2:
-            raise FrameError(f"depth buffer has {len(buf)} bytes, expected {w * h * 2} for {w}x{h}x2")
-        mm = np.frombuffer(buf, dtype="<u2").reshape(h, w)
-        out = mm.astype(np.float32) * np.float32(0.001)
-    else:
-        if layers != 3 or cs not in (K_RGB, K_BGR):
-            raise FrameError(f"RGB image has {layers} layers in colour space {cs}, expected 3 in kRGBColorSpace (11)")
-        if len(buf) != w * h * 3:
-            raise FrameError(f"RGB buffer has {len(buf)} bytes, expected {w * h * 3} for {w}x{h}x3")
-        out = np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3)
-        out = np.ascontiguousarray(out[..., ::-1]) if cs == K_BGR else out.copy()
-    return out, sec + usec * 1e-6
-
-
-# --------------------------------------------------------------------------- credentials
-@dataclass(frozen=True)
-class _Credentials:
-    user: str
-    token: str
-
-    def __repr__(self) -> str:  # never show secrets, even in a traceback
-        return "_Credentials(<hidden>)"
-
-
-def _read_credentials_file(path: Path) -> dict[str, str]:
-    import yaml
-
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"robot.credentials_file: cannot read {path}: {e.__class__.__name__}") from None
-    except yaml.YAMLError:
-        raise ConfigError(f"robot.credentials_file: {path} is not YAML (expected user:, password: or token:)") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"robot.credentials_file: {path} must map user/password/token to values")
-    return {k: str(v) for k, v in data.items() if k in ("user", "password", "token") and v is not None}
-
-
-def resolve_credentials(url: str, credentials_file: str | None, profile: Profile | None = None,
-                        env: dict[str, str] | None = None) -> _Credentials | None:
-    """Credentials for ``tcps://`` (None for plain ``tcp://``); environment wins over the file."""
-    env = os.environ if env is None else env
-    parts = urlsplit(url)
-    if parts.scheme != "tcps":
-        return None
-    vals: dict[str, str] = {}
-    if credentials_file:
-        p = profile.resolve(credentials_file) if profile is not None else Path(credentials_file).expanduser()
-        vals.update(_read_credentials_file(p))
-    if parts.username:
-        vals["user"] = parts.username
-    if parts.password:
-        vals["password"] = parts.password
-    for key, name in (("user", "FOLLOWER_NAOQI_USER"), ("password", "FOLLOWER_NAOQI_PASSWORD"), ("token", "FOLLOWER_NAOQI_TOKEN")):
-        if env.get(name):
-            vals[key] = env[name]
-    secret = vals.get("token") or vals.get("password")
-    if not secret:
-        raise RobotConnectionError(
-            f"{redact_url(url)} needs credentials: set FOLLOWER_NAOQI_USER and FOLLOWER_NAOQI_PASSWORD "
-            "(or FOLLOWER_NAOQI_TOKEN), or robot.credentials_file"
-        )
-    return _Credentials(vals.get("user", "nao"), secret)
-
-
-def redact_url(url: str) -> str:
-    """The URL without any ``user:password@`` part, for messages."""
-    parts = urlsplit(url)
-    if parts.username or parts.password:
-        host = parts.hostname or ""
-        port = f":{parts.port}" if parts.port else ""
-        return f"{parts.scheme}://{host}{port}{parts.path}"
-    return url
-
-
-def _plain_url(url: str) -> str:
-    """The URL qi connects to (userinfo removed: qi does not take it)."""
-    return redact_url(url)
-
-
-class _Authenticator:
-    def __init__(self, creds: _Credentials) -> None:
-        self._creds = creds
-
-    def initialAuthData(self) -> dict[str, str]:  # noqa: N802 (qi's name)
-        return {"user": self._creds.user, "token": self._creds.token}
-
-
-class _AuthenticatorFactory:
-    def __init__(self, creds: _Credentials) -> None:
-        self._creds = creds
-
-    def newAuthenticator(self) -> _Authenticator:  # noqa: N802 (qi's name)
-        return _Authenticator(self._creds)
-
-
-# --------------------------------------------------------------------------- helpers
 class _QiSpeech(SpeechHandle):
     def __init__(self, future: Any | None) -> None:
         self._future = future
@@ -186,160 +68,7 @@ class _QiSpeech(SpeechHandle):
             return True
 
 
-class _ClockMap:
-    """Robot image stamps -> local monotonic time.
-
-    NAOqi stamps images with the robot's wall clock. If that agrees with ours (NTP, or the
-    virtual Pepper on this machine), the smallest ``receive - stamp`` is a plausible latency
-    (-20 ms .. 250 ms) and stamps map exactly through our wall clock, so ages include the
-    robot's own pipeline delay. Otherwise the smallest ``receive - stamp`` itself is taken as
-    the offset (ages then exclude the smallest delay), leaking upward by 1 ms/s so a clock
-    step on the robot is forgotten within seconds.
-    """
-
-    LEAK = 1e-3
-    SYNCED = (-0.02, 0.25)
-
-    def __init__(self) -> None:
-        self._offset: float | None = None
-        self._last = 0.0
-        self._lock = threading.Lock()
-        self.synced: bool | None = None
-
-    def to_local(self, stamp: float, t_recv: float) -> float:
-        with self._lock:
-            sample = t_recv - stamp
-            if self._offset is None:
-                self._offset = sample
-            else:
-                self._offset = min(sample, self._offset + self.LEAK * max(0.0, t_recv - self._last))
-            self._last = t_recv
-            wall_to_mono = time.monotonic() - time.time()
-            lat = self._offset - wall_to_mono  # smallest delay if the robot's clock were ours
-            synced = self.SYNCED[0] <= lat <= self.SYNCED[1]
-            if synced != self.synced:
-                self.synced = synced
-                log.info("robot clock %s", "agrees with ours: exact frame ages" if synced else
-                         f"differs from ours by {lat:+.3f} s: frame ages exclude the smallest transfer delay "
-                         "(sync both clocks with NTP for exact ages)")
-            return min(stamp + (wall_to_mono if synced else self._offset), t_recv)
-
-
-class _HeadHistory:
-    """Recent measured head angles, interpolated at a frame's capture time."""
-
-    def __init__(self, maxlen: int = 64) -> None:
-        self._t: collections.deque[float] = collections.deque(maxlen=maxlen)
-        self._v: collections.deque[tuple[float, float]] = collections.deque(maxlen=maxlen)
-        self._lock = threading.Lock()
-
-    def add(self, t: float, yaw: float, pitch: float) -> None:
-        with self._lock:
-            self._t.append(t)
-            self._v.append((yaw, pitch))
-
-    def at(self, t: float) -> tuple[float, float]:
-        with self._lock:
-            if not self._t:
-                return 0.0, 0.0
-            ts = list(self._t)
-            i = bisect.bisect_left(ts, t)
-            if i <= 0:
-                return self._v[0]
-            if i >= len(ts):
-                return self._v[-1]
-            t0, t1 = ts[i - 1], ts[i]
-            a = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
-            (y0, p0), (y1, p1) = self._v[i - 1], self._v[i]
-            return y0 + a * (y1 - y0), p0 + a * (p1 - p0)
-
-
-class NaoqiCamera(Camera):
-    """One subscribed NAOqi camera whose newest decoded frame is kept by a grabber thread."""
-
-    def __init__(self, robot: NaoqiRobot, info: CameraInfo, index: int, colorspace: int, depth: bool) -> None:
-        self.info = info
-        self.index = index
-        self.colorspace = colorspace
-        self.is_depth = depth
-        self.handle: str | None = None
-        self.frames = 0  # accepted frames
-        self.rejected = 0  # malformed buffers skipped
-        self.errors = 0  # failed getImageRemote calls
-        self._robot = robot
-        self._latest: Frame | None = None
-        self._last_stamp: float | None = None
-        self._last_key: tuple | None = None  # header + buffer length of the last accepted image
-        self._thread: threading.Thread | None = None
-
-    def read_latest(self, max_age_s: float | None = None) -> Frame | None:
-        self._robot._check()
-        f = self._latest
-        if f is None:
-            return None
-        if max_age_s is not None and self._robot.now() - f.t > max_age_s:
-            return None
-        return f
-
-    def _start(self) -> None:
-        self._thread = threading.Thread(target=self._grab_loop, name=f"naoqi-grab-{self.info.name}", daemon=True)
-        self._thread.start()
-
-    def _grab_loop(self) -> None:
-        r = self._robot
-        period = 1.0 / r.profile.camera.fps
-        next_t = started = time.monotonic()
-        while not r._stopping.is_set() and r._lost is None:
-            try:
-                img = r._call("ALVideoDevice", "getImageRemote", self.handle, soft=True)
-            except RobotConnectionError:
-                return
-            except _SoftFailure as e:
-                self.errors += 1
-                if self.frames == 0 and time.monotonic() - started < 3.0:
-                    log.debug("%s camera: no image yet (%s)", self.info.name, e)
-                elif self.errors <= 3 or self.errors % 100 == 0:
-                    log.warning("%s camera: getImageRemote failed (%s); retrying", self.info.name, e)
-                img = None
-            t_recv = time.monotonic()
-            if img is not None:  # a real robot answers None while it has no image
-                self._accept(img, t_recv)
-            next_t += period
-            now = time.monotonic()
-            if next_t < now - period:
-                next_t = now
-            r._stopping.wait(max(0.0, next_t - now))
-
-    def _accept(self, img: Any, t_recv: float) -> None:
-        r = self._robot
-        try:  # the robot answers with its latest image: skip one we already hold before decoding
-            if (isinstance(img, (list, tuple)) and len(img) >= 7 and self._last_key is not None
-                    and (*(int(v) for v in img[:6]), len(img[6])) == self._last_key):
-                return
-        except (TypeError, ValueError):
-            pass
-        try:
-            image, stamp = decode_image(img, self.is_depth, self.info.width, self.info.height)
-        except FrameError as e:
-            self.rejected += 1
-            if self.rejected <= 5 or self.rejected % 100 == 0:
-                log.warning("rejected a malformed %s frame from %s (%d so far): %s", self.info.name, r.url, self.rejected, e)
-            return
-        if stamp == self._last_stamp:
-            return  # the robot has no newer image (or its camera stalled): keep the old frame's age
-        self._last_stamp = stamp
-        self._last_key = (*(int(v) for v in img[:6]), len(img[6]))
-        t = r._clock.to_local(stamp, t_recv)
-        yaw, pitch = r._head.at(t)
-        self._latest = Frame(image=image, t=t, seq=self.frames, camera=self.info.name, head_yaw=yaw, head_pitch=pitch)
-        self.frames += 1
-
-
 _STOP = Command()  # sentinel on the sender queue: send stopMove (compared by identity)
-
-
-class _SoftFailure(Exception):
-    """A call failed but the connection is alive (e.g. no image yet); the caller may retry."""
 
 
 # --------------------------------------------------------------------------- the robot
@@ -352,8 +81,10 @@ class NaoqiRobot(Robot):
         self.limits = profile.limits
         self._raw_url = url or profile.robot.url
         self.url = redact_url(self._raw_url)
-        if urlsplit(self._raw_url).scheme not in ("tcp", "tcps"):
-            raise ConfigError(f"robot.url must look like tcp://HOST:9559 or tcps://HOST:9503, got '{self.url}'")
+        try:
+            check_robot_url(self._raw_url)
+        except ValueError as e:
+            raise ConfigError(f"robot.url: {e}") from None
         self.call_timeout_s = call_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.state_rate_hz = state_rate_hz
@@ -361,17 +92,17 @@ class NaoqiRobot(Robot):
         cam = profile.camera
         if (cam.width, cam.height) not in RESOLUTIONS:
             raise ConfigError(f"camera: NAOqi serves 160x120, 320x240, 640x480 or 1280x960, not {cam.width}x{cam.height}")
-        self._rgb = NaoqiCamera(self, CameraInfo("top", cam.width, cam.height, cam.rgb_hfov_deg, cam.rgb_vfov_deg),
-                                K_TOP_CAMERA, K_RGB, depth=False)
-        self._depth = NaoqiCamera(self, CameraInfo("depth", cam.width, cam.height, cam.depth_hfov_deg, cam.depth_vfov_deg),
-                                  K_DEPTH_CAMERA, K_DEPTH, depth=True)
+        self._frame_clock = FrameClock()
+        link = _Link(self)
+        self._rgb = NaoqiCamera(link, CameraInfo("top", cam.width, cam.height, cam.rgb_hfov_deg, cam.rgb_vfov_deg),
+                                K_TOP_CAMERA, K_RGB, depth=False, fps=cam.fps)
+        self._depth = NaoqiCamera(link, CameraInfo("depth", cam.width, cam.height, cam.depth_hfov_deg, cam.depth_vfov_deg),
+                                  K_DEPTH_CAMERA, K_DEPTH, depth=True, fps=cam.fps)
         self._session: Any = None
         self._svc: dict[str, Any] = {}
         self._tactile_subs: list[Any] = []
         self._touched = threading.Event()
         self._state: RobotState | None = None
-        self._clock = _ClockMap()
-        self._head = _HeadHistory()
         self._stopping = threading.Event()
         self._threads: list[threading.Thread] = []
         self._send_cv = threading.Condition()
@@ -423,7 +154,7 @@ class NaoqiRobot(Robot):
                 pass
         except RuntimeError as e:
             session.close()
-            raise RobotConnectionError(f"robot at {self.url} does not offer {name}: {_one_line(e)}") from None
+            raise RobotConnectionError(f"robot at {self.url} does not offer {name}: {one_line(e)}") from None
         session.disconnected.connect(self._on_disconnected)
         try:
             self._start_up(first_frame_timeout_s)
@@ -433,7 +164,7 @@ class NaoqiRobot(Robot):
         log.info("connected to the robot at %s", self.url)
 
     def _start_up(self, first_frame_timeout_s: float) -> None:
-        self._quiet_autonomy()
+        self._restore = quiet_autonomy(self._svc.get("ALAutonomousLife"), self._svc.get("ALBasicAwareness"))
         self._call("ALMotion", "wakeUp", timeout=max(self.call_timeout_s, 10.0))
         self._call("ALMotion", "moveInit", timeout=max(self.call_timeout_s, 10.0))
         self._subscribe_tactile()
@@ -448,13 +179,12 @@ class NaoqiRobot(Robot):
             t.start()
             self._threads.append(t)
         for cam in (self._rgb, self._depth):
-            cam._start()
-            self._threads.append(cam._thread)  # type: ignore[arg-type]
+            self._threads.append(cam.start())
         deadline = time.monotonic() + first_frame_timeout_s
-        while time.monotonic() < deadline and self._lost is None and not (self._rgb._latest and self._depth._latest):
+        while time.monotonic() < deadline and self._lost is None and not (self._rgb.has_frame and self._depth.has_frame):
             time.sleep(0.01)
         self._check()
-        if not (self._rgb._latest and self._depth._latest):
+        if not (self._rgb.has_frame and self._depth.has_frame):
             log.warning("robot at %s: no camera frames within %g s of connecting", self.url, first_frame_timeout_s)
 
     @staticmethod
@@ -466,59 +196,30 @@ class NaoqiRobot(Robot):
             session.waitForService(name, _async=True).value(int(timeout_s * 1000))
             return session.service(name)
 
-    def _open_session(self, timeout_s: float, creds: _Credentials | None) -> Any:
+    def _open_session(self, timeout_s: float, creds: Credentials | None) -> Any:
         import qi
 
         s = qi.Session()
         if creds is not None:
-            s.setClientAuthenticatorFactory(_AuthenticatorFactory(creds))
+            s.setClientAuthenticatorFactory(AuthenticatorFactory(creds))
         try:
-            s.connect(_plain_url(self._raw_url), _async=True).value(int(timeout_s * 1000))
+            s.connect(redact_url(self._raw_url), _async=True).value(int(timeout_s * 1000))  # qi takes no user-info
         except RuntimeError as e:
             try:
                 s.close()
             except RuntimeError:
                 pass
-            msg = _one_line(e)
+            msg = one_line(e)
             if "timeout" in msg.lower():
                 msg = f"no answer within {timeout_s:g} s"
             raise RobotConnectionError(f"cannot reach the robot at {self.url}: {msg}") from None
         return s
 
-    def _quiet_autonomy(self) -> None:
-        """Autonomous life and basic awareness would turn the head and base on their own."""
-        life, aware = self._svc.get("ALAutonomousLife"), self._svc.get("ALBasicAwareness")
-        if aware is not None:
-            try:
-                self._restore["awareness"] = bool(_timed(aware.isEnabled, timeout_s=5.0))
-                _timed(aware.setEnabled, False, timeout_s=5.0)
-            except RuntimeError:
-                self._restore.pop("awareness", None)
-                try:  # NAOqi 2.1-2.4 API
-                    _timed(aware.pauseAwareness, timeout_s=5.0)
-                    self._restore["awareness_paused"] = True
-                except RuntimeError as e:
-                    log.warning("could not pause ALBasicAwareness: %s", _one_line(e))
-        if life is not None:
-            try:
-                state = str(_timed(life.getState, timeout_s=5.0))
-                self._restore["life"] = state
-                if state != "disabled":
-                    _timed(life.setState, "disabled", timeout_s=15.0)
-            except RuntimeError as e:
-                log.warning("could not disable ALAutonomousLife: %s", _one_line(e))
-
-    def _restore_autonomy(self) -> None:
-        life, aware = self._svc.get("ALAutonomousLife"), self._svc.get("ALBasicAwareness")
+    def _restore_found(self) -> None:
         try:
-            if aware is not None and "awareness" in self._restore:
-                _timed(aware.setEnabled, self._restore["awareness"], timeout_s=3.0)
-            if aware is not None and self._restore.get("awareness_paused"):
-                _timed(aware.resumeAwareness, timeout_s=3.0)
-            if life is not None and self._restore.get("life") not in (None, "disabled"):
-                _timed(life.setState, self._restore["life"], timeout_s=5.0)
+            restore_autonomy(self._svc.get("ALAutonomousLife"), self._svc.get("ALBasicAwareness"), self._restore)
         except RuntimeError as e:
-            log.warning("could not restore autonomous life / awareness on %s: %s", self.url, _one_line(e))
+            log.warning("could not restore autonomous life / awareness on %s: %s", self.url, one_line(e))
         self._restore.clear()
 
     def _subscribe_tactile(self) -> None:
@@ -531,7 +232,7 @@ class NaoqiRobot(Robot):
                 sub.signal.connect(self._on_tactile)
                 self._tactile_subs.append(sub)  # keep the remote object alive
             except RuntimeError as e:
-                log.warning("cannot subscribe to %s: %s", ev, _one_line(e))
+                log.warning("cannot subscribe to %s: %s", ev, one_line(e))
 
     def _on_tactile(self, value: Any) -> None:
         try:
@@ -543,7 +244,7 @@ class NaoqiRobot(Robot):
     # ------------------------------------------------------------------ calls and failures
     def _call(self, service: str, method: str, *args: Any, timeout: float | None = None, soft: bool = False) -> Any:
         """Call with a timeout. Dead socket / no answer -> lost (raises RobotConnectionError);
-        a remote error on a live connection raises _SoftFailure if ``soft`` else marks lost."""
+        a remote error on a live connection raises SoftFailure if ``soft`` else marks lost."""
         if self._lost is not None:
             self._check()
         if self._closed or service not in self._svc:
@@ -553,23 +254,23 @@ class NaoqiRobot(Robot):
             fut = getattr(self._svc[service], method)(*args, _async=True)
             return fut.value(int(timeout * 1000))
         except RuntimeError as e:
-            msg = _one_line(e)
+            msg = one_line(e)
             alive = self._alive(msg)
             if "timeout" in msg.lower() and alive:
                 self._mark_lost(f"{service}.{method} got no answer within {timeout:g} s")
             elif not alive:
                 self._mark_lost("connection lost")
             elif soft:
-                raise _SoftFailure(msg) from None
+                raise SoftFailure(msg) from None
             else:
                 self._mark_lost(f"{service}.{method} failed: {msg}")
             self._check()
 
     def _alive(self, error: str) -> bool:
         """Is the connection still up after a call failed with ``error``?"""
-        if any(m in error.lower() for m in _DEAD_CONNECTION):
+        if any(m in error.lower() for m in DEAD_CONNECTION):
             return False
-        return self._session is not None and _is_connected(self._session)
+        return self._session is not None and is_connected(self._session)
 
     def _on_disconnected(self, reason: Any = None) -> None:
         if not self._stopping.is_set():
@@ -595,7 +296,7 @@ class NaoqiRobot(Robot):
         try:
             with self._send_cv:
                 self._pending = None
-            if self._session is not None and _is_connected(self._session):
+            if self._session is not None and is_connected(self._session):
                 if self._stop_over(self._svc.get("ALMotion"), min(0.5, left())):
                     self._rescue_result = "base stop sent"
                     return
@@ -670,7 +371,7 @@ class NaoqiRobot(Robot):
             fp = m.getRobotPosition(True, _async=True)
             v, a, p = fv.value(timeout_ms), fa.value(timeout_ms), fp.value(timeout_ms)
         except RuntimeError as e:
-            msg = _one_line(e)
+            msg = one_line(e)
             alive = self._alive(msg)
             if not alive:
                 self._mark_lost("connection lost")
@@ -681,7 +382,7 @@ class NaoqiRobot(Robot):
             self._check()
             return
         t = (t0 + time.monotonic()) / 2.0
-        self._head.add(t, float(a[0]), float(a[1]))
+        self._frame_clock.add_head(t, float(a[0]), float(a[1]))
         self._state = RobotState(t=t, vx=float(v[0]), vy=float(v[1]), vtheta=float(v[2]),
                                  head_yaw=float(a[0]), head_pitch=float(a[1]),
                                  x=float(p[0]), y=float(p[1]), theta=float(p[2]))
@@ -774,7 +475,7 @@ class NaoqiRobot(Robot):
         try:
             return _QiSpeech(tts.say(str(text), _async=True))
         except RuntimeError as e:
-            log.warning("ALTextToSpeech.say failed: %s", _one_line(e))
+            log.warning("ALTextToSpeech.say failed: %s", one_line(e))
             return _QiSpeech(None)
 
     def head_touched(self) -> bool:
@@ -815,7 +516,7 @@ class NaoqiRobot(Robot):
                     except RuntimeError:
                         pass
                     cam.handle = None
-            self._restore_autonomy()
+            self._restore_found()
         self._closed = True
         if self._session is not None:
             try:
@@ -836,23 +537,27 @@ class NaoqiRobot(Robot):
         self.disconnect()
 
 
-# libqi messages of calls that died with the connection (the signal may come a moment later)
-_DEAD_CONNECTION = ("socket is not connected", "service removed", "disconnected", "connection reset",
-                    "broken pipe", "connection refused", "endpoint")
+class _Link:
+    """The robot as its cameras see it (:class:`~follower.hw.naoqi.camera.CameraLink`)."""
 
+    def __init__(self, robot: NaoqiRobot) -> None:
+        self._robot = robot
+        self.url = robot.url
 
-def _timed(method: Any, *args: Any, timeout_s: float) -> Any:
-    """A qi call that gives up (RuntimeError) after ``timeout_s``."""
-    return method(*args, _async=True).value(int(timeout_s * 1000))
+    def fetch_image(self, handle: str) -> Any:
+        return self._robot._call("ALVideoDevice", "getImageRemote", handle, soft=True)
 
+    def running(self) -> bool:
+        return not self._robot._stopping.is_set() and self._robot.lost is None
 
-def _is_connected(session: Any) -> bool:
-    try:
-        return bool(session.isConnected())
-    except RuntimeError:
-        return False
+    def wait(self, timeout_s: float) -> None:
+        self._robot._stopping.wait(timeout_s)
 
+    def check(self) -> None:
+        self._robot._check()
 
-def _one_line(e: BaseException) -> str:
-    s = str(e).strip().splitlines()
-    return s[0] if s else e.__class__.__name__
+    def now(self) -> float:
+        return self._robot.now()
+
+    def capture(self, stamp: float, t_recv: float) -> tuple[float, float, float]:
+        return self._robot._frame_clock.capture(stamp, t_recv)
