@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import signal
@@ -230,6 +229,7 @@ class FollowerApp:
                     m.lost_events += 1
                 was_seen = seen
                 m.target_ids.append(self.blackboard(keys.TARGET_ID))
+                self._warn_if_stale(self.robot.now() - t_robot0)
                 if world is not None and world.target_id is not None:
                     if m.identity is None:
                         m.identity = IdentityLog(dt)
@@ -262,9 +262,15 @@ class FollowerApp:
                     target = elapsed_robot if advance is not None else m.ticks * dt
                     if target > wall:
                         time.sleep(target - wall)
-        except (KeyboardInterrupt, _Terminated):
+        except (KeyboardInterrupt, _Terminated) as e:
             log.info("stopping on request")
             m.extra["stopped_by"] = "signal"
+            m.extra["ended"] = "signal"
+            m.extra["signal"] = "SIGTERM" if isinstance(e, _Terminated) else "SIGINT"
+        except BaseException as e:  # a lost robot, a crash in a tick: the figures so far say how it ended
+            m.extra["ended"] = "error"
+            m.extra["error"] = " ".join(str(e).split()) or type(e).__name__
+            raise
         finally:
             if watchdog is not None:
                 watchdog.close()
@@ -274,7 +280,29 @@ class FollowerApp:
             self.shutdown()
         if world is not None and world.target_id is not None and m.completed is None:
             m.completed = _walk_done(world)
+        m.extra.setdefault("ended", "ok")
         return m
+
+    _stale_since: float | None = None
+
+    def _warn_if_stale(self, t: float) -> None:
+        """Say (at most every 10 s) why the robot stands still when no camera frame is fresh enough."""
+        age = self.blackboard(getattr(keys, "PERCEPTION_AGE_S", "perception_age_s"))
+        if age is None or not (isinstance(age, (int, float)) and math.isinf(age)):
+            self._stale_since = None
+            return
+        if self._stale_since is None:
+            self._stale_since = t
+        if t - self._stale_since >= 2.0:
+            from follower.errors import warn
+
+            limit = self.profile.camera.max_frame_age_s
+            warn(
+                f"not moving: no camera frame newer than camera.max_frame_age_s={limit:g} s for {t - self._stale_since:.0f} s "
+                "(frames arrive late or not at all: a slow link or robot?); the base stays stopped until they are fresh",
+                key=f"stale-frames-{id(self)}",
+                every_s=10.0,
+            )
 
     def shutdown(self) -> None:
         """Stop the base and let go of the robot; tolerant of a robot that is already gone."""
@@ -295,9 +323,11 @@ class FollowerApp:
 def write_metrics(metrics: dict, path: Path | None) -> None:
     if path is None:
         return
+    from follower import jsonsafe
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    path.write_text(jsonsafe.dumps(metrics, indent=2) + "\n", encoding="utf-8")  # NaN -> null: valid JSON
 
 
 __all__ = ["FollowerApp", "RunMetrics", "make_components", "make_robot", "write_metrics", "RobotConnectionError"]

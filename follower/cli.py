@@ -2,17 +2,39 @@
 
 from __future__ import annotations
 
-import logging
 import os
+import signal
 import sys
-from pathlib import Path
-from typing import Annotated, Optional
 
-import typer
-from rich.console import Console
+# What the process is doing, for the one line an interrupt prints ("... while <phase>").
+_PHASE = ["loading Python modules"]
 
-from follower.config import Profile, load_profile
-from follower.errors import ConfigError, FollowerError
+
+def _early_interrupt(signum, frame):  # noqa: ARG001 - signal handler signature
+    """Ctrl-C / SIGTERM while the modules load: one line and 130 / 143, never a traceback."""
+    try:
+        name = signal.Signals(signum).name
+    except ValueError:
+        name = f"signal {signum}"
+    os.write(2, f"interrupted ({name}) while {_PHASE[0]}: nothing was started\n".encode())
+    os._exit(128 + signum)
+
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") in ("follower", "cli.py"):
+    # the `follower` command (not an import by a test or a tool): no traceback while importing
+    signal.signal(signal.SIGINT, _early_interrupt)
+    signal.signal(signal.SIGTERM, _early_interrupt)
+
+import logging  # noqa: E402
+import math  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Annotated, Optional  # noqa: E402
+
+import typer  # noqa: E402
+from rich.console import Console  # noqa: E402
+
+from follower.config import Profile, load_profile  # noqa: E402
+from follower.errors import ConfigError, FollowerError, Interrupted, one_line  # noqa: E402
 
 app = typer.Typer(
     help="Make a Pepper-type robot follow a person: simulate it, train its models, evaluate it, run it.",
@@ -29,13 +51,31 @@ app.add_typer(eval_app, name="eval")
 app.add_typer(calibrate_app, name="calibrate")
 app.add_typer(sim_app, name="sim")
 
-err_console = Console(stderr=True, highlight=False)
+def print_error(message: object) -> None:
+    """``error: message`` on one line of stderr: never wrapped (rich wraps at 80 columns off a terminal)."""
+    try:
+        sys.stderr.write(f"error: {one_line(message)}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
 
 ProfileOpt = Annotated[str, typer.Option("--profile", "-p", help="Profile name in profiles/ (sim, pepper) or a path to a YAML file.")]
 SetOpt = Annotated[
     Optional[list[str]], typer.Option("--set", help="Override a profile field, e.g. --set recovery.lost_timeout_s=5 (repeatable).")
 ]
-SeedOpt = Annotated[int, typer.Option("--seed", help="Random seed (same seed, same run).")]
+def _seed(value: int) -> int:
+    if not 0 <= value <= 2**32 - 1:
+        raise typer.BadParameter(f"must be an integer from 0 to 4294967295 (numpy's seed range), got {value}")
+    return value
+
+
+SeedOpt = Annotated[int, typer.Option("--seed", help="Random seed (same seed, same run), 0 to 4294967295.", callback=_seed)]
+
+
+def _duration(value: Optional[float]) -> Optional[float]:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"must be a number of seconds > 0, got {value}")
+    return value
 
 
 def _profile(profile: str, overrides: list[str] | None) -> Profile:
@@ -49,7 +89,10 @@ def _setup_logging(verbose: bool) -> None:
 @app.command()
 def run(
     profile: ProfileOpt = "sim",
-    duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds of robot time (default: when the scenario's walk ends; Ctrl-C any time).")] = None,
+    duration: Annotated[
+        Optional[float],
+        typer.Option(help="Stop after this many seconds of robot time (default: when the scenario's walk ends; Ctrl-C any time).", callback=_duration),
+    ] = None,
     scenario: Annotated[Optional[str], typer.Option(help="Simulated scenario: 1, 2, 3 or a path to a scenario YAML.")] = None,
     seed: SeedOpt = 0,
     fast: Annotated[bool, typer.Option("--fast", help="Simulation only: run as fast as possible instead of real time.")] = False,
@@ -63,43 +106,81 @@ def run(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO level.")] = False,
 ) -> None:
     """Follow a person: in simulation (--profile sim) or on a real Pepper (--profile pepper)."""
-    from follower.app import FollowerApp, write_metrics
+    _PHASE[0] = "loading the run's modules"
+    from follower.app import FollowerApp, RunMetrics, write_metrics
     from follower.view import LiveView, LogView
 
     _setup_logging(verbose)
+    _PHASE[0] = "loading the profile"
     prof = _profile(profile, set_)
     if controller is not None and controller not in ("ppo", "proportional"):
         raise FollowerError(f"--controller must be ppo or proportional, got '{controller}'")
-    fapp = FollowerApp(prof, scenario=scenario, seed=seed, gui=gui, controller=controller)
-    fapp.setup()
-    rec = None
-    if record is not None:
-        from follower.record import Recorder
+    metrics = RunMetrics(prof.distances.min_m, prof.distances.max_m, prof.distances.desired_m)
+    sim = prof.robot.backend == "sim"
 
-        try:
-            rec = Recorder(record, prof, frames_every=record_frames, scenario=scenario, seed=seed).attach(fapp)
-        except BaseException:
-            fapp.shutdown()
-            raise
-    console = Console(highlight=False)
+    def write(ended: str, **extra: object) -> dict:
+        """The figures measured so far, with how the run ended (every exit path Python sees)."""
+        metrics.extra.setdefault("ended", ended)
+        for k, v in extra.items():
+            metrics.extra.setdefault(k, v)
+        result = metrics.as_dict()
+        if metrics_out is not None:
+            try:
+                write_metrics(result, metrics_out)
+            except OSError as e:
+                print_error(f"cannot write --metrics-out {metrics_out}: {e.strerror or e}")
+        return result
+
+    try:
+        _PHASE[0] = "starting the simulator" if sim else "connecting to the robot"
+        fapp = FollowerApp(prof, scenario=scenario, seed=seed, gui=gui, controller=controller)
+        _PHASE[0] = "setting up the simulator and the models" if sim else "connecting to the robot and loading the models"
+        fapp.setup()
+        rec = None
+        if record is not None:
+            from follower.record import Recorder
+
+            _PHASE[0] = "opening the recording"
+            try:
+                rec = Recorder(record, prof, frames_every=record_frames, scenario=scenario, seed=seed).attach(fapp)
+            except BaseException:
+                fapp.shutdown()
+                raise
+    except KeyboardInterrupt:
+        sig = _SIGNAL[0] or signal.SIGINT
+        what = f"stopped by {signal.Signals(sig).name} while {_PHASE[0]}: the run did not start (base stopped)"
+        write("signal", signal=signal.Signals(sig).name, error=what)
+        raise Interrupted(what, sig) from None
+    except BaseException as e:
+        write("error", error=one_line(e) or type(e).__name__)
+        raise
+    _PHASE[0] = "running"
+    console = Console(highlight=False, soft_wrap=True)
     try:
         if live and console.is_terminal:
             view = LiveView(console)
             fapp.on_tick.append(view)
             with view:
-                metrics = fapp.run(duration, fast=fast)
+                fapp.run(duration, fast=fast, metrics=metrics)
         else:
             fapp.on_tick.append(LogView(console))
-            metrics = fapp.run(duration, fast=fast)
+            fapp.run(duration, fast=fast, metrics=metrics)
+    except BaseException as e:
+        write("error", error=one_line(e) or type(e).__name__)
+        raise
     finally:
         if rec is not None:
             rec.close()
-    result = metrics.as_dict()
-    write_metrics(result, metrics_out)
+    result = write("ok")
+    mean = result["mean_abs_distance_error_m"]
     console.print(
         f"done: {result['ticks']} ticks, {result['sim_time_s']:.1f} s robot time in {result['wall_time_s']:.1f} s, "
-        f"in range {result['in_range_fraction']:.1%}, mean |d - {prof.distances.desired_m:g} m| = {result['mean_abs_distance_error_m']} m"
+        f"in range {result['in_range_fraction']:.1%}, mean |d - {prof.distances.desired_m:g} m| = {mean} m"
     )
+    if result.get("ended") == "signal":
+        name = str(result.get("signal") or "SIGINT")
+        sig = getattr(signal, name, signal.SIGINT)
+        raise Interrupted(f"stopped by {name} after {result['ticks']} ticks: the run was cut short (base stopped)", sig)
 
 
 @app.command()
@@ -318,30 +399,61 @@ def check_profile(profile: ProfileOpt = "sim", set_: SetOpt = None) -> None:
     print(yaml.safe_dump(prof.model_dump(mode="json"), sort_keys=False))
 
 
-def _sigterm(signum, frame):  # noqa: ARG001 - signal handler signature
+_SIGNAL: list = [None]  # the last SIGINT / SIGTERM received (what an interrupt's line names)
+
+
+def _interrupt(signum, frame):  # noqa: ARG001 - signal handler signature
+    _SIGNAL[0] = signum
     raise KeyboardInterrupt  # a SIGTERM while loading or connecting unwinds like Ctrl-C: robot stopped
+
+
+_sigterm = _interrupt
+
+
+def _usage_error_line(e: Exception) -> str:
+    """A click usage error (bad option value, unknown option) on one line, with where to look."""
+    fmt = getattr(e, "format_message", None)
+    msg = fmt() if callable(fmt) else str(e)
+    ctx = getattr(e, "ctx", None)
+    where = f" (see `{ctx.command_path} --help`)" if ctx is not None and getattr(ctx, "command_path", None) else ""
+    return f"{one_line(msg)}{where}"
 
 
 def main() -> None:
     """Entry point: user mistakes become one line on stderr and a non-zero exit, never a traceback."""
-    import signal
-
-    signal.signal(signal.SIGTERM, _sigterm)  # the run loop installs its own while it ticks
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)  # the run loop installs its own while it ticks
+    _PHASE[0] = "reading the command line"
     try:
-        app(standalone_mode=False)
+        rv = app(standalone_mode=False)
+    except Interrupted as e:
+        print_error(e)
+        sys.exit(e.exit_code)
     except FollowerError as e:
-        err_console.print(f"error: {e}")
+        print_error(e)
         sys.exit(e.exit_code)
     except (typer.Abort, KeyboardInterrupt):
-        err_console.print("aborted")
-        sys.exit(130)
+        sig = _SIGNAL[0] or signal.SIGINT
+        print_error(f"stopped by {signal.Signals(sig).name} while {_PHASE[0]}")
+        sys.exit(128 + sig)
     except typer.Exit as e:
         sys.exit(e.exit_code)
     except Exception as e:  # usage errors of the CLI library (click-style exceptions)
-        if hasattr(e, "show") and hasattr(e, "exit_code"):
-            e.show()
+        if hasattr(e, "format_message") and hasattr(e, "exit_code"):
+            print_error(_usage_error_line(e))
             sys.exit(e.exit_code)
-        raise
+        if os.environ.get("FOLLOWER_TRACEBACK"):
+            raise
+        # not a user mistake: a bug. One line here; FOLLOWER_TRACEBACK=1 shows where it happened.
+        print_error(f"internal error: {type(e).__name__}: {one_line(e)} (a bug in follower; run with FOLLOWER_TRACEBACK=1 for the traceback)")
+        sys.exit(1)
+    if isinstance(rv, int) and not isinstance(rv, bool) and rv != 0:
+        # typer turns a KeyboardInterrupt into Exit(130) and, without standalone mode, returns it
+        if rv == 130:
+            sig = _SIGNAL[0] or signal.SIGINT
+            print_error(f"stopped by {signal.Signals(sig).name} while {_PHASE[0]}")
+            sys.exit(128 + sig)
+        sys.exit(rv)
 
 
 if __name__ == "__main__":

@@ -219,7 +219,7 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     cur[parts[-1]] = value
 
 
-def parse_overrides(items: list[str] | None) -> list[tuple[str, Any]]:
+def _parse_overrides_raw(items: list[str] | None) -> list[tuple[str, str, Any]]:
     out = []
     for item in items or []:
         if "=" not in item:
@@ -232,8 +232,13 @@ def parse_overrides(items: list[str] | None) -> list[tuple[str, Any]]:
             value = yaml.safe_load(raw) if raw.strip() else ""
         except yaml.YAMLError:
             value = raw
-        out.append((key, value))
+        out.append((key, raw, value))
     return out
+
+
+def parse_overrides(items: list[str] | None) -> list[tuple[str, Any]]:
+    """``--set`` items as (dotted key, value parsed as YAML, then coerced to a text field's type)."""
+    return [(key, _coerce_override(key, raw, value)) for key, raw, value in _parse_overrides_raw(items)]
 
 
 def find_profile(name_or_path: str) -> Path:
@@ -249,20 +254,62 @@ def find_profile(name_or_path: str) -> Path:
     raise ConfigError(f"unknown profile '{name_or_path}' (known: {known}; or give a path to a .yaml file)")
 
 
-def _format_validation_error(err: ValidationError, source: str) -> str:
+def format_validation_error(err: ValidationError, source: str, what: str = "profile", fields_hint: str = "see profiles/sim.yaml for all fields") -> str:
+    """One line: each failing field, the value given and what is allowed."""
     lines = []
     for e in err.errors():
-        loc = ".".join(x if isinstance(x, str) and x.isprintable() and x.strip() == x and x else repr(x) for x in e["loc"])
+        loc = ".".join(
+            (x if isinstance(x, str) and x.isprintable() and x.strip() == x and x else repr(x)) if not isinstance(x, int) else f"[{x}]"
+            for x in e["loc"]
+        ).replace(".[", "[")
         loc = loc or "(top level)"
         given = e.get("input")
         given_s = repr(given) if not isinstance(given, dict) else "a mapping"
         if len(given_s) > 60:
             given_s = given_s[:57] + "..."
         msg = e["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
         if e["type"] == "extra_forbidden":
-            msg = "unknown field (check the spelling; see profiles/sim.yaml for all fields)"
+            msg = f"unknown field (check the spelling; {fields_hint})"
         lines.append(f"{loc}: {msg} (given {given_s})")
-    return (f"invalid profile {source}: " + "; ".join(lines)).replace("\n", "\\n")
+    return (f"invalid {what} {source}: " + "; ".join(lines)).replace("\r", "\\r").replace("\n", "\\n")
+
+
+_format_validation_error = format_validation_error
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, but a key given twice in one mapping is an error (not "last wins")."""
+
+    def construct_mapping(self, node, deep=False):  # type: ignore[override]
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                try:
+                    key = self.construct_object(key_node, deep=True)
+                    hash(key)
+                except Exception:  # unhashable keys: the base class reports them
+                    continue
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r} (first at line {seen[key] + 1}; a key may appear once)", key_node.start_mark
+                    )
+                seen[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_yaml(text: str, source: Any, what: str = "profile") -> Any:
+    """Parse YAML (duplicate keys refused); any failure is a one-line ``ConfigError``."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = str(getattr(e, "problem", None) or e)
+        raise ConfigError(f"{what} {source} is not valid YAML{where}: {' '.join(problem.split())}") from None
+    except RecursionError:
+        raise ConfigError(f"{what} {source} is not valid YAML: nested too deeply") from None
 
 
 def profile_from_dict(data: Any, source: str = "<dict>") -> Profile:
@@ -276,27 +323,80 @@ def profile_from_dict(data: Any, source: str = "<dict>") -> Profile:
         raise ConfigError(_format_validation_error(err, source)) from None
 
 
+def _field_annotation(model: type[BaseModel], parts: list[str]) -> Any:
+    """The annotation of the profile field at ``parts`` (None when there is no such field)."""
+    ann: Any = model
+    for part in parts:
+        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+            return None
+        f = ann.model_fields.get(part)
+        if f is None:
+            return None
+        ann = f.annotation
+    return ann
+
+
+def _wants_text(ann: Any) -> bool:
+    """A ``str`` field (or ``str | None``): an override's value is taken as the text given."""
+    import types
+    import typing
+
+    if ann is str:
+        return True
+    if typing.get_origin(ann) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(ann) if a is not type(None)]
+        return args == [str]
+    return False
+
+
+def _coerce_override(key: str, raw: str, value: Any) -> Any:
+    """``--set sim.scenario=2`` means the text "2": coerce scalars to the field's own type."""
+    if isinstance(value, (bool, int, float)) and _wants_text(_field_annotation(Profile, key.split("."))):
+        return raw.strip()
+    return value
+
+
+def _warn_homography(profile: Profile, source: str) -> None:
+    """A homography that sends the whole RGB image outside the depth image fails every tick: say so."""
+    import numpy as np
+
+    from follower.errors import warn
+
+    H = np.asarray(profile.pose.homography, dtype=np.float64)
+    w, h = profile.camera.width, profile.camera.height
+    xs, ys = np.meshgrid(np.linspace(0, w, 9), np.linspace(0, h, 9))
+    pts = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)])
+    q = H @ pts
+    with np.errstate(all="ignore"):
+        u, v = q[0] / q[2], q[1] / q[2]
+    inside = (q[2] > 1e-12) & np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    if not inside.any():
+        warn(
+            f"profile {source}: pose.homography maps every pixel of the {w}x{h} RGB image outside the depth image, "
+            "so no distance can be measured (the robot will not follow); calibrate it with `follower calibrate homography`"
+        )
+
+
 def load_profile(name_or_path: str, overrides: list[str] | None = None) -> Profile:
     """Load, override and validate a profile; every failure is a one-line ``ConfigError``."""
+    from follower.errors import warn
+
     path = find_profile(name_or_path)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"cannot read profile {path}: {e}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        what = " ".join(str(getattr(e, "problem", None) or e).split())  # one line, whatever the parser says
-        raise ConfigError(f"profile {path} is not valid YAML{where}: {what}") from None
+    data = load_yaml(text, path, "profile")
     if data is None:
+        warn(f"profile {path} is empty: every field takes its default (robot.backend: sim)")
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"invalid profile {path}: the top level must be a mapping of sections")
+        raise ConfigError(f"invalid profile {path}: the top level must be a mapping of sections, got {type(data).__name__}")
     env_url = os.environ.get(ROBOT_URL_ENV)
     if env_url:  # the environment beats the file, --set beats both
         _set_dotted(data, "robot.url", env_url)
-    for key, value in parse_overrides(overrides):
-        _set_dotted(data, key, value)
-    return profile_from_dict(data, str(path))
+    for key, raw, value in _parse_overrides_raw(overrides):
+        _set_dotted(data, key, _coerce_override(key, raw, value))
+    profile = profile_from_dict(data, str(path))
+    _warn_homography(profile, str(path))
+    return profile

@@ -27,3 +27,42 @@ class RobotConnectionError(FollowerError):
 
 class FrameError(FollowerError):
     """A camera frame could not be decoded (malformed buffer, wrong size)."""
+
+
+class Interrupted(FollowerError):
+    """The run was stopped by a signal (Ctrl-C: 130, SIGTERM: 143) before it finished."""
+
+    def __init__(self, message: str, signum: int = 2) -> None:
+        super().__init__(message)
+        self.exit_code = 128 + int(signum)
+
+
+def one_line(text: object) -> str:
+    """``text`` on one line: newlines and runs of blanks become single spaces."""
+    return " ".join(str(text).split())
+
+
+_last_warned: dict[str, float] = {}
+
+
+def warn(message: str, key: str | None = None, every_s: float = 0.0) -> bool:
+    """Print ``warning: message`` on one line to stderr (never wrapped, never rich markup).
+
+    With ``key`` and ``every_s`` the same warning is printed at most once per ``every_s`` seconds
+    (wall clock); returns True when printed.
+    """
+    import sys
+    import time
+
+    if key is not None and every_s > 0:
+        now = time.monotonic()
+        last = _last_warned.get(key)
+        if last is not None and now - last < every_s:
+            return False
+        _last_warned[key] = now
+    try:
+        sys.stderr.write(f"warning: {one_line(message)}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):  # stderr closed: a warning must never end the run
+        return False
+    return True

@@ -185,5 +185,5 @@ def test_sigterm_sends_stop(server):
     time.sleep(0.3)
     cmd = tuple(ctl.baseCommand())
     session.close()
-    assert p.returncode == 0
+    assert p.returncode == 143  # stopped by SIGTERM: cut short, not a success (issue 19 item 4)
     assert abs(cmd[0]) < 1e-9 and abs(cmd[1]) < 1e-9 and abs(cmd[2]) < 1e-9, cmd
