@@ -124,9 +124,7 @@ class IdentityLog:
                     out.append(cur)
                 if who is not None:
                     cur.people.add(who)
-            elif label == RIGHT:
-                cur = None
-            elif cur is not None and t - cur.t_end > MAX_GAP_S + 1e-9:
+            elif label == RIGHT or cur is not None and t - cur.t_end > MAX_GAP_S + 1e-9:
                 cur = None
         return out
 
