@@ -24,12 +24,20 @@ A scenario file looks like::
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
-import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from follower.errors import ConfigError
 
@@ -114,113 +122,212 @@ def corridor_walls(path: list, width: float) -> list[tuple[float, float, float, 
     return walls
 
 
-def _xy(v: Any, what: str) -> tuple[float, float]:
-    try:
-        x, y = (float(t) for t in v)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{what}: expected [x, y], got {v!r}") from None
-    return x, y
+# ----------------------------------------------------------------------------- the typed model
+# Like a profile: every field is typed and bounded, unknown fields are refused, and an error names
+# the field, the value given and what is allowed (one line, via follower.config's formatter).
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Coord = Annotated[float, Field(allow_inf_nan=False, ge=-1000.0, le=1000.0)]
+XY = tuple[Coord, Coord]
+Unit = Annotated[float, Field(ge=0.0, le=1.0)]
+Color = tuple[Unit, Unit, Unit]
+MIN_CORRIDOR_WIDTH_M = 0.8  # the robot's base is 0.48 m across; a person needs about as much
+PERSON_RADIUS_M = 0.2  # a person's footprint, for "inside a wall" checks
+MIN_START_GAP_M = 0.6  # a person starting closer than this to the robot's centre stands on it
 
 
-def _color(v: Any, what: str) -> tuple[float, float, float] | None:
-    if v is None:
-        return None
-    try:
-        c = tuple(float(t) for t in v)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{what}: expected [r, g, b] in 0..1, got {v!r}") from None
-    if len(c) != 3 or not all(0.0 <= t <= 1.0 for t in c):
-        raise ConfigError(f"{what}: expected [r, g, b] in 0..1, got {v!r}")
-    return c  # type: ignore[return-value]
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-_PERSON_KEYS = {"behaviour", "path", "start", "yaw", "speed", "out_and_back", "loop", "height", "shirt", "pants", "seed", "start_delay_s"}
+def _distinct_consecutive(path: list[tuple[float, float]]) -> None:
+    for i, (a, b) in enumerate(zip(path, path[1:])):
+        if math.hypot(b[0] - a[0], b[1] - a[1]) < 1e-3:
+            raise ValueError(f"points {i} and {i + 1} are the same point {list(a)}: consecutive points must differ")
 
 
-def _person(d: Any, what: str) -> PersonSpec:
-    if not isinstance(d, dict):
-        raise ConfigError(f"{what}: expected a mapping")
-    unknown = set(d) - _PERSON_KEYS
-    if unknown:
-        raise ConfigError(f"{what}: unknown field(s) {sorted(unknown)} (allowed: {sorted(_PERSON_KEYS)})")
-    beh = d.get("behaviour", "waypoints")
-    if beh not in ("waypoints", "random", "static"):
-        raise ConfigError(f"{what}.behaviour: must be waypoints, random or static, got {beh!r}")
-    path = [_xy(p, f"{what}.path[{i}]") for i, p in enumerate(d.get("path", []) or [])]
-    start = _xy(d["start"], f"{what}.start") if d.get("start") is not None else None
-    if beh == "waypoints" and len(path) < 1:
-        raise ConfigError(f"{what}.path: a waypoint walker needs at least one point")
-    if start is None and not path:
-        raise ConfigError(f"{what}: give a start point or a path")
-    speed = float(d.get("speed", 0.4))
-    if not 0.0 < speed <= 2.0:
-        raise ConfigError(f"{what}.speed: must be in (0, 2] m/s, got {speed}")
-    height = float(d.get("height", 1.75))
-    if not 1.0 <= height <= 2.2:
-        raise ConfigError(f"{what}.height: must be in [1.0, 2.2] m, got {height}")
-    return PersonSpec(
-        behaviour=beh,
-        path=path,
-        start=start,
-        yaw=float(d.get("yaw", 0.0)),
-        speed=speed,
-        out_and_back=bool(d.get("out_and_back", False)),
-        loop=bool(d.get("loop", False)),
-        height=height,
-        shirt=_color(d.get("shirt"), f"{what}.shirt"),
-        pants=_color(d.get("pants"), f"{what}.pants"),
-        seed=d.get("seed"),
-        start_delay_s=float(d.get("start_delay_s", 0.0)),
-    )
+class CorridorModel(_Model):
+    path: list[XY] = Field(min_length=2)
+    width: Annotated[float, Field(allow_inf_nan=False, ge=MIN_CORRIDOR_WIDTH_M, le=100.0)] = 2.4
+
+    @field_validator("path")
+    @classmethod
+    def _no_repeats(cls, v: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        _distinct_consecutive(v)
+        return v
+
+
+class BoxModel(_Model):
+    center: XY
+    size: tuple[Annotated[float, Field(gt=0.0, le=100.0)], Annotated[float, Field(gt=0.0, le=100.0)]] = (0.5, 0.5)
+    height: Annotated[float, Field(gt=0.0, le=10.0)] = 0.8
+    color: Color | None = None
+
+
+class RobotModel(_Model):
+    x: Coord = 0.0
+    y: Coord = 0.0
+    theta: Finite = 0.0
+
+
+class PersonModel(_Model):
+    behaviour: Literal["waypoints", "random", "static"] = "waypoints"
+    path: list[XY] = Field(default_factory=list, max_length=10000)
+    start: XY | None = None
+    yaw: Finite = 0.0
+    speed: Annotated[float, Field(gt=0.0, le=2.0)] = 0.4
+    out_and_back: bool = False
+    loop: bool = False
+    height: Annotated[float, Field(ge=1.0, le=2.2)] = 1.75
+    shirt: Color | None = None
+    pants: Color | None = None
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] | None = None
+    start_delay_s: Annotated[float, Field(ge=0.0, le=3600.0)] = 0.0
+
+    @field_validator("path")
+    @classmethod
+    def _no_repeats(cls, v: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        _distinct_consecutive(v)
+        return v
+
+    @model_validator(mode="after")
+    def _has_somewhere_to_be(self) -> PersonModel:
+        if self.behaviour == "waypoints" and not self.path:
+            raise ValueError("a waypoint walker needs a path of at least one point")
+        if self.start is None and not self.path:
+            raise ValueError("give a start point or a path")
+        return self
+
+
+class ScenarioModel(_Model):
+    name: str | None = None
+    corridors: list[CorridorModel] = Field(default_factory=list, max_length=1000)
+    walls: list[tuple[Coord, Coord, Coord, Coord]] = Field(default_factory=list, max_length=10000)
+    boxes: list[BoxModel] = Field(default_factory=list, max_length=1000)
+    robot: RobotModel = RobotModel()
+    target: PersonModel | None = None
+    people: list[PersonModel] = Field(default_factory=list, max_length=100)
+    wall_height: Annotated[float, Field(gt=0.0, le=10.0)] = 2.2
+    wall_color: Color | None = None
+    floor_color: Color | None = None
+
+    @field_validator("corridors", "walls", "boxes", "people", mode="before")
+    @classmethod
+    def _null_is_empty(cls, v: Any) -> Any:
+        return [] if v is None else v
+
+    @field_validator("robot", mode="before")
+    @classmethod
+    def _null_robot(cls, v: Any) -> Any:
+        return {} if v is None else v
+
+    @field_validator("walls")
+    @classmethod
+    def _walls_have_length(cls, v: list) -> list:
+        for i, (x1, y1, x2, y2) in enumerate(v):
+            if math.hypot(x2 - x1, y2 - y1) < 1e-3:
+                raise ValueError(f"wall {i} has zero length ({[x1, y1, x2, y2]}): give two different end points")
+        return v
+
+
+def _point_segment_distance(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    a, b = segs[:, :2], segs[:, 2:]
+    ab = b - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / denom, 0.0, 1.0)
+    return np.linalg.norm(a + t[:, None] * ab - p, axis=1)
+
+
+def _check_layout(sc: Scenario, m: ScenarioModel) -> None:
+    """Refuse layouts the simulator would run silently and wrongly: a person inside a wall or a
+    piece of furniture, on top of the robot, or the robot inside a wall; a target with nowhere to walk."""
+    from follower.geometry import BASE_RADIUS
+
+    walls = np.asarray(sc.walls, dtype=np.float64).reshape(-1, 4)
+    robot = np.array(sc.robot[:2])
+    if len(walls) and float(_point_segment_distance(robot, walls).min()) < BASE_RADIUS:
+        raise ValueError(f"robot: its base at {robot.tolist()} overlaps a wall (it is {BASE_RADIUS} m in radius)")
+    for b in sc.boxes:
+        if abs(robot[0] - b.center[0]) < b.size[0] / 2 + BASE_RADIUS and abs(robot[1] - b.center[1]) < b.size[1] / 2 + BASE_RADIUS:
+            raise ValueError(f"robot: its base at {robot.tolist()} overlaps the box at {list(b.center)}")
+    persons = ([("target", sc.target, m.target)] if sc.target is not None else []) + [
+        (f"people[{i}]", p, pm) for i, (p, pm) in enumerate(zip(sc.people, m.people))
+    ]
+    for what, spec, _ in persons:
+        start = np.array(spec.start if spec.start is not None else spec.path[0], dtype=np.float64)
+        field_name = f"{what}.start" if spec.start is not None else f"{what}.path[0]"
+        gap = float(np.linalg.norm(start - robot))
+        if gap < MIN_START_GAP_M:
+            raise ValueError(
+                f"{field_name}: {start.tolist()} is {gap:.2f} m from the robot at {robot.tolist()}: a person must start >= {MIN_START_GAP_M} m away"
+            )
+        if len(walls):
+            d = float(_point_segment_distance(start, walls).min())
+            if d < PERSON_RADIUS_M:
+                raise ValueError(f"{field_name}: {start.tolist()} is inside a wall ({d:.2f} m from one; a person needs {PERSON_RADIUS_M} m)")
+        for b in sc.boxes:
+            if abs(start[0] - b.center[0]) < b.size[0] / 2 and abs(start[1] - b.center[1]) < b.size[1] / 2:
+                raise ValueError(f"{field_name}: {start.tolist()} is inside the box at {list(b.center)}")
+    if sc.target is not None and sc.target.behaviour == "waypoints" and len(sc.target.path) < 2:
+        raise ValueError(
+            f"target.path: a followed person needs a path of two or more points to walk (given {[list(p) for p in sc.target.path]})"
+        )
 
 
 def scenario_from_dict(d: Any, source: str = "<dict>") -> Scenario:
+    """Validate a scenario mapping; every problem is a one-line :class:`ConfigError`."""
+    from follower.config import format_validation_error
+
     if not isinstance(d, dict):
-        raise ConfigError(f"scenario {source}: the top level must be a mapping")
+        got = "nothing (an empty file)" if d is None else type(d).__name__
+        raise ConfigError(f"invalid scenario {source}: the top level must be a mapping of fields (name, corridors, walls, boxes, robot, target, people), got {got}")
+    try:
+        m = ScenarioModel.model_validate(d)
+    except ValidationError as err:
+        raise ConfigError(
+            format_validation_error(err, source, "scenario", "allowed: see the docstring of follower/sim/scenario.py")
+        ) from None
     walls: list[tuple[float, float, float, float]] = []
-    for i, c in enumerate(d.get("corridors", []) or []):
-        if not isinstance(c, dict) or "path" not in c:
-            raise ConfigError(f"scenario {source}: corridors[{i}] needs a path")
-        pts = [_xy(p, f"corridors[{i}].path") for p in c["path"]]
-        if len(pts) < 2:
-            raise ConfigError(f"scenario {source}: corridors[{i}].path needs two or more points")
-        walls += corridor_walls(pts, float(c.get("width", 2.4)))
-    for i, w in enumerate(d.get("walls", []) or []):
-        try:
-            seg = tuple(float(t) for t in w)
-        except (TypeError, ValueError):
-            raise ConfigError(f"scenario {source}: walls[{i}] must be [x1, y1, x2, y2], got {w!r}") from None
-        if len(seg) != 4:
-            raise ConfigError(f"scenario {source}: walls[{i}] must be [x1, y1, x2, y2], got {w!r}")
-        walls.append(seg)  # type: ignore[arg-type]
-    boxes = []
-    for i, b in enumerate(d.get("boxes", []) or []):
-        if not isinstance(b, dict):
-            raise ConfigError(f"scenario {source}: boxes[{i}] must be a mapping")
-        boxes.append(
-            BoxSpec(
-                center=_xy(b.get("center"), f"boxes[{i}].center"),
-                size=_xy(b.get("size", [0.5, 0.5]), f"boxes[{i}].size"),
-                height=float(b.get("height", 0.8)),
-                color=_color(b.get("color"), f"boxes[{i}].color") or (0.55, 0.4, 0.25),
-            )
+    with np.errstate(all="ignore"):  # a corridor folding back on itself: refused below
+        for c in m.corridors:
+            walls += corridor_walls([list(p) for p in c.path], c.width)
+    walls += [tuple(map(float, w)) for w in m.walls]  # type: ignore[misc]
+
+    def person(pm: PersonModel) -> PersonSpec:
+        return PersonSpec(
+            behaviour=pm.behaviour,
+            path=[(float(x), float(y)) for x, y in pm.path],
+            start=None if pm.start is None else (float(pm.start[0]), float(pm.start[1])),
+            yaw=pm.yaw,
+            speed=pm.speed,
+            out_and_back=pm.out_and_back,
+            loop=pm.loop,
+            height=pm.height,
+            shirt=pm.shirt,
+            pants=pm.pants,
+            seed=pm.seed,
+            start_delay_s=pm.start_delay_s,
         )
-    r = d.get("robot", {}) or {}
-    robot = (float(r.get("x", 0.0)), float(r.get("y", 0.0)), float(r.get("theta", 0.0)))
-    target = _person(d["target"], "target") if d.get("target") is not None else None
-    people = [_person(p, f"people[{i}]") for i, p in enumerate(d.get("people", []) or [])]
-    return Scenario(
-        name=str(d.get("name", Path(source).stem)),
+
+    sc = Scenario(
+        name=m.name if m.name is not None else Path(source).stem,
         walls=walls,
-        boxes=boxes,
-        robot=robot,
-        target=target,
-        people=people,
-        wall_height=float(d.get("wall_height", 2.2)),
-        wall_color=_color(d.get("wall_color"), "wall_color") or (0.85, 0.85, 0.8),
-        floor_color=_color(d.get("floor_color"), "floor_color") or (0.6, 0.6, 0.62),
+        boxes=[BoxSpec(center=b.center, size=b.size, height=b.height, color=b.color or (0.55, 0.4, 0.25)) for b in m.boxes],
+        robot=(m.robot.x, m.robot.y, m.robot.theta),
+        target=person(m.target) if m.target is not None else None,
+        people=[person(p) for p in m.people],
+        wall_height=m.wall_height,
+        wall_color=m.wall_color or (0.85, 0.85, 0.8),
+        floor_color=m.floor_color or (0.6, 0.6, 0.62),
         source=source,
     )
+    if not all(math.isfinite(v) for w in walls for v in w):
+        raise ConfigError(f"invalid scenario {source}: corridors: a turn too sharp to build walls for (the corridor folds back on itself)")
+    try:
+        _check_layout(sc, m)
+    except ValueError as e:
+        raise ConfigError(f"invalid scenario {source}: {e}") from None
+    return sc
 
 
 def load_scenario(name_or_path: str | Path | dict) -> Scenario:
@@ -236,8 +343,12 @@ def load_scenario(name_or_path: str | Path | dict) -> Scenario:
         raise ConfigError(
             f"unknown scenario '{key}': use 1, 2, 3 ({', '.join(BUILTIN.values())}) or a path to a scenario YAML file"
         )
+    from follower.config import load_yaml
+
+    if path.is_dir():
+        raise ConfigError(f"scenario {path} is a directory, not a scenario YAML file")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
-        raise ConfigError(f"cannot read scenario {path}: {e}") from None
-    return scenario_from_dict(data, str(path))
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"cannot read scenario {path}: {getattr(e, 'strerror', None) or e}") from None
+    return scenario_from_dict(load_yaml(text, path, "scenario"), str(path))
