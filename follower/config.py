@@ -104,6 +104,14 @@ class TrackerConfig(_Section):
     ema_alpha: float = Field(0.9, ge=0.0, lt=1.0)
     gallery_size: int = Field(100, ge=1, le=10000)
     reacquire_distance: float = Field(0.25, gt=0.0, le=2.0)  # max gallery distance to re-lock the target
+    # identity (tracker.py docstring): where a person can be, margins against look-alikes
+    max_human_speed_mps: float = Field(1.5, gt=0.0, le=10.0)  # grows the 3-D gates with time unseen
+    xy_gate_m: float = Field(0.4, gt=0.0, le=10.0)  # depth-position gate around a track's prediction
+    coast_s: float = Field(1.0, ge=0.0, le=10.0)  # longest extrapolation on the odometry-frame velocity
+    negative_gallery_size: int = Field(200, ge=1, le=10000)  # features of people seen beside the target
+    negative_ratio: float = Field(0.8, gt=0.0, le=1.0)  # re-lock only if d_target <= ratio * d_negative
+    candidate_ratio: float = Field(0.8, gt=0.0, le=1.0)  # ... and <= ratio * the second-best candidate's
+    reacquire_frames: int = Field(3, ge=1, le=100)  # consecutive frames a re-lock must pass
 
 
 class PoseConfig(_Section):

@@ -194,6 +194,34 @@ class OnnxEmbedder(Embedder):
         return feats
 
 
+class PartColourEmbedder(Embedder):
+    """A learned embedder combined with part-based colour statistics (upper/lower body HSV
+    histograms, :class:`HistogramEmbedder`): both unit vectors, concatenated with weights
+    ``sqrt(w)`` and ``sqrt(1 - w)``, so the cosine similarity of two outputs is ``w`` times the
+    CNN's plus ``1 - w`` times the histograms'. The CNN sees shape and texture, the histograms
+    the clothes' colours per body part, which hold across cameras the CNN was not trained on.
+    """
+
+    def __init__(self, inner: Embedder, colour_weight: float = 0.5) -> None:
+        if not 0.0 <= colour_weight <= 1.0:
+            raise ConfigError(f"tracker.colour_weight: {colour_weight} is not in [0, 1]")
+        self.inner = inner
+        self.hist = HistogramEmbedder()
+        self.colour_weight = colour_weight
+        self._wi = np.float32(np.sqrt(1.0 - colour_weight))
+        self._wh = np.float32(np.sqrt(colour_weight))
+        self.dim = inner.dim + self.hist.dim
+
+    def embed(self, image: np.ndarray, boxes: Sequence[Box]) -> np.ndarray:
+        if len(boxes) == 0:
+            return np.zeros((0, self.dim), dtype=np.float32)
+        a = self.inner.embed(image, boxes)
+        b = self.hist.embed(image, boxes)
+        out = np.concatenate([a * self._wi, b * self._wh], axis=1)
+        out[~(np.any(a, axis=1) & np.any(b, axis=1))] = 0.0
+        return out.astype(np.float32)
+
+
 def make_embedder(cfg: TrackerConfig, resolve: Callable[[str], Path]) -> Embedder:
     """The embedder the profile asks for; ``resolve`` maps profile paths (``Profile.resolve``)."""
     if cfg.embedder == "histogram":

@@ -26,14 +26,27 @@ Per update:
    crops not overlapped by another detection, so an occluder does not pollute them), tentative ->
    confirmed after ``n_init`` hits, deletion after ``max_age_frames`` misses; a lost track sitting
    on a matched one with the same appearance is merged into it (duplicates from crossings).
-7. **Target lock**: the target's clean features go into a long-term gallery. While the target is
-   lost, a confirmed track that never was visible at the same time as the target (so it is
-   provably a different person if it was) and whose recent features match the gallery within
-   ``reacquire_distance`` becomes the target again *and takes over the target's track id*. A lost
-   target track is only re-matched, and the target only takes a contested detection, if the crop
-   matches the gallery (and looks no more like a track overlapping it). If no
-   target is locked (at start or after :meth:`Tracker.release`) the most central confirmed track is
-   locked automatically (``auto_lock=True``); the tree re-targets with :meth:`lock_most_central`.
+7. **Target lock**: the target's clean features go into a long-term gallery, and those of the
+   people seen beside it (provably someone else) into a gallery of *negatives*. While the target
+   is lost, a confirmed track that never was visible at the same time as the target becomes the
+   target again *and takes over the target's track id* only when, for ``reacquire_frames``
+   frames in a row, it is (a) inside the region where the target can be, (b) within
+   ``reacquire_distance`` of the gallery, (c) clearly nearer to it than to every negative
+   (``negative_ratio``) and (d) clearly nearer than the second-best candidate (a ratio test,
+   ``candidate_ratio``). A lost target track is only re-matched, and the target only takes a
+   contested detection, under the same tests (and if the crop looks no more like a track
+   overlapping it). When two candidates pass (a)-(c) and the ratio test between them fails, the
+   tracker picks neither and :meth:`Tracker.ambiguity` says so. If no target is locked (at start
+   or after :meth:`Tracker.release`) the most central confirmed track is locked automatically
+   (``auto_lock=True``); the tree re-targets with :meth:`lock_most_central`.
+
+**Where people can be (3-D gating).** Detections may carry their odometry-frame position from
+depth (``Detection.xy``). Each track keeps its fixes and a velocity (:class:`PlanarMotion`); a
+detection farther than ``xy_gate_m + max_human_speed_mps * (time unmatched)`` from the track's
+predicted position cannot match it in either stage (a look-alike crossing 0.5 m in front does not
+take the target's box, however much the boxes overlap), and a candidate outside the target's
+region (its last position coasted on its velocity for at most ``coast_s``, the same radius) is
+not the target. Without ``xy`` (no depth) these gates are open and the image-only rules decide.
 
 :meth:`Tracker.update` returns the confirmed tracks matched in this frame (``time_since_update ==
 0``) with the matched detection's box (the filter's box lags a walking person's changing width)
@@ -45,15 +58,19 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 
 from follower.config import TrackerConfig
+from follower.perception.boxes import covered_fraction, iou_matrix
 from follower.perception.reid import Embedder
+from follower.perception.target_identity import Ambiguity, Galleries, PlanarMotion, ratio_ok
 from follower.types import CameraInfo, Detection, Track
+
+__all__ = ["Ambiguity", "EgoMotion", "Tracker", "covered_fraction", "iou_matrix"]
 
 CHI2_95_4DOF = 9.4877
 _INF = 1e5
@@ -77,36 +94,6 @@ class EgoMotion:
     d_pitch: float = 0.0
 
 
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of every box in ``a`` (N, 4 xyxy) with every box in ``b`` (M, 4)."""
-    if len(a) == 0 or len(b) == 0:
-        return np.zeros((len(a), len(b)))
-    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
-
-
-def covered_fraction(boxes: np.ndarray) -> np.ndarray:
-    """For each box, the largest fraction of its area covered by any one other box."""
-    n = len(boxes)
-    out = np.zeros(n)
-    if n < 2:
-        return out
-    x1 = np.maximum(boxes[:, None, 0], boxes[None, :, 0])
-    y1 = np.maximum(boxes[:, None, 1], boxes[None, :, 1])
-    x2 = np.minimum(boxes[:, None, 2], boxes[None, :, 2])
-    y2 = np.minimum(boxes[:, None, 3], boxes[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    np.fill_diagonal(inter, 0.0)
-    area = np.maximum((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 1e-9)
-    return inter.max(axis=1) / area
-
-
 def _xyxy_to_z(b: np.ndarray) -> np.ndarray:
     return np.array([(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0, b[2] - b[0], b[3] - b[1]])
 
@@ -124,9 +111,9 @@ def _rotation_homography(ego: EgoMotion, fx: float, fy: float, cx: float, cy: fl
 
 
 class _Track:
-    """Internal track: Kalman filter, life state, appearance."""
+    """Internal track: Kalman filter, life state, appearance, odometry-frame motion."""
 
-    def __init__(self, track_id: int, z: np.ndarray, score: float, frame: int, t: float) -> None:
+    def __init__(self, track_id: int, z: np.ndarray, score: float, frame: int, t: float, max_speed: float) -> None:
         self.track_id = track_id
         kf = KalmanFilter(dim_x=8, dim_z=4)
         kf.x = np.r_[z, np.zeros(4)].reshape(8, 1)
@@ -148,7 +135,11 @@ class _Track:
         self.last_t = t
         self.coexisted_with_target = False
         self.gallery_distances: deque[float] = deque(maxlen=5)
+        self.reacquire_streak = 0  # consecutive frames passing every re-acquisition test
+        self.negative_frame = -(10**9)  # last frame a feature went into the negatives
         self.det_box: np.ndarray | None = None
+        self.det_xy: tuple[float, float] | None = None
+        self.motion = PlanarMotion(max_speed=max_speed)
 
     @property
     def z(self) -> np.ndarray:
@@ -161,7 +152,8 @@ class _Track:
     def to_track(self) -> Track:
         # matched now: the detection's box (the person's extent in this image; the filter's
         # box lags a walking person's changing width); otherwise the filter's prediction
-        b = self.det_box if self.time_since_update == 0 and self.det_box is not None else self.box()
+        seen = self.time_since_update == 0
+        b = self.det_box if seen and self.det_box is not None else self.box()
         return Track(
             track_id=self.track_id,
             box=(float(b[0]), float(b[1]), float(b[2]), float(b[3])),
@@ -169,6 +161,7 @@ class _Track:
             confirmed=self.state == CONFIRMED,
             time_since_update=int(self.time_since_update),
             velocity=(float(self.kf.x[4, 0]), float(self.kf.x[5, 0])),
+            xy=self.det_xy if seen else None,
         )
 
     def add_feature(self, f: np.ndarray, alpha: float, frame: int) -> None:
@@ -179,6 +172,41 @@ class _Track:
             self.feature = e / max(float(np.linalg.norm(e)), 1e-12)
         self.feature_frame = frame
         self.recent_features.append(f.copy())
+
+    def fresh_feature(self, frame: int) -> np.ndarray | None:
+        """The feature of this frame's crop, if it was embedded and clean."""
+        return self.recent_features[-1] if self.feature_frame == frame and self.recent_features else None
+
+
+@dataclass
+class _Frame:
+    """One update's detections and the per-frame matrices every step reads."""
+
+    t: float
+    frame: int
+    dets: list[Detection]
+    boxes: np.ndarray  # (N, 4)
+    scores: np.ndarray  # (N,)
+    xy: np.ndarray  # (N, 2), NaN where the detection has no depth position
+    target_lost: bool = False
+    maha: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (T, N) squared Mahalanobis
+    iou_dt: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (N, T)
+    xy_ok: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))  # (T, N) 3-D gate passed
+    covered: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    clean: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    contested: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    easy_track: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    feats: list[np.ndarray | None] = field(default_factory=list)
+    ambiguous: int = 0  # candidates this frame that match the target and cannot be told apart
+    ambiguous_reason: str = ""
+
+    @property
+    def n(self) -> int:
+        return len(self.dets)
+
+    def det_xy(self, i: int) -> tuple[float, float] | None:
+        x, y = self.xy[i]
+        return None if np.isnan(x) else (float(x), float(y))
 
 
 class Tracker:
@@ -192,8 +220,9 @@ class Tracker:
     NSA_MIN = 0.1  # lower clamp of (1 - score) so a score of 1 does not make the filter blind
     FEATURE_REFRESH_FRAMES = 5  # re-embed an easy, isolated track at least this often
     CLEAN_OVERLAP = 0.3  # crops covered more than this by another box do not update features
-    GALLERY_EVERY = 2  # add a clean target feature to the gallery every N frames
+    GALLERY_EVERY = 2  # add a clean target (or negative) feature to its gallery every N frames
     DUPLICATE_IOU = 0.8  # a lost track this close to a matched one is the same person
+    AMBIGUITY_HOLD_S = 0.5  # an ambiguity missing for one or two frames is the same ambiguity
 
     def __init__(self, cfg: TrackerConfig, embedder: Embedder, camera: CameraInfo, auto_lock: bool = True) -> None:
         self.cfg = cfg
@@ -206,10 +235,13 @@ class Tracker:
         self._last_t: float | None = None
         self._image_wh = (camera.width, camera.height)
         self.target_id: int | None = None
-        self._gallery: deque[np.ndarray] = deque(maxlen=cfg.gallery_size)
-        self._gallery_mat: np.ndarray | None = None
+        self._galleries = Galleries(cfg.gallery_size, cfg.negative_gallery_size)
         self._gallery_added_frame = -(10**9)
         self._target_seen: tuple[float, tuple[float, float, float, float], tuple[float, float]] | None = None
+        self._target_motion = PlanarMotion(max_speed=cfg.max_human_speed_mps)
+        self._ambiguity: Ambiguity | None = None
+        self._ambiguity_last_t = -float("inf")
+        self._frame_dt = 0.0  # time between the last two updates
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
 
     # ------------------------------------------------------------------ public API
@@ -219,169 +251,22 @@ class Tracker:
     ) -> list[Track]:
         """Advance all tracks to time ``t`` with this frame's detections; the confirmed tracks seen now."""
         self._frame += 1
-        frame = self._frame
         H_img, W_img = image.shape[:2]
         self._image_wh = (W_img, H_img)
-        dt = 1.0 / 15.0 if self._last_t is None else float(np.clip(t - self._last_t, 1e-3, 2.0))
-        self._last_t = t
-
-        dets = [d for d in detections if d.box[2] - d.box[0] > 1.0 and d.box[3] - d.box[1] > 1.0]
-        boxes = np.array([d.box for d in dets], dtype=np.float64).reshape(-1, 4)
-        scores = np.array([d.score for d in dets], dtype=np.float64)
-        n_det = len(dets)
-
-        # 1-2. predict + camera-motion compensation
-        Hrot = None
-        if ego is not None and (ego.d_yaw != 0.0 or ego.d_pitch != 0.0):
-            sx, sy = W_img / self.camera.width, H_img / self.camera.height
-            Hrot = _rotation_homography(ego, self.camera.fx * sx, self.camera.fy * sy, W_img / 2.0, H_img / 2.0)
-        for tr in self._tracks:
-            self._predict(tr, dt)
-            if Hrot is not None:
-                self._compensate(tr, Hrot, ego, W_img)
-
+        fr = self._frame_data(detections, t)
+        self._predict_all(t, ego, W_img, H_img)  # 1-2
         target = self._find(self.target_id)
-        target_lost = self.target_id is not None and (target is None or target.time_since_update > 1)
-
-        # 3. which crops to embed
-        pred = np.array([tr.box() for tr in self._tracks]).reshape(-1, 4)
-        maha_all = self._mahalanobis_all(boxes)  # (tracks, detections)
-        iou_dt = iou_matrix(boxes, pred)
-        covered = covered_fraction(boxes)
-        clean = covered < self.CLEAN_OVERLAP
-        easy_track = np.full(n_det, -1)
-        if not target_lost:
-            for i in range(n_det):
-                over = np.nonzero(iou_dt[i] > 0.3)[0]
-                if len(over) != 1 or covered[i] > 0.1:
-                    continue
-                j = int(over[0])
-                tr = self._tracks[j]
-                if (
-                    tr.state == CONFIRMED
-                    and tr.time_since_update == 1
-                    and iou_dt[i, j] > 0.5
-                    and frame - tr.feature_frame < self.FEATURE_REFRESH_FRAMES
-                    and np.count_nonzero(iou_dt[:, j] > 0.3) == 1
-                ):
-                    easy_track[i] = j
-        # a detection is contested when it overlaps another detection or several live tracks: its
-        # crop may show two people, so the target takes it only if the gallery recognises it
-        live = np.array([tr.state == CONFIRMED and tr.time_since_update <= 2 for tr in self._tracks], dtype=bool)
-        n_near = (iou_dt[:, live] > 0.2).sum(axis=1) if n_det and len(live) else np.zeros(n_det, dtype=int)
-        contested = (covered > 0.2) | (n_near >= 2)
-        need = np.nonzero(easy_track < 0)[0]
-        feats: list[np.ndarray | None] = [None] * n_det
-        if len(need):
-            emb = self.embedder.embed(image, [dets[i].box for i in need])
-            for k, i in enumerate(need):
-                if np.any(emb[k]):
-                    feats[i] = emb[k]
-        self.embedded_last = len(need)
-
-        # 4. stage 1: confirmed tracks, appearance + motion
-        matches: list[tuple[int, int]] = []
-        un_dets = set(range(n_det))
-        confirmed = [j for j, tr in enumerate(self._tracks) if tr.state == CONFIRMED]
-        if confirmed and n_det:
-            cost = np.full((len(confirmed), n_det), _INF)
-            lam = self.cfg.appearance_weight
-            for r, j in enumerate(confirmed):
-                tr = self._tracks[j]
-                maha = maha_all[j]
-                for i in range(n_det):
-                    if maha[i] > CHI2_95_4DOF:
-                        continue
-                    if feats[i] is None:
-                        if easy_track[i] != j:
-                            continue
-                        app = 0.0
-                    elif tr.feature is None:
-                        app = 0.5 * self.cfg.max_appearance_distance
-                    else:
-                        app = 1.0 - float(tr.feature @ feats[i])
-                        if app > self.cfg.max_appearance_distance:
-                            continue
-                    if tr.track_id == self.target_id and (target_lost or contested[i]):
-                        # a lost target comes back, and a contested crop goes to the target, only
-                        # if the gallery recognises it better than any overlapping track's feature
-                        if not self._target_may_take(feats[i], i, j, iou_dt):
-                            continue
-                    cost[r, i] = lam * app + (1.0 - lam) * maha[i] / CHI2_95_4DOF
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols):
-                if cost[r, c] < _INF:
-                    matches.append((confirmed[r], int(c)))
-                    un_dets.discard(int(c))
-
-        # 5. stage 2: IoU for tentative tracks and tracks missed for one frame
-        matched_tracks = {j for j, _ in matches}
-        cand = [
-            j
-            for j, tr in enumerate(self._tracks)
-            if j not in matched_tracks and (tr.state == TENTATIVE or tr.time_since_update == 1)
-        ]
-        rest = sorted(un_dets)
-        if cand and rest:
-            cost = 1.0 - iou_dt[np.ix_(rest, cand)].T
-            for r, j in enumerate(cand):
-                tr = self._tracks[j]
-                # IoU alone is weak evidence where people overlap: a confirmed track takes a
-                # contested detection here only if the motion model finds it plausible
-                maha = maha_all[j, rest] if tr.state == CONFIRMED else None
-                for c, i in enumerate(rest):
-                    if maha is not None and contested[i] and maha[c] > 2.0 * CHI2_95_4DOF:
-                        cost[r, c] = _INF
-                    if tr.feature is not None and feats[i] is not None:
-                        if 1.0 - float(tr.feature @ feats[i]) > self.cfg.max_appearance_distance:
-                            cost[r, c] = _INF
-                    if tr.track_id == self.target_id and (target_lost or contested[i]) and not self._target_may_take(feats[i], i, j, iou_dt):
-                        cost[r, c] = _INF
-            cost[cost > self.cfg.max_iou_distance] = _INF
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols):
-                if cost[r, c] < _INF:
-                    matches.append((cand[r], rest[c]))
-                    un_dets.discard(rest[c])
-
-        # 6. update matched / missed / new
-        for j, i in matches:
-            tr = self._tracks[j]
-            self._kf_update(tr, boxes[i], scores[i])
-            tr.det_box = boxes[i].copy()
-            tr.time_since_update = 0
-            tr.hits += 1
-            tr.score = scores[i]
-            tr.last_t = t
-            if feats[i] is not None and clean[i]:
-                tr.add_feature(feats[i], self.cfg.ema_alpha, frame)
-            elif feats[i] is not None and tr.feature is None:
-                tr.add_feature(feats[i], self.cfg.ema_alpha, frame)
-            if tr.state == TENTATIVE and tr.hits >= self.cfg.n_init:
-                tr.state = CONFIRMED
-        for tr in self._tracks:
-            if tr.time_since_update > 0:
-                if tr.state == TENTATIVE or tr.time_since_update > self.cfg.max_age_frames:
-                    tr.state = DELETED
-        late = [i for i in sorted(un_dets) if feats[i] is None]
-        if late:  # a new track needs a feature; these crops were skipped as "easy"
-            emb = self.embedder.embed(image, [dets[i].box for i in late])
-            for k, i in enumerate(late):
-                feats[i] = emb[k] if np.any(emb[k]) else None
-        for i in sorted(un_dets):
-            tr = _Track(self._next_id, _xyxy_to_z(boxes[i]), scores[i], frame, t)
-            tr.det_box = boxes[i].copy()
-            self._next_id += 1
-            if feats[i] is not None:
-                tr.add_feature(feats[i], self.cfg.ema_alpha, frame)
-            if self.cfg.n_init <= 1:
-                tr.state = CONFIRMED
-            self._tracks.append(tr)
-        self._tracks = [tr for tr in self._tracks if tr.state != DELETED]
+        fr.target_lost = self.target_id is not None and (target is None or target.time_since_update > 1)
+        self._gate(fr)
+        self._embed(fr, image)  # 3
+        matches = self._match_confirmed(fr)  # 4
+        matches += self._match_iou(fr, {j for j, _ in matches}, {i for _, i in matches})  # 5
+        self._apply_matches(fr, matches)  # 6
+        self._age_and_delete()
+        self._start_tracks(fr, {i for _, i in matches}, image)
         self._merge_duplicates()
-
-        # 7. target lock
-        self._update_target(t, frame)
+        self._update_target(fr)  # 7
+        self._update_ambiguity(fr)
         return [tr.to_track() for tr in self._tracks if tr.state == CONFIRMED and tr.time_since_update == 0]
 
     def tracks(self, include_lost: bool = False, include_tentative: bool = False) -> list[Track]:
@@ -399,26 +284,50 @@ class Tracker:
             return None
         return tr.to_track()
 
+    def ambiguity(self) -> Ambiguity | None:
+        """Why the lost target is not re-acquired although someone matches it, or ``None``.
+
+        Set while two or more candidates (inside the target's region, within
+        ``reacquire_distance`` of its gallery, never seen beside it) fail the ratio test between
+        them, or while the only such candidate looks as much like someone seen beside the target
+        (a negative) as like the target; ``since_t`` is the frame time it started (kept across a
+        gap of up to ``AMBIGUITY_HOLD_S``). Cleared when the target is matched, locked or released.
+        """
+        return self._ambiguity
+
+    def target_region(self, t: float) -> tuple[tuple[float, float], float] | None:
+        """``((x, y), radius)``: where the target can be at ``t`` (odometry frame, m), from its
+        last depth fix; ``None`` without one."""
+        r = self._target_motion.region(t, self.cfg.xy_gate_m, self.cfg.coast_s)
+        if r is None:
+            return None
+        return (float(r[0][0]), float(r[0][1])), float(r[1])
+
     def lock(self, track_id: int) -> None:
-        """Follow ``track_id`` from now on; its recent features start a fresh gallery."""
+        """Follow ``track_id`` from now on; its recent features start a fresh gallery, and those
+        of the people in view beside it the negatives."""
         tr = self._find(track_id)
         if tr is None:
             raise KeyError(f"no live track {track_id}")
         self.target_id = track_id
-        self._gallery.clear()
+        self._galleries.clear()
         for f in tr.recent_features:
-            self._gallery.append(f)
+            self._galleries.add_target(f)
         if tr.feature is not None:
-            self._gallery.append(tr.feature.copy())
-        self._gallery_mat = None
+            self._galleries.add_target(tr.feature)
         self._gallery_added_frame = self._frame
+        self._target_motion.copy_from(tr.motion)
+        self._clear_ambiguity()
+        seen = tr.time_since_update == 0
         for other in self._tracks:  # whoever is in view beside the new target is someone else
-            other.coexisted_with_target = other is not tr and other.time_since_update == 0 and tr.time_since_update == 0
+            other.coexisted_with_target = other is not tr and other.time_since_update == 0 and seen
             other.gallery_distances.clear()
-        if tr.time_since_update == 0:
-            self._target_seen = (tr.last_t, tr.to_track().box, tr.to_track().velocity)
-        else:
-            self._target_seen = None
+            other.reacquire_streak = 0
+            if other.coexisted_with_target and self._clearly_apart(other, tr):
+                for f in other.recent_features:
+                    self._galleries.add_negative(f)
+                other.negative_frame = self._frame
+        self._target_seen = (tr.last_t, tr.to_track().box, tr.to_track().velocity) if seen else None
 
     def lock_most_central(self) -> Track | None:
         """Lock the confirmed track seen now nearest the image centre horizontally (head-touch re-target)."""
@@ -436,11 +345,12 @@ class Tracker:
         return best[1].to_track()
 
     def release(self) -> None:
-        """Forget the target and its gallery (with ``auto_lock`` the next update locks the most central)."""
+        """Forget the target and its galleries (with ``auto_lock`` the next update locks the most central)."""
         self.target_id = None
-        self._gallery.clear()
-        self._gallery_mat = None
+        self._galleries.clear()
         self._target_seen = None
+        self._target_motion.clear()
+        self._clear_ambiguity()
 
     def target_lost_for(self, t: float) -> float:
         """Seconds since the target was last matched (``inf`` if never)."""
@@ -459,28 +369,388 @@ class Tracker:
         """
         return self._target_seen
 
-    def _target_may_take(self, feature: np.ndarray | None, i: int, j: int, iou_dt: np.ndarray) -> bool:
-        if feature is None or not self._gallery:
-            return feature is not None
-        g = self.gallery_distance(feature)
-        if g > self.cfg.reacquire_distance:
-            return False
-        for k, other in enumerate(self._tracks):
-            if k == j or other.feature is None or other.state != CONFIRMED or iou_dt[i, k] < 0.1:
-                continue
-            if 1.0 - float(other.feature @ feature) < g:
-                return False  # the crop looks more like the person overlapping it
-        return True
-
     def gallery_distance(self, feature: np.ndarray) -> float:
         """Cosine distance of ``feature`` to the target gallery: mean of the 5 nearest entries."""
-        if not self._gallery:
-            return float("inf")
-        if self._gallery_mat is None:
-            self._gallery_mat = np.stack(self._gallery)
-        d = 1.0 - self._gallery_mat @ feature
-        k = min(5, len(d))
-        return float(np.mean(np.partition(d, k - 1)[:k]))
+        return self._galleries.target_distance(feature)
+
+    def negative_distance(self, feature: np.ndarray) -> float:
+        """The same against the negatives (people seen beside the target); ``inf`` if none."""
+        return self._galleries.negative_distance(feature)
+
+    # ------------------------------------------------------------------ the steps of update()
+
+    def _frame_data(self, detections: Sequence[Detection], t: float) -> _Frame:
+        dets = [d for d in detections if d.box[2] - d.box[0] > 1.0 and d.box[3] - d.box[1] > 1.0]
+        xy = np.full((len(dets), 2), np.nan)
+        for i, d in enumerate(dets):
+            if d.xy is not None and np.all(np.isfinite(d.xy)):
+                xy[i] = d.xy
+        return _Frame(
+            t=float(t),
+            frame=self._frame,
+            dets=dets,
+            boxes=np.array([d.box for d in dets], dtype=np.float64).reshape(-1, 4),
+            scores=np.array([d.score for d in dets], dtype=np.float64),
+            xy=xy,
+        )
+
+    def _predict_all(self, t: float, ego: EgoMotion | None, W_img: int, H_img: int) -> None:
+        """1-2. Kalman prediction to ``t`` and camera-motion compensation. The first update has
+        no tracks to predict; afterwards ``dt`` is the time between frames."""
+        last, self._last_t = self._last_t, t
+        if last is None:
+            return
+        dt = float(np.clip(t - last, 1e-3, 2.0))
+        Hrot = None
+        if ego is not None and (ego.d_yaw != 0.0 or ego.d_pitch != 0.0):
+            sx, sy = W_img / self.camera.width, H_img / self.camera.height
+            Hrot = _rotation_homography(ego, self.camera.fx * sx, self.camera.fy * sy, W_img / 2.0, H_img / 2.0)
+        for tr in self._tracks:
+            self._predict(tr, dt)
+            if Hrot is not None:
+                self._compensate(tr, Hrot, ego, W_img)
+        self._frame_dt = dt
+
+    def _gate(self, fr: _Frame) -> None:
+        """Motion (Mahalanobis), overlap and 3-D gates; which detections are easy / contested."""
+        n = fr.n
+        pred = np.array([tr.box() for tr in self._tracks]).reshape(-1, 4)
+        fr.maha = self._mahalanobis_all(fr.boxes)  # (tracks, detections)
+        fr.iou_dt = iou_matrix(fr.boxes, pred)
+        fr.xy_ok = self._xy_gate(fr)
+        fr.covered = covered_fraction(fr.boxes)
+        fr.clean = fr.covered < self.CLEAN_OVERLAP
+        fr.easy_track = np.full(n, -1)
+        iou_dt = fr.iou_dt
+        if not fr.target_lost:
+            for i in range(n):
+                over = np.nonzero(iou_dt[i] > 0.3)[0]
+                if len(over) != 1 or fr.covered[i] > 0.1:
+                    continue
+                j = int(over[0])
+                tr = self._tracks[j]
+                if (
+                    tr.state == CONFIRMED
+                    and tr.time_since_update == 1
+                    and iou_dt[i, j] > 0.5
+                    and fr.xy_ok[j, i]
+                    and fr.frame - tr.feature_frame < self.FEATURE_REFRESH_FRAMES
+                    and np.count_nonzero(iou_dt[:, j] > 0.3) == 1
+                ):
+                    fr.easy_track[i] = j
+        # a detection is contested when it overlaps another detection or several live tracks: its
+        # crop may show two people, so the target takes it only if the gallery recognises it
+        live = np.array([tr.state == CONFIRMED and tr.time_since_update <= 2 for tr in self._tracks], dtype=bool)
+        n_near = (iou_dt[:, live] > 0.2).sum(axis=1) if n and len(live) else np.zeros(n, dtype=int)
+        fr.contested = (fr.covered > 0.2) | (n_near >= 2)
+
+    def _xy_gate(self, fr: _Frame) -> np.ndarray:
+        """(T, N): False where the detection's depth position is out of the track's reach."""
+        ok = np.ones((len(self._tracks), fr.n), dtype=bool)
+        has = ~np.isnan(fr.xy[:, 0])
+        if not has.any():
+            return ok
+        for j, tr in enumerate(self._tracks):
+            r = tr.motion.region(fr.t, self.cfg.xy_gate_m, self.cfg.coast_s, grace_s=self._frame_dt)
+            if r is None:
+                continue
+            centre, radius = r
+            d = np.hypot(fr.xy[has, 0] - centre[0], fr.xy[has, 1] - centre[1])
+            ok[j, has] = d <= radius
+        return ok
+
+    def _embed(self, fr: _Frame, image: np.ndarray) -> None:
+        """3. Embed the crops that are not easy (all of them while the target is lost)."""
+        need = np.nonzero(fr.easy_track < 0)[0]
+        fr.feats = [None] * fr.n
+        if len(need):
+            emb = self.embedder.embed(image, [fr.dets[i].box for i in need])
+            for k, i in enumerate(need):
+                if np.any(emb[k]):
+                    fr.feats[i] = emb[k]
+        self.embedded_last = len(need)
+
+    def _match_confirmed(self, fr: _Frame) -> list[tuple[int, int]]:
+        """4. Stage 1: confirmed tracks vs detections on appearance + motion, one assignment."""
+        confirmed = [j for j, tr in enumerate(self._tracks) if tr.state == CONFIRMED]
+        if not confirmed or not fr.n:
+            return []
+        cost = np.full((len(confirmed), fr.n), _INF)
+        lam = self.cfg.appearance_weight
+        for r, j in enumerate(confirmed):
+            tr = self._tracks[j]
+            maha = fr.maha[j]
+            for i in range(fr.n):
+                if maha[i] > CHI2_95_4DOF or not fr.xy_ok[j, i]:
+                    continue
+                f = fr.feats[i]
+                if f is None:
+                    if fr.easy_track[i] != j:
+                        continue
+                    app = 0.0
+                elif tr.feature is None:
+                    app = 0.5 * self.cfg.max_appearance_distance
+                else:
+                    app = 1.0 - float(tr.feature @ f)
+                    if app > self.cfg.max_appearance_distance:
+                        continue
+                cost[r, i] = lam * app + (1.0 - lam) * maha[i] / CHI2_95_4DOF
+            if tr.track_id == self.target_id:
+                self._target_row(fr, j, cost[r])
+        rows, cols = linear_sum_assignment(cost)
+        return [(confirmed[r], int(c)) for r, c in zip(rows, cols) if cost[r, c] < _INF]
+
+    def _target_row(self, fr: _Frame, j: int, row: np.ndarray, cols: Sequence[int] | None = None) -> None:
+        """The target's row of a cost matrix, in place: a lost target comes back, and a contested
+        crop goes to the target, only if the identity tests pass; while lost, it takes only the
+        clear best of the detections that pass (none, and an ambiguity, if two cannot be told apart)."""
+        cols = list(range(len(row))) if cols is None else list(cols)
+        ok: list[tuple[float, int]] = []
+        for c, i in enumerate(cols):
+            if row[c] >= _INF:
+                continue
+            if fr.target_lost or fr.contested[i]:
+                g = self._target_may_take(fr, i, j)
+                if g is None:
+                    row[c] = _INF
+                    continue
+                ok.append((g, c))
+        if not fr.target_lost or len(ok) < 2:
+            return
+        ok.sort()
+        if ratio_ok(ok[0][0], ok[1][0], self.cfg.candidate_ratio):
+            for _, c in ok[1:]:
+                row[c] = _INF
+            return
+        n_alike = sum(1 for g, _ in ok if ok[0][0] > self.cfg.candidate_ratio * g)
+        self._note_ambiguity(fr, n_alike, f"{n_alike} candidates, cannot tell")
+        for _, c in ok:
+            row[c] = _INF
+
+    def _match_iou(self, fr: _Frame, matched_tracks: set[int], matched_dets: set[int]) -> list[tuple[int, int]]:
+        """5. Stage 2: tentative tracks and tracks missed for one frame vs the rest, on IoU."""
+        cand = [
+            j
+            for j, tr in enumerate(self._tracks)
+            if j not in matched_tracks and (tr.state == TENTATIVE or tr.time_since_update == 1)
+        ]
+        rest = [i for i in range(fr.n) if i not in matched_dets]
+        if not cand or not rest:
+            return []
+        cost = 1.0 - fr.iou_dt[np.ix_(rest, cand)].T
+        for r, j in enumerate(cand):
+            tr = self._tracks[j]
+            # IoU alone is weak evidence where people overlap: a confirmed track takes a
+            # contested detection here only if the motion model finds it plausible
+            maha = fr.maha[j, rest] if tr.state == CONFIRMED else None
+            for c, i in enumerate(rest):
+                if not fr.xy_ok[j, i]:
+                    cost[r, c] = _INF
+                if maha is not None and fr.contested[i] and maha[c] > 2.0 * CHI2_95_4DOF:
+                    cost[r, c] = _INF
+                if tr.feature is not None and fr.feats[i] is not None:
+                    if 1.0 - float(tr.feature @ fr.feats[i]) > self.cfg.max_appearance_distance:
+                        cost[r, c] = _INF
+            if tr.track_id == self.target_id:
+                self._target_row(fr, j, cost[r], rest)
+        cost[cost > self.cfg.max_iou_distance] = _INF
+        rows, cols = linear_sum_assignment(cost)
+        return [(cand[r], rest[c]) for r, c in zip(rows, cols) if cost[r, c] < _INF]
+
+    def _apply_matches(self, fr: _Frame, matches: list[tuple[int, int]]) -> None:
+        """6a. Kalman update (NSA), features from clean crops, depth fixes, confirmation."""
+        for j, i in matches:
+            tr = self._tracks[j]
+            self._kf_update(tr, fr.boxes[i], fr.scores[i])
+            tr.det_box = fr.boxes[i].copy()
+            tr.det_xy = fr.det_xy(i)
+            if tr.det_xy is not None:
+                tr.motion.add(fr.t, tr.det_xy)
+            tr.time_since_update = 0
+            tr.hits += 1
+            tr.score = fr.scores[i]
+            tr.last_t = fr.t
+            f = fr.feats[i]
+            if f is not None and (fr.clean[i] or tr.feature is None):
+                tr.add_feature(f, self.cfg.ema_alpha, fr.frame)
+            if tr.state == TENTATIVE and tr.hits >= self.cfg.n_init:
+                tr.state = CONFIRMED
+
+    def _age_and_delete(self) -> None:
+        """6b. Tentative tracks die at their first miss, confirmed ones after ``max_age_frames``."""
+        for tr in self._tracks:
+            if tr.time_since_update > 0:
+                if tr.state == TENTATIVE or tr.time_since_update > self.cfg.max_age_frames:
+                    tr.state = DELETED
+        self._tracks = [tr for tr in self._tracks if tr.state != DELETED]
+
+    def _start_tracks(self, fr: _Frame, matched_dets: set[int], image: np.ndarray) -> None:
+        """6c. A new tentative track for every unmatched detection (embedded now if skipped)."""
+        un = [i for i in range(fr.n) if i not in matched_dets]
+        late = [i for i in un if fr.feats[i] is None]
+        if late:  # a new track needs a feature; these crops were skipped as "easy"
+            emb = self.embedder.embed(image, [fr.dets[i].box for i in late])
+            for k, i in enumerate(late):
+                fr.feats[i] = emb[k] if np.any(emb[k]) else None
+        for i in un:
+            tr = _Track(self._next_id, _xyxy_to_z(fr.boxes[i]), fr.scores[i], fr.frame, fr.t, self.cfg.max_human_speed_mps)
+            tr.det_box = fr.boxes[i].copy()
+            tr.det_xy = fr.det_xy(i)
+            if tr.det_xy is not None:
+                tr.motion.add(fr.t, tr.det_xy)
+            self._next_id += 1
+            if fr.feats[i] is not None:
+                tr.add_feature(fr.feats[i], self.cfg.ema_alpha, fr.frame)
+            if self.cfg.n_init <= 1:
+                tr.state = CONFIRMED
+            self._tracks.append(tr)
+
+    def _update_target(self, fr: _Frame) -> None:
+        """7. Target lock: galleries while the target is seen, re-acquisition while it is lost."""
+        if self.target_id is None:
+            if self.auto_lock:
+                self.lock_most_central()
+            return
+        target = self._find(self.target_id)
+        seen_now = [tr for tr in self._tracks if tr.time_since_update == 0]
+        if target is not None and target.time_since_update == 0:
+            self._target_matched(fr, target, seen_now)
+            return
+        best = self._reacquisition_candidate(fr, seen_now)
+        if best is None:
+            return
+        if target is not None:
+            self._tracks.remove(target)
+        best.track_id = self.target_id
+        best.gallery_distances.clear()
+        best.reacquire_streak = 0
+        self._target_motion.copy_from(best.motion)
+        self._target_seen = (fr.t, best.to_track().box, best.to_track().velocity)
+        self._clear_ambiguity()
+        for other in seen_now:
+            if other is not best:
+                other.coexisted_with_target = True
+
+    def _target_matched(self, fr: _Frame, target: _Track, seen_now: list[_Track]) -> None:
+        self._target_seen = (fr.t, target.to_track().box, target.to_track().velocity)
+        self._target_motion.copy_from(target.motion)
+        self._clear_ambiguity()
+        for tr in seen_now:
+            if tr is target:
+                continue
+            tr.coexisted_with_target = True
+            tr.gallery_distances.clear()
+            tr.reacquire_streak = 0
+            f = tr.fresh_feature(fr.frame)
+            if f is not None and fr.frame - tr.negative_frame >= self.GALLERY_EVERY and self._clearly_apart(tr, target):
+                self._galleries.add_negative(f)
+                tr.negative_frame = fr.frame
+        f = target.fresh_feature(fr.frame)
+        if f is not None and fr.frame - self._gallery_added_frame >= self.GALLERY_EVERY:
+            self._galleries.add_target(f)
+            self._gallery_added_frame = fr.frame
+
+    def _reacquisition_candidate(self, fr: _Frame, seen_now: list[_Track]) -> _Track | None:
+        """The track that passes every test for ``reacquire_frames`` frames in a row, if any."""
+        cands: list[tuple[float, float, _Track]] = []
+        for tr in seen_now:
+            if tr.coexisted_with_target or tr.track_id == self.target_id:
+                continue
+            f = tr.fresh_feature(fr.frame)
+            if f is None or not self._in_target_region(tr.det_xy, fr.t):
+                tr.reacquire_streak = 0
+                tr.gallery_distances.clear()
+                continue
+            cands.append((self._galleries.target_distance(f), self._galleries.negative_distance(f), tr))
+        if not cands:
+            return None
+        cands.sort(key=lambda c: c[0])
+        g, neg, tr = cands[0]
+        for _, _, other in cands[1:]:
+            other.reacquire_streak = 0
+            other.gallery_distances.clear()
+        second = cands[1][0] if len(cands) > 1 else float("inf")
+        if g > self.cfg.reacquire_distance:
+            tr.reacquire_streak = 0
+            tr.gallery_distances.clear()
+            return None
+        if not ratio_ok(g, second, self.cfg.candidate_ratio):
+            n_alike = sum(1 for c in cands if g > self.cfg.candidate_ratio * c[0])
+            self._note_ambiguity(fr, n_alike, f"{n_alike} candidates, cannot tell")
+            tr.reacquire_streak = 0
+            tr.gallery_distances.clear()
+            return None
+        if not ratio_ok(g, neg, self.cfg.negative_ratio):
+            self._note_ambiguity(fr, 1, "1 candidate, as like someone seen beside the target")
+            tr.reacquire_streak = 0
+            tr.gallery_distances.clear()
+            return None
+        tr.reacquire_streak += 1
+        tr.gallery_distances.append(g)
+        if tr.state != CONFIRMED or tr.reacquire_streak < self.cfg.reacquire_frames:
+            return None
+        if float(np.mean(tr.gallery_distances)) > self.cfg.reacquire_distance:
+            return None
+        return tr
+
+    # ------------------------------------------------------------------ identity tests
+
+    def _target_may_take(self, fr: _Frame, i: int, j: int) -> float | None:
+        """The gallery distance of detection ``i`` if the target's track ``j`` may take it, else None."""
+        feature = fr.feats[i]
+        if feature is None:
+            return None
+        if not self._galleries:
+            return 0.0
+        if not self._in_target_region(fr.det_xy(i), fr.t):
+            return None
+        g = self._galleries.target_distance(feature)
+        if g > self.cfg.reacquire_distance:
+            return None
+        for k, other in enumerate(self._tracks):
+            if k == j or other.feature is None or other.state != CONFIRMED or fr.iou_dt[i, k] < 0.1:
+                continue
+            if 1.0 - float(other.feature @ feature) < g:
+                return None  # the crop looks more like the person overlapping it
+        if not ratio_ok(g, self._galleries.negative_distance(feature), self.cfg.negative_ratio):
+            return None  # as like someone seen beside the target as like the target
+        return g
+
+    def _in_target_region(self, xy: tuple[float, float] | None, t: float) -> bool:
+        """Whether a person at ``xy`` can be the target (True without depth, or without a fix)."""
+        if xy is None:
+            return True
+        r = self._target_motion.region(t, self.cfg.xy_gate_m, self.cfg.coast_s)
+        if r is None:
+            return True
+        centre, radius = r
+        return float(np.hypot(xy[0] - centre[0], xy[1] - centre[1])) <= radius
+
+    def _clearly_apart(self, other: _Track, target: _Track) -> bool:
+        """Whether ``other`` is surely not a second track on the target (then it is a negative)."""
+        if other.det_xy is not None and target.det_xy is not None:
+            return float(np.hypot(other.det_xy[0] - target.det_xy[0], other.det_xy[1] - target.det_xy[1])) > self.cfg.xy_gate_m
+        return float(iou_matrix(other.box()[None], target.box()[None])[0, 0]) < 0.1
+
+    def _note_ambiguity(self, fr: _Frame, candidates: int, reason: str) -> None:
+        if candidates >= fr.ambiguous:
+            fr.ambiguous, fr.ambiguous_reason = candidates, reason
+
+    def _update_ambiguity(self, fr: _Frame) -> None:
+        if self.target() is not None:
+            self._clear_ambiguity()
+            return
+        if fr.ambiguous == 0:
+            if self._ambiguity is not None and fr.t - self._ambiguity_last_t > self.AMBIGUITY_HOLD_S:
+                self._ambiguity = None
+            return
+        since = self._ambiguity.since_t if self._ambiguity is not None else fr.t
+        self._ambiguity = Ambiguity(candidates=max(fr.ambiguous, 1), since_t=since, reason=fr.ambiguous_reason)
+        self._ambiguity_last_t = fr.t
+
+    def _clear_ambiguity(self) -> None:
+        self._ambiguity = None
+        self._ambiguity_last_t = -float("inf")
 
     # ------------------------------------------------------------------ internals
 
@@ -586,53 +856,3 @@ class Tracker:
                 break
         if drop:
             self._tracks = [tr for tr in self._tracks if id(tr) not in drop]
-
-    def _add_gallery(self, f: np.ndarray, frame: int) -> None:
-        self._gallery.append(f.copy())
-        self._gallery_mat = None
-        self._gallery_added_frame = frame
-
-    def _update_target(self, t: float, frame: int) -> None:
-        if self.target_id is None:
-            if self.auto_lock:
-                self.lock_most_central()
-            return
-        target = self._find(self.target_id)
-        seen_now = [tr for tr in self._tracks if tr.time_since_update == 0]
-        if target is not None and target.time_since_update == 0:
-            self._target_seen = (t, target.to_track().box, target.to_track().velocity)
-            for tr in seen_now:
-                if tr is not target:
-                    tr.coexisted_with_target = True
-                    tr.gallery_distances.clear()
-            if (
-                target.feature_frame == frame
-                and frame - self._gallery_added_frame >= self.GALLERY_EVERY
-                and target.recent_features
-            ):
-                self._add_gallery(target.recent_features[-1], frame)
-            return
-        # target not seen now: look for it among tracks that never coexisted with it
-        best: tuple[float, _Track] | None = None
-        for tr in seen_now:
-            if tr.coexisted_with_target or tr is target:
-                continue
-            f = tr.recent_features[-1] if tr.feature_frame == frame and tr.recent_features else None
-            if f is None:
-                continue
-            tr.gallery_distances.append(self.gallery_distance(f))
-            if tr.state != CONFIRMED or len(tr.gallery_distances) < min(2, self.cfg.n_init):
-                continue
-            g = float(np.mean(tr.gallery_distances))
-            if g <= self.cfg.reacquire_distance and (best is None or g < best[0]):
-                best = (g, tr)
-        if best is not None:
-            tr = best[1]
-            if target is not None:
-                self._tracks.remove(target)
-            tr.track_id = self.target_id
-            tr.gallery_distances.clear()
-            self._target_seen = (t, tr.to_track().box, tr.to_track().velocity)
-            for other in seen_now:
-                if other is not tr:
-                    other.coexisted_with_target = True

@@ -151,8 +151,18 @@ def render_reid_data(
     return ReidData(np.stack(crops), np.asarray(labels, dtype=np.int64), lookalike)
 
 
-def _augment(crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Random box jitter (as a detector's), scale, flip, brightness/colour gain, blur, erasing."""
+def _low_freq(rng: np.random.Generator, shape: tuple[int, int], cells: int) -> np.ndarray:
+    """Smooth random field in [-1, 1] (a coarse random grid, bilinearly upsampled)."""
+    g = rng.uniform(-1.0, 1.0, (cells, max(2, cells // 2))).astype(np.float32)
+    return cv2.resize(g, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def _augment(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndarray | None = None) -> np.ndarray:
+    """Heavy appearance randomisation, so that the features hold on cameras and clothes the
+    simulator does not render: box jitter (as a detector's), scale, flip; colour (white balance,
+    gamma, saturation, a small hue shift), uneven light (gradient and shading), cloth texture
+    (stripes, low-frequency blotches, pixel noise), blur / resolution loss, and partial
+    occlusion (a patch of another crop — someone in front — a border cut, or a flat patch)."""
     H, W = crop.shape[:2]
     inner_h, inner_w = H / (1 + 2 * CONTEXT), W / (1 + 2 * CONTEXT)
     cy, cx = H / 2 + rng.normal(0, 0.04) * inner_h, W / 2 + rng.normal(0, 0.06) * inner_w
@@ -160,13 +170,51 @@ def _augment(crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     sw = inner_w * rng.uniform(0.85, 1.2)
     y1, y2 = int(max(0, cy - sh / 2)), int(min(H, cy + sh / 2))
     x1, x2 = int(max(0, cx - sw / 2)), int(min(W, cx + sw / 2))
-    c = cv2.resize(crop[y1:y2, x1:x2], (IN_W, IN_H), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    c = cv2.resize(crop[y1:y2, x1:x2], (IN_W, IN_H), interpolation=cv2.INTER_LINEAR)
     if rng.random() < 0.5:
         c = c[:, ::-1]
-    c = c * rng.uniform(0.7, 1.3) * rng.uniform(0.92, 1.08, 3) + rng.normal(0, 4, c.shape)
-    if rng.random() < 0.2:
-        c = cv2.GaussianBlur(c, (3, 3), 0)
-    if rng.random() < 0.3:  # a partial occluder or a cut-off edge
+    if rng.random() < 0.5:  # hue shift and saturation change (another camera's colours)
+        hsv = cv2.cvtColor(np.ascontiguousarray(c), cv2.COLOR_RGB2HSV).astype(np.float32)
+        hsv[..., 0] = (hsv[..., 0] + rng.uniform(-6, 6)) % 180
+        hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(0.65, 1.3), 0, 255)
+        c = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)
+    c = c.astype(np.float32) / 255.0
+    c = c ** rng.uniform(0.7, 1.45)  # gamma
+    c = c * rng.uniform(0.6, 1.35) * rng.uniform(0.85, 1.15, 3)  # exposure, white balance
+    if rng.random() < 0.6:  # uneven light: a linear gradient plus soft shading
+        yy, xx = np.mgrid[0:IN_H, 0:IN_W].astype(np.float32)
+        a = rng.uniform(0, 2 * np.pi)
+        grad = (np.cos(a) * (xx / IN_W - 0.5) + np.sin(a) * (yy / IN_H - 0.5)) * rng.uniform(0.0, 0.7)
+        c = c * (1.0 + grad + 0.2 * _low_freq(rng, (IN_H, IN_W), 4))[..., None]
+    if rng.random() < 0.3:  # cloth texture: stripes
+        yy, xx = np.mgrid[0:IN_H, 0:IN_W].astype(np.float32)
+        a, period = rng.uniform(0, np.pi), rng.uniform(3, 10)
+        stripes = np.sin((np.cos(a) * xx + np.sin(a) * yy) * 2 * np.pi / period)
+        c = c * (1.0 + rng.uniform(0.05, 0.25) * stripes)[..., None]
+    if rng.random() < 0.4:  # cloth texture: blotches, coloured
+        c = c * (1.0 + rng.uniform(0.05, 0.2) * np.stack([_low_freq(rng, (IN_H, IN_W), 8) for _ in range(3)], -1))
+    c = c + rng.normal(0, rng.uniform(0.005, 0.04), c.shape)  # sensor noise
+    c = np.clip(c * 255.0, 0, 255).astype(np.float32)
+    r = rng.random()
+    if r < 0.25:
+        k = int(rng.choice([3, 5]))
+        c = cv2.GaussianBlur(c, (k, k), 0)
+    elif r < 0.4:  # resolution loss (a far person, a cheap camera)
+        f = rng.uniform(0.3, 0.6)
+        small = cv2.resize(c, (max(4, int(IN_W * f)), max(8, int(IN_H * f))), interpolation=cv2.INTER_AREA)
+        c = cv2.resize(small, (IN_W, IN_H), interpolation=cv2.INTER_LINEAR)
+    elif r < 0.5:  # horizontal motion blur
+        k = int(rng.integers(3, 6))
+        c = cv2.filter2D(c, -1, np.full((1, k), 1.0 / k, np.float32))
+    r = rng.random()
+    if r < 0.2 and occluder is not None:  # someone in front: a side strip of another person
+        ow = int(rng.uniform(0.2, 0.5) * IN_W)
+        o = cv2.resize(occluder, (IN_W, IN_H), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+        if rng.random() < 0.5:
+            c[:, :ow] = o[:, IN_W - ow :]
+        else:
+            c[:, IN_W - ow :] = o[:, :ow]
+    elif r < 0.45:  # a partial occluder (furniture, a bag) or a cut-off edge
         eh, ew = int(rng.uniform(0.15, 0.4) * IN_H), int(rng.uniform(0.3, 1.0) * IN_W)
         ey, ex = int(rng.integers(0, IN_H - eh + 1)), int(rng.integers(0, IN_W - ew + 1))
         c[ey : ey + eh, ex : ex + ew] = rng.uniform(0, 255, 3)
@@ -279,7 +327,8 @@ def train_reid(
     for it in range(iterations):
         chosen = rng.choice(ids, size=min(P, len(ids)), replace=False)
         idx = np.concatenate([rng.choice(by_id[int(i)], size=K, replace=len(by_id[int(i)]) < K) for i in chosen])
-        x = np.stack([_augment(tr_crops[i], rng) for i in idx])
+        occ = rng.integers(0, len(tr_crops), len(idx))
+        x = np.stack([_augment(tr_crops[i], rng, tr_crops[o] if tr_labels[o] != tr_labels[i] else None) for i, o in zip(idx, occ)])
         xt = torch.from_numpy(x).permute(0, 3, 1, 2).float() / 255.0
         yt = torch.from_numpy(tr_labels[idx])
         f = model(xt)
