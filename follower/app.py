@@ -165,6 +165,7 @@ class FollowerApp:
         self.profile = profile
         self.robot = robot or make_robot(profile, scenario, seed, gui)
         self.controller_kind = controller
+        keys.clear_namespace()  # the blackboard is process-global: nothing of an earlier app's run
         self.tree = build_tree(profile)
         self.snapshot = py_trees.visitors.SnapshotVisitor()
         self.tree.visitors.append(self.snapshot)
@@ -172,6 +173,7 @@ class FollowerApp:
         self.on_tick: list[Any] = []  # callables(app) after each tick: views, recorder
 
     def setup(self) -> None:
+        keys.clear_namespace()  # another app may have ticked since this one was built
         self.robot.connect()
         try:
             self.components = make_components(self.profile, self.robot, self.controller_kind)

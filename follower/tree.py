@@ -3,12 +3,17 @@
 ::
 
     Follower (Selector)
-    ├── Follow (Sequence): Track → EstimatePose → PolicyStep
-    ├── HoldOn: EternalGuard(lost < lost_timeout_s) → LookWhereLastSeen  # brief loss: base still, eyes on the last sighting
-    ├── Recover: EternalGuard(lost ≥ lost_timeout_s) → Selector(memory)
-    │   ├── RotateSearch
+    ├── Follow (Sequence): Track → NoteSighting → EstimatePose → PolicyStep
+    ├── HoldOn: EternalGuard(holding) → LookWhereLastSeen      # base still, eyes on the last sighting
+    ├── Recover: EternalGuard(not holding, target lost) → Search (Selector, memory)
+    │   ├── SearchUnlessAmbiguous: EternalGuard(no ambiguity) → RotateSearch
     │   └── SpeakAndWaitForHeadTouch (Sequence, memory): Speak → WaitForHeadTouch → Retarget
     └── Idle: StopBase
+
+*holding*: the target has been lost for less than ``recovery.lost_timeout_s``, or the tracker
+reports an ambiguity (the target lost among 2+ look-alikes it cannot tell apart) that has lasted
+less than ``recovery.ambiguity_timeout_s``. An ambiguity that lasts longer goes straight to
+asking for help: a search would only find the same look-alikes.
 
 Track runs first on every tick (it is Follow's first child), so perception is fresh for every
 branch; when the target is seen again Follow pre-empts whatever recovery was doing.
@@ -17,6 +22,7 @@ branch; when the target is seen again Follow pre-empts whatever recovery was doi
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import py_trees
 from py_trees.composites import Selector, Sequence
@@ -26,6 +32,7 @@ from follower.behaviors import keys
 from follower.behaviors.follow import EstimatePose, PolicyStep, StopBase, Track
 from follower.behaviors.recovery import (
     LookWhereLastSeen,
+    NoteSighting,
     Retarget,
     RotateSearch,
     Speak,
@@ -34,47 +41,76 @@ from follower.behaviors.recovery import (
 from follower.config import Profile
 
 LOST_KEY = f"{keys.NAMESPACE}/{keys.LOST_FOR_S}"
-LEAF_NAMES = ("Track", "EstimatePose", "PolicyStep", "RotateSearch", "Speak", "WaitForHeadTouch", "Retarget")
+AMBIGUITY_KEY = f"{keys.NAMESPACE}/{keys.AMBIGUITY}"
+AMBIGUOUS_FOR_KEY = f"{keys.NAMESPACE}/{keys.AMBIGUOUS_FOR_S}"
+GUARD_KEYS = [LOST_KEY, AMBIGUITY_KEY, AMBIGUOUS_FOR_KEY]
+LEAF_NAMES = (
+    "Track", "NoteSighting", "EstimatePose", "PolicyStep", "LookWhereLastSeen", "RotateSearch", "Speak",
+    "WaitForHeadTouch", "Retarget",
+)
 
 
-def _lost_for(blackboard) -> float:
+def _read(blackboard: Any, key: str) -> Any:
     try:
-        v = blackboard.get(LOST_KEY)
+        return blackboard.get(key)
     except KeyError:
-        return math.inf
+        return None
+
+
+def target_lost_s(blackboard: Any) -> float:
+    """The blackboard's lost_for_s as a float (inf when never written)."""
+    v = _read(blackboard, LOST_KEY)
     return math.inf if v is None else float(v)
+
+
+def ambiguous_s(blackboard: Any) -> float | None:
+    """How long the tracker has been unable to tell the target from look-alikes (None: it can)."""
+    if _read(blackboard, AMBIGUITY_KEY) is None:
+        return None
+    v = _read(blackboard, AMBIGUOUS_FOR_KEY)
+    return 0.0 if v is None else float(v)
+
+
+def holding(blackboard: Any, lost_timeout_s: float, ambiguity_timeout_s: float) -> bool:
+    """Hold on (base stopped, head at the last sighting) rather than search or ask."""
+    amb = ambiguous_s(blackboard)
+    if amb is not None:
+        return amb < ambiguity_timeout_s
+    return target_lost_s(blackboard) < lost_timeout_s
 
 
 def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
     rec = profile.recovery
-    timeout = rec.lost_timeout_s
-    follow = Sequence("Follow", memory=False, children=[Track(), EstimatePose(), PolicyStep()])
+    lost_timeout, amb_timeout = rec.lost_timeout_s, rec.ambiguity_timeout_s
+    follow = Sequence("Follow", memory=False, children=[Track(), NoteSighting(), EstimatePose(), PolicyStep()])
     hold = EternalGuard(
         name="HoldOn",
-        child=LookWhereLastSeen("Wait", reason="target briefly lost"),
-        condition=lambda blackboard: _lost_for(blackboard) < timeout,
-        blackboard_keys=[LOST_KEY],
+        child=LookWhereLastSeen("LookWhereLastSeen", reason="target briefly lost"),
+        condition=lambda blackboard: holding(blackboard, lost_timeout, amb_timeout),
+        blackboard_keys=GUARD_KEYS,
     )
     ask = Sequence(
         "SpeakAndWaitForHeadTouch",
         memory=True,
         children=[Speak(text=rec.speech_text), WaitForHeadTouch(timeout_s=rec.head_touch_timeout_s), Retarget()],
     )
-    search = RotateSearch(
-        speed=rec.search_speed, timeout_s=rec.search_timeout_s, head_first=rec.head_first,
-        drive_to_last_seen=rec.drive_to_last_seen,
+    search = EternalGuard(
+        name="SearchUnlessAmbiguous",
+        child=RotateSearch(
+            speed=rec.search_speed, timeout_s=rec.search_timeout_s, head_first=rec.head_first,
+            drive_to_last_seen=rec.drive_to_last_seen,
+        ),
+        condition=lambda blackboard: ambiguous_s(blackboard) is None,
+        blackboard_keys=GUARD_KEYS,
     )
     recover = EternalGuard(
         name="Recover",
         child=Selector("Search", memory=True, children=[search, ask]),
-        condition=lambda blackboard: _lost_for(blackboard) >= timeout,
-        blackboard_keys=[LOST_KEY],
+        condition=lambda blackboard: not holding(blackboard, lost_timeout, amb_timeout),
+        blackboard_keys=GUARD_KEYS,
     )
     root = Selector("Follower", memory=False, children=[follow, hold, recover, StopBase("Idle")])
-    tree = py_trees.trees.BehaviourTree(root)
-    # RotateSearch aims at where the target was last seen: it notes the bearing after every tick
-    tree.add_post_tick_handler(search.remember)
-    return tree
+    return py_trees.trees.BehaviourTree(root)
 
 
 def leaves(tree: py_trees.trees.BehaviourTree) -> list[py_trees.behaviour.Behaviour]:

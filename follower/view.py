@@ -92,7 +92,8 @@ class Snapshotter:
 
     Attaching (first use) adds a tick timer to the tree's visitors and wraps the robot's
     ``_send``/``stop`` so the snapshot holds the command that really reached the robot this tick
-    (leaves like Speak stop the base without writing the blackboard's ``command``).
+    (RotateSearch's ``robot.stop()`` when it gives up, and the app's stop on the way out, do not
+    go through the blackboard's ``command``).
     """
 
     _by_app: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -165,18 +166,22 @@ def build_snapshot(app: Any, snapper: Snapshotter | None = None, sent: list | No
     active: list[str] = []
     running_leaf = None
     for node in app.tree.root.iterate():
-        status[node.name] = node.status.name
+        # this tick only: py_trees leaves a status (and feedback) on a node that was not ticked,
+        # e.g. a lower-priority branch that succeeded once while a higher one now succeeds
+        if node.id not in visited:
+            status[node.name] = Status.INVALID.name
+            continue
+        status[node.name] = visited[node.id].name
         if node.feedback_message:
             feedback[node.name] = node.feedback_message
         cc = getattr(node, "current_child", None)
         if cc is not None:
             current[node.name] = cc.name
-        if node.id in visited:
-            ticked.append(node.name)
-            if not node.children and visited[node.id] != Status.INVALID:
-                active.append(node.name)
-                if visited[node.id] == Status.RUNNING:
-                    running_leaf = node.name
+        ticked.append(node.name)
+        if not node.children and visited[node.id] != Status.INVALID:
+            active.append(node.name)
+            if visited[node.id] == Status.RUNNING:
+                running_leaf = node.name
     pose = bb(keys.TARGET_POSE)
     if sent:
         cmd: Any = sent[-1]

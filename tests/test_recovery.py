@@ -58,7 +58,7 @@ def test_short_loss_holds_still_without_searching():
         world.remove_person(world.target_id)
         ran = step(app, 2.0)  # < lost_timeout_s (3 s)
         assert all("RotateSearch" not in r for r, *_ in ran)
-        assert ran[-1][0].get("Wait") == Status.SUCCESS
+        assert ran[-1][0].get("LookWhereLastSeen") == Status.SUCCESS
         st = world.robot_state()
         assert abs(st.vtheta) < 1e-6 and abs(st.vx) < 1e-6
         assert abs(st.head_yaw - yaw0) < 0.2  # no head sweep either
@@ -88,7 +88,7 @@ def test_brief_loss_looks_where_the_target_left_the_image(side):
         step(app, 1 / app.profile.control_rate_hz)
         at(side * (half_fov + 0.3))  # now outside the image the camera had
         ran = step(app, 2.0)  # < lost_timeout_s (3 s)
-        waits = [r for r in ran if r[0].get("Wait") == Status.SUCCESS]
+        waits = [r for r in ran if r[0].get("LookWhereLastSeen") == Status.SUCCESS]
         assert waits, "the target was not lost at all: the test does not test the hold"
         assert all("RotateSearch" not in r for r, *_ in ran)
         assert all(abs(cmd.vx) < 1e-9 and abs(cmd.vtheta) < 1e-9 for r, _, cmd, _ in waits)  # base still

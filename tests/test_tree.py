@@ -49,7 +49,7 @@ def test_follows_then_recovers_when_target_removed_and_resumes_when_it_reappears
         world.remove_person(world.target_id)
         ran = step(app, 1.5)  # shorter than lost_timeout_s (3 s): hold still, no search
         assert all("RotateSearch" not in r for r in ran)
-        assert ran[-1].get("Wait") == Status.SUCCESS
+        assert ran[-1].get("LookWhereLastSeen") == Status.SUCCESS
         assert abs(world.robot_state().vtheta) < 1e-6
         ran = step(app, 2.5)  # now past the timeout: the search runs and turns the robot
         assert any(r.get("RotateSearch") == Status.RUNNING for r in ran)

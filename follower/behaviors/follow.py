@@ -1,8 +1,14 @@
-"""Following leaves: Track -> EstimatePose -> PolicyStep, and the always-safe StopBase."""
+"""Following leaves: Track -> EstimatePose -> PolicyStep, and the always-safe StopBase.
+
+NoteSighting, which Follow runs between Track and EstimatePose, lives with the recovery leaves
+that read what it notes (recovery.py).
+"""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import py_trees
@@ -11,7 +17,9 @@ from py_trees.common import Access, Status
 from follower.behaviors import keys
 from follower.components import Components
 from follower.control.observation import build_observation, normalised_center
-from follower.types import Command, TargetPose
+from follower.geometry import base_to_world, world_to_base, wrap_angle
+from follower.types import Command, Frame, RobotState, TargetPose
+from follower.types import Track as TrackT
 
 
 class Leaf(py_trees.behaviour.Behaviour):
@@ -45,22 +53,41 @@ class Leaf(py_trees.behaviour.Behaviour):
 class Track(Leaf):
     """Read the newest RGB frame, detect and track people, report whether the target is seen.
 
-    [r] none  [w] rgb_frame, robot_state, detections, tracks, target, target_id, lost_for_s,
-    last_seen, perception_age_s. SUCCESS when the locked target is seen in a fresh frame.
+    On a new frame it also reads the depth frame once and gives every detection its odometry-frame
+    position (``Detection.xy``) before the tracker sees them (the tracker gates on it), fills the
+    tracks that carry none, and writes the other people's base-frame positions for the safety
+    layer. It runs first on every tick, so it also clears the per-tick outputs (target_pose,
+    observation, action, safety_rules): a leaf not ticked this tick leaves no value behind.
+
+    [r] none  [w] tick, rgb_frame, robot_state, detections, tracks, target, target_id, lost_for_s,
+    last_seen, perception_age_s, ambiguity, ambiguous_for_s, others, target_pose, observation,
+    action, safety_rules. SUCCESS when the locked target is seen in a fresh frame.
     """
 
+    PER_TICK = (keys.TARGET_POSE, keys.OBSERVATION, keys.ACTION, keys.SAFETY_RULES)
     WRITES = (
-        keys.RGB_FRAME, keys.ROBOT_STATE, keys.DETECTIONS, keys.TRACKS, keys.TARGET, keys.TARGET_ID,
-        keys.LOST_FOR_S, keys.LAST_SEEN, keys.PERCEPTION_AGE_S,
+        keys.TICK, keys.RGB_FRAME, keys.ROBOT_STATE, keys.DETECTIONS, keys.TRACKS, keys.TARGET, keys.TARGET_ID,
+        keys.LOST_FOR_S, keys.LAST_SEEN, keys.PERCEPTION_AGE_S, keys.AMBIGUITY, keys.AMBIGUOUS_FOR_S, keys.OTHERS,
+        *PER_TICK,
     )
 
     def __init__(self, name: str = "Track") -> None:
         super().__init__(name)
+        self._tick = -1
         self._last_frame_seq: int | None = None
         self._last_cam: tuple[float, float] | None = None
         self._t_start: float | None = None
+        self._tracks: dict[int, TrackT] = {}  # this frame's tracks by id, with xy filled
+        self._ego_motion: Any = None
 
-    def _lost_for(self, t: float) -> float:
+    def setup(self, **kwargs) -> None:
+        super().setup(**kwargs)
+        # lazy: the tracker module pulls filterpy and scipy; `follower tree` builds the tree without them
+        from follower.perception.tracker import EgoMotion
+
+        self._ego_motion = EgoMotion
+
+    def _seconds_lost(self, t: float) -> float:
         """Seconds since the target was seen; before the first sighting, since the tree started."""
         assert self.c is not None
         if self._t_start is None:
@@ -70,6 +97,10 @@ class Track(Leaf):
     def update(self) -> Status:
         c = self.c
         assert c is not None
+        self._tick += 1
+        self.bb.set(keys.TICK, self._tick)
+        for k in self.PER_TICK:
+            self.bb.set(k, None)
         robot = c.robot
         now = robot.now()
         state = robot.state()
@@ -81,43 +112,81 @@ class Track(Leaf):
             self.bb.set(keys.TARGET, None)
             self.bb.set(keys.TRACKS, [])
             self.bb.set(keys.DETECTIONS, [])
-            lost = self._lost_for(now)
+            self.bb.set(keys.OTHERS, [])
+            self._tracks = {}
+            lost = self._seconds_lost(now)
             self.bb.set(keys.LOST_FOR_S, lost)
             self.bb.set(keys.TARGET_ID, c.tracker.target_id)
             self.bb.set(keys.LAST_SEEN, c.tracker.target_last_seen())
+            self._note_ambiguity(now)
             self.feedback_message = "no fresh camera frame"
             return Status.FAILURE
         self.bb.set(keys.RGB_FRAME, frame)
         self.bb.set(keys.PERCEPTION_AGE_S, max(0.0, frame.age(now)))
         if frame.seq != self._last_frame_seq:
             self._last_frame_seq = frame.seq
-            cam = (state.theta + frame.head_yaw, frame.head_pitch)
-            ego = None
-            if self._last_cam is not None:
-                from follower.perception.tracker import EgoMotion
-
-                ego = EgoMotion(d_yaw=_wrap(cam[0] - self._last_cam[0]), d_pitch=cam[1] - self._last_cam[1])
-            self._last_cam = cam
-            dets = c.detector.detect(frame.image)
-            tracks = c.tracker.update(dets, frame.image, frame.t, ego)
-            self.bb.set(keys.DETECTIONS, dets)
-            self.bb.set(keys.TRACKS, tracks)
+            self._perceive(frame, state)
         target = c.tracker.target()
+        if target is not None:
+            target = self._tracks.get(target.track_id, target)
         self.bb.set(keys.TARGET, target)
         self.bb.set(keys.TARGET_ID, c.tracker.target_id)
-        lost = self._lost_for(frame.t)
+        lost = self._seconds_lost(frame.t)
         self.bb.set(keys.LOST_FOR_S, lost)
         self.bb.set(keys.LAST_SEEN, c.tracker.target_last_seen())
+        amb = self._note_ambiguity(frame.t)
         n = len(self.get(keys.TRACKS, []) or [])
         if target is None:
-            self.feedback_message = f"target {c.tracker.target_id} not seen ({n} people, lost {lost:.1f} s)"
+            why = f"; {getattr(amb, 'candidates', '2+')} candidates, cannot tell" if amb is not None else ""
+            self.feedback_message = f"target {c.tracker.target_id} not seen ({n} people, lost {lost:.1f} s){why}"
             return Status.FAILURE
         self.feedback_message = f"target {target.track_id} of {n} people"
         return Status.SUCCESS
 
+    def _perceive(self, frame: Frame, state: RobotState) -> None:
+        """Detect, place each detection with the depth frame, track; once per new frame."""
+        c = self.c
+        assert c is not None
+        cam = (state.theta + frame.head_yaw, frame.head_pitch)
+        ego = None
+        if self._last_cam is not None:
+            ego = self._ego_motion(d_yaw=float(wrap_angle(cam[0] - self._last_cam[0])), d_pitch=cam[1] - self._last_cam[1])
+        self._last_cam = cam
+        dets = c.detector.detect(frame.image)
+        depth = c.robot.depth.read_latest(c.profile.camera.max_frame_age_s)
+        if depth is not None:
+            dets = [replace(d, xy=self._odom_xy(d.box, depth, state)) for d in dets]
+        tracks = c.tracker.update(dets, frame.image, frame.t, ego)
+        if depth is not None:  # a tracker that does not carry its detection's xy (the oracle)
+            tracks = [tr if tr.xy is not None else replace(tr, xy=self._odom_xy(tr.box, depth, state)) for tr in tracks]
+        self._tracks = {tr.track_id: tr for tr in tracks}
+        tid = c.tracker.target_id
+        others = [
+            world_to_base(tr.xy[0] - state.x, tr.xy[1] - state.y, state.theta)
+            for tr in tracks
+            if tr.track_id != tid and tr.xy is not None
+        ]
+        self.bb.set(keys.DETECTIONS, dets)
+        self.bb.set(keys.TRACKS, tracks)
+        self.bb.set(keys.OTHERS, others)
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+    def _odom_xy(self, box, depth: Frame, state: RobotState) -> tuple[float, float] | None:
+        assert self.c is not None
+        p = self.c.pose.estimate(box, depth.image, depth.head_yaw, depth.head_pitch)
+        if not (p.valid and math.isfinite(p.x) and math.isfinite(p.y)):
+            return None
+        dx, dy = base_to_world(p.x, p.y, state.theta)
+        return state.x + dx, state.y + dy
+
+    def _note_ambiguity(self, t: float) -> Any:
+        """The tracker's ambiguity (target lost among look-alikes), if it reports one."""
+        assert self.c is not None
+        ask = getattr(self.c.tracker, "ambiguity", None)  # optional in TrackerLike's older trackers
+        amb = ask() if callable(ask) else None
+        self.bb.set(keys.AMBIGUITY, amb)
+        since = getattr(amb, "since_t", t)
+        self.bb.set(keys.AMBIGUOUS_FOR_S, None if amb is None else max(0.0, t - float(since)))
+        return amb
 
 
 class EstimatePose(Leaf):
@@ -157,20 +226,21 @@ class EstimatePose(Leaf):
 class PolicyStep(Leaf):
     """Build the shared observation, ask the controller, pass the safety layer, send.
 
-    [r] target, target_pose, tracks, robot_state, perception_age_s
+    The controller is reset when following starts (the previous tick did not follow), not on
+    every tick: py_trees re-initialises a behaviour that returned SUCCESS on each tick, so
+    ``initialise`` cannot tell a new start from the next step.
+
+    [r] tick, target, target_pose, others, robot_state, perception_age_s
     [w] observation, action, command, safety_rules
     """
 
-    READS = (keys.TARGET, keys.TARGET_POSE, keys.TRACKS, keys.ROBOT_STATE, keys.PERCEPTION_AGE_S)
+    READS = (keys.TICK, keys.TARGET, keys.TARGET_POSE, keys.OTHERS, keys.ROBOT_STATE, keys.PERCEPTION_AGE_S)
     WRITES = (keys.OBSERVATION, keys.ACTION, keys.COMMAND, keys.SAFETY_RULES)
 
     def __init__(self, name: str = "PolicyStep") -> None:
         super().__init__(name)
         self._last_sent: Command | None = None
-
-    def initialise(self) -> None:
-        if self.c is not None:
-            self.c.controller.reset()
+        self._followed_at: int | None = None  # the tick this leaf last sent a command
 
     def update(self) -> Status:
         c = self.c
@@ -181,16 +251,21 @@ class PolicyStep(Leaf):
         if target is None or pose is None or not pose.valid or state is None:
             self.feedback_message = "no target pose"
             return Status.FAILURE
+        tick = self.get(keys.TICK)
+        if self._followed_at is None or tick != self._followed_at + 1:  # following starts (again)
+            c.controller.reset()
+            self._last_sent = None
         cam = c.profile.camera
         cx, cy = normalised_center(target.box, cam.width, cam.height)
         last = self._last_sent or Command(state.vx, state.vy, state.vtheta, state.head_yaw, state.head_pitch)
         obs = build_observation(cx, cy, pose.distance, np.array([last.vx, last.vy, last.vtheta]), np.array([state.head_yaw, state.head_pitch]))
         action = np.asarray(c.controller.act(obs), dtype=np.float64)
         cmd = Command.from_array(action) if action.shape[-1] >= 5 else Command()
-        others = self._others(target)
+        others = self.get(keys.OTHERS) or []
         safe = c.safety.filter(cmd, state, pose, self.get(keys.PERCEPTION_AGE_S, math.inf), others)
         sent = c.robot.send(safe.command)
         self._last_sent = sent
+        self._followed_at = tick
         self.bb.set(keys.OBSERVATION, obs)
         self.bb.set(keys.ACTION, action)
         self.bb.set(keys.COMMAND, sent)
@@ -198,29 +273,6 @@ class PolicyStep(Leaf):
         rules = f" [{', '.join(safe.rules)}]" if safe.rules else ""
         self.feedback_message = f"vx={sent.vx:+.2f} vth={sent.vtheta:+.2f} yaw={sent.head_yaw:+.2f}{rules}"
         return Status.SUCCESS
-
-    def _others(self, target) -> list[tuple[float, float]]:
-        """Base-frame positions of the other people in view, so the safety layer keeps clear of them too."""
-        c = self.c
-        assert c is not None
-        tracks = self.get(keys.TRACKS) or []
-        if len(tracks) <= 1:
-            return []
-        depth = c.robot.depth.read_latest(c.profile.camera.max_frame_age_s)
-        if depth is None:
-            return []
-        out = []
-        for tr in tracks:
-            if tr.track_id == target.track_id:
-                continue
-            p = c.pose.estimate(tr.box, depth.image, depth.head_yaw, depth.head_pitch)
-            if p.valid:
-                out.append((p.x, p.y))
-        return out
-
-    def terminate(self, new_status: Status) -> None:
-        if new_status == Status.INVALID:
-            self._last_sent = None
 
 
 class StopBase(Leaf):
