@@ -154,6 +154,8 @@ class RecoveryConfig(_Section):
     drive_to_last_seen: bool = False
     speech_text: str = "I lost you. Please stand in front of me and touch my head."
     head_touch_timeout_s: float = Field(30.0, gt=0.0, le=3600.0)
+    # target lost among look-alikes the tracker cannot tell apart: hold this long, then ask (no search)
+    ambiguity_timeout_s: float = Field(2.0, ge=0.0, le=120.0)
 
 
 class SafetyConfig(_Section):
