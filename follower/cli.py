@@ -198,6 +198,28 @@ def replay(
 
 
 @app.command()
+def perceive(
+    source: Annotated[Path, typer.Argument(help="A video file, a folder of images (NAME_depth.png beside NAME.png adds depth) or a `follower run --record` directory.")],
+    out: Annotated[Path, typer.Option("--out", help="Output directory: perception.json, frames.jsonl, perception.mp4 or frames/*.png.")],
+    profile: ProfileOpt = "sim",
+    set_: SetOpt = None,
+    width: Annotated[Optional[int], typer.Option(help="Rescale each frame to this width first (320: Pepper's top camera).", min=32, max=4096)] = None,
+    every: Annotated[int, typer.Option(help="Use every N-th frame.", min=1)] = 1,
+    max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Stop after this many frames.", min=1)] = None,
+    fps: Annotated[float, typer.Option(help="Frame rate of an image folder (videos and recordings carry their own).", min=0.1, max=1000)] = 15.0,
+    frames: Annotated[str, typer.Option("--frames", help="Annotated output: auto (a video for a video, PNGs otherwise), video, png or none.")] = "auto",
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar.")] = True,
+) -> None:
+    """Run the detector, tracker (and pose, with depth) on footage; annotated frames + perception.json."""
+    from follower.perceive import perceive as do_perceive
+
+    prof = _profile(profile, set_)
+    s = do_perceive(prof, source, out, fps=fps, every=every, max_frames=max_frames, width=width, write_frames=frames, progress=progress)
+    _print_metrics(s, ("frames", "mean_boxes_per_frame", "detector_ms_p50", "detector_ms_p95", "tracker_ms_p50",
+                       "distinct_track_ids", "target_id", "abstained_frames"), out / "perception.json")
+
+
+@app.command()
 def tree(profile: ProfileOpt = "sim", set_: SetOpt = None) -> None:
     """Print the behaviour tree that `run` would tick, without starting anything."""
     from follower.tree import build_tree, render
@@ -284,8 +306,11 @@ def eval_tracking_cmd(
     boxes: Annotated[
         str, typer.Option(help="Where boxes come from: 'detector' (the profile's detector) or 'noisy-truth' (segmentation boxes with noise).")
     ] = "detector",
+    lookalike_fraction: Annotated[
+        float, typer.Option("--lookalike-fraction", help="Fraction of the crossers dressed like the target (CIE76 dE < 15, same height), 0-1.", min=0.0, max=1.0)
+    ] = 0.0,
 ) -> None:
-    """HOTA, MOTA, IDF1, ID switches and target_kept_rate on scripted crossings and occlusions."""
+    """HOTA, MOTA, IDF1, ID switches, target_kept_rate and identity by truth (hijacks) on scripted crossings and occlusions."""
     from follower.eval.tracking import eval_tracking
 
     prof = _profile(profile, set_)
@@ -296,8 +321,8 @@ def eval_tracking_cmd(
         from follower.perception.detector import make_detector
 
         detector = make_detector(prof.detector, prof.resolve)
-    m = eval_tracking(sequences=sequences, seed=seed, out=out, profile=prof, detector=detector)
-    _print_metrics(m, ("HOTA", "MOTA", "IDF1", "id_switches", "target_kept_rate", "ms_per_frame"), out)
+    m = eval_tracking(sequences=sequences, seed=seed, out=out, profile=prof, detector=detector, lookalike_fraction=lookalike_fraction)
+    _print_metrics(m, ("HOTA", "MOTA", "IDF1", "id_switches", "target_kept_rate", "wrong_person_ticks", "wrong_person_s", "hijacks", "target_id_switches", "ms_per_frame"), out)
 
 
 @eval_app.command("distance")
@@ -321,19 +346,24 @@ def eval_recovery_cmd(
     seed: SeedOpt = 0,
     out: OutDir = Path("out/eval/recovery"),
     distractors: Annotated[int, typer.Option(help="Other people standing around.")] = 0,
+    bystanders: Annotated[int, typer.Option(help="People placed at the move, 30-90 deg from the target's new bearing.", min=0, max=6)] = 0,
+    lookalike: Annotated[bool, typer.Option("--lookalike", help="Bystanders dressed like the target (CIE76 dE < 15) with its height.")] = False,
+    bystander_motion: Annotated[str, typer.Option(help="Bystanders standing, walking (random walker) or mixed.")] = "standing",
     profile: ProfileOpt = "sim",
     set_: SetOpt = None,
 ) -> None:
-    """The paper's recovery protocol: the target jumps out of view; does the robot find them again?"""
+    """The paper's recovery protocol: the target jumps out of view; does the robot find them again, and only them?"""
     from follower.eval.recovery import eval_recovery
 
-    m = eval_recovery(trials, seed, out, _profile(profile, set_), distractors=distractors)
-    _print_metrics(m, ("trials", "first_stage_success_rate", "wrong_person_rate", "median_time_to_reacquire_s", "second_stage_success_rate"), out)
+    m = eval_recovery(trials, seed, out, _profile(profile, set_), distractors=distractors, bystanders=bystanders,
+                      lookalike=lookalike, bystander_motion=bystander_motion)
+    _print_metrics(m, ("trials", "first_stage_success_rate", "wrong_person_rate", "second_stage_rate", "asked_for_help", "hijacks",
+                       "hijack_without_loss", "median_time_to_reacquire_s", "second_stage_success_rate"), out)
 
 
 @eval_app.command("follow")
 def eval_follow_cmd(
-    scenario: Annotated[str, typer.Option(help="Scenario: 1, 2, 3 or a path to a scenario YAML.")] = "1",
+    scenario: Annotated[str, typer.Option(help="Scenario: 1, 2, 3, a shipped name (corridor_lookalike, zigzag_lookalike, home_lookalike) or a path to a scenario YAML.")] = "1",
     controller: Annotated[str, typer.Option(help="ppo or proportional.")] = "ppo",
     seed: SeedOpt = 0,
     out: OutDir = Path("out/eval/follow"),
@@ -344,7 +374,8 @@ def eval_follow_cmd(
     from follower.eval.follow import eval_follow
 
     m = eval_follow(scenario, controller, seed, out, _profile(profile, set_))
-    _print_metrics(m, ("completed", "in_range_fraction", "mean_abs_distance_error_m", "min_distance_m", "max_distance_m", "lost_events", "target_id_switches"), out)
+    _print_metrics(m, ("completed", "in_range_fraction", "mean_abs_distance_error_m", "min_distance_m", "max_distance_m", "lost_events",
+                       "target_id_switches", "wrong_person_ticks", "wrong_person_s", "hijacks"), out)
 
 
 # ---------------------------------------------------------------- calibrate
