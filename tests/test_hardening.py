@@ -1,0 +1,313 @@
+"""Issue 19 (hardening): interrupts, metrics on every exit path, one-line errors, odd input.
+
+CLI items run end to end: in a subprocess where signals or the process's own stderr matter, else
+through ``follower.cli.main`` in-process (same code path, no interpreter start-up per case).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+PY = sys.executable
+ROOT = Path(__file__).resolve().parent.parent
+FOLLOWER = str(Path(PY).with_name("follower"))
+FAST_RUN = ["run", "--profile", "sim", "--fast", "--no-live", "--set", "perception=oracle", "--controller", "proportional"]
+
+
+def cli(args: list[str], capsys) -> tuple[int, str, str]:
+    """``follower ARGS`` through the real entry point, in this process: (status, stdout, stderr)."""
+    from follower import cli as cli_mod
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    argv = sys.argv
+    sys.argv = ["follower", *args]
+    code = 0
+    try:
+        cli_mod.main()
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    finally:
+        sys.argv = argv
+        for s, h in old.items():
+            signal.signal(s, h)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------- item 4: interrupts
+
+
+def _wait_sigterm_caught(pid: int, timeout: float = 60.0) -> None:
+    """Until the process catches SIGTERM (the CLI's first lines installed its handler)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            return
+        caught = int(next(ln.split()[1] for ln in status.splitlines() if ln.startswith("SigCgt:")), 16)
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.005)
+    raise AssertionError("the CLI never installed its SIGTERM handler")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+def test_ctrl_c_while_importing_is_one_line_and_130():
+    p = subprocess.Popen([FOLLOWER, *FAST_RUN, "--duration", "5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_sigterm_caught(p.pid)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, (p.returncode, err)
+    line = one_error_line(err)
+    assert "SIGINT" in line and "while" in line, line
+
+
+def _stream(p: subprocess.Popen, which: str, sink: list[str]) -> threading.Thread:
+    def pump() -> None:
+        for line in getattr(p, which):
+            sink.append(line)
+
+    t = threading.Thread(target=pump, daemon=True)
+    t.start()
+    return t
+
+
+def _wait_for(lines: list[str], pred, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(pred(ln) for ln in list(lines)):
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out; got {lines[-5:]}")
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_during_start_up_exits_non_zero_with_metrics(tmp_path, sig, code):
+    """Sent while the app sets up (the detector's log line comes from setup): not 0, one line, metrics."""
+    m = tmp_path / "m.json"
+    args = ["run", "--profile", "sim", "--fast", "--no-live", "--duration", "30", "--metrics-out", str(m), "-v"]
+    p = subprocess.Popen([FOLLOWER, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err: list[str] = []
+    out: list[str] = []
+    te, to = _stream(p, "stderr", err), _stream(p, "stdout", out)
+    _wait_for(err, lambda ln: "INFO" in ln)
+    p.send_signal(sig)
+    p.wait(timeout=120)
+    te.join(10)
+    to.join(10)
+    assert p.returncode == code, (p.returncode, err[-5:])
+    msgs = [ln for ln in err if ln.startswith("error:")]
+    assert len(msgs) == 1 and signal.Signals(sig).name in msgs[0], err
+    assert not any("Traceback" in ln for ln in err)
+    data = json.loads(m.read_text())
+    assert data["ended"] == "signal" and data["signal"] == signal.Signals(sig).name
+
+
+def test_ctrl_c_while_running_exits_130_with_what_was_measured(tmp_path):
+    m = tmp_path / "m.json"
+    p = subprocess.Popen([FOLLOWER, *FAST_RUN, "--duration", "600", "--metrics-out", str(m)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    out: list[str] = []
+    err: list[str] = []
+    to, te = _stream(p, "stdout", out), _stream(p, "stderr", err)
+    _wait_for(out, lambda ln: ln.startswith("t=") and "t=   0.0s" not in ln)
+    p.send_signal(signal.SIGINT)
+    p.wait(timeout=120)
+    to.join(10)
+    te.join(10)
+    assert p.returncode == 130, err
+    assert "stopped by SIGINT" in one_error_line("".join(err))
+    data = json.loads(m.read_text())
+    assert data["ended"] == "signal" and data["ticks"] > 0
+
+
+# ----------------------------------------------------------------------------- item 5: metrics on every exit path
+
+_CRASH = textwrap.dedent('''
+    import sys
+    from follower import app as app_mod
+    from follower.errors import RobotConnectionError
+    kind = sys.argv.pop(1)
+    orig = app_mod.FollowerApp.tick
+    def tick(self):
+        orig(self)
+        self._n = getattr(self, "_n", 0) + 1
+        if self._n == 20:
+            if kind == "lost":
+                raise RobotConnectionError("lost the robot (test): no reply for 3.0 s")
+            raise RuntimeError("a leaf crashed (test)")
+    app_mod.FollowerApp.tick = tick
+    from follower.cli import main
+    sys.argv[0] = "follower"
+    main()
+''')
+
+
+@pytest.mark.parametrize("kind, code, text", [("lost", 3, "lost the robot"), ("crash", 1, "a leaf crashed")])
+def test_metrics_written_when_the_run_fails(tmp_path, kind, code, text):
+    script = tmp_path / "crash.py"
+    script.write_text(_CRASH)
+    m = tmp_path / "m.json"
+    r = subprocess.run([PY, str(script), kind, *FAST_RUN, "--duration", "30", "--metrics-out", str(m)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == code, r.stderr[-2000:]
+    assert text in one_error_line(r.stderr)
+    data = json.loads(m.read_text())
+    assert data["ended"] == "error" and text in data["error"]
+    assert data["ticks"] == 19 and data["sim_time_s"] > 0  # the 20th tick raised
+
+
+def test_metrics_ok_and_never_nan(tmp_path, capsys):
+    from follower.app import write_metrics
+
+    f = tmp_path / "nan.json"
+    write_metrics({"a": float("nan"), "b": [1.0, float("inf")], "c": {"d": -math.inf}}, f)
+    assert json.loads(f.read_text(), parse_constant=lambda c: pytest.fail(f"bare {c} in JSON")) == {"a": None, "b": [1.0, None], "c": {"d": None}}
+    m = tmp_path / "m.json"
+    code, out, err = cli([*FAST_RUN, "--duration", "1", "--metrics-out", str(m)], capsys)
+    assert code == 0, err
+    assert json.loads(m.read_text())["ended"] == "ok"
+
+
+# ----------------------------------------------------------------------------- item 9: scenarios
+
+SCENARIO_CASES = [
+    ("corridors: [{path: [[-1, 0], [5, 0]], width: wide}]", "corridors[0].width", "'wide'"),
+    ("target: {path: [[1, 0], [3, 0]], speed: fast}", "target.speed", "'fast'"),
+    ("target: {path: [[1, 0], [3, 0]], height: tall}", "target.height", "'tall'"),
+    ("robot: [0, 0, 0]", "robot", "[0, 0, 0]"),
+    ("corridors: 5", "corridors", "5"),
+    ("target: {path: [[.nan, 0], [3, 0]]}", "target.path[0][0]", "finite"),
+    ("corridors: [{path: [[-1, 0], [-1, 0], [5, 0]]}]", "corridors[0].path", "same point"),
+    ("corridors: [{path: [[-1, 0], [5, 0]], width: 0}]", "corridors[0].width", "greater than or equal to 0.8"),
+    ("walls: [[2, -1, 2, 1]]\ntarget: {path: [[2, 0], [3, 0]]}", "target.path[0]", "inside a wall"),
+    ("target: {path: [[0.1, 0], [3, 0]]}", "target.path[0]", "from the robot"),
+    ("target: {path: [[3, 0]]}", "target.path", "two or more points"),
+    ("name: a\nname: b", "duplicate key 'name'", "line 1"),
+    ("people: [{behaviour: random, start: [5, 0.5], seed: 3, colour: red}]", "people[0].colour", "unknown field"),
+]
+
+
+@pytest.mark.parametrize("text, field, allowed", SCENARIO_CASES)
+def test_bad_scenario_is_one_line_naming_the_field(tmp_path, capsys, text, field, allowed):
+    f = tmp_path / "sc.yaml"
+    f.write_text(text + "\n")
+    code, out, err = cli([*FAST_RUN, "--duration", "1", "--scenario", str(f)], capsys)
+    assert code == 2, err
+    line = one_error_line(err)
+    assert field in line and allowed in line, line
+
+
+def test_shipped_scenarios_still_validate():
+    from follower.sim.scenario import load_scenario
+
+    for name in ("1", "2", "3", str(ROOT / "tests/data/corridor_pepper_pace.yaml")):
+        assert load_scenario(name).target is not None
+
+
+# ----------------------------------------------------------------------------- item 12: option values
+
+
+@pytest.mark.parametrize(
+    "args, text",
+    [
+        (["run", "--seed", "-1"], "--seed"),
+        (["eval", "recovery", "--seed", "4294967296"], "--seed"),
+        (["run", "--duration", "nan"], "--duration"),
+        (["run", "--duration", "-3"], "--duration"),
+        (["run", "--duration", "inf"], "--duration"),
+    ],
+)
+def test_bad_option_values_are_one_line_status_2(capsys, args, text):
+    code, out, err = cli(args, capsys)
+    assert code == 2
+    line = one_error_line(err)
+    assert text in line and ("got" in line or "range" in line), line
+
+
+def test_set_coerces_to_the_fields_type(capsys):
+    from follower.config import load_profile
+
+    assert load_profile("sim", ["sim.scenario=2"]).sim.scenario == "2"
+    assert load_profile("sim", ["recovery.speech_text=yes"]).recovery.speech_text == "yes"
+    assert load_profile("sim", ["recovery.lost_timeout_s=5"]).recovery.lost_timeout_s == 5.0  # numbers stay numbers
+    code, out, err = cli(["check-profile", "--set", "sim.scenario=2"], capsys)
+    assert code == 0, err
+    assert "scenario: '2'" in out
+
+
+# ----------------------------------------------------------------------------- item 13: one line, unwrapped
+
+
+def test_errors_are_not_wrapped_when_stderr_is_not_a_terminal(tmp_path):
+    f = tmp_path / ("a-rather-long-directory-name-" * 3) / "profile.yaml"
+    f.parent.mkdir()
+    f.write_text("distances: {max_m: 50}\nrecovery: {search_speed: -1}\n")
+    env = {**os.environ, "COLUMNS": "40"}
+    r = subprocess.run([FOLLOWER, "check-profile", "--profile", str(f)], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 2
+    line = one_error_line(r.stderr)
+    assert len(line) > 120 and "distances.max_m" in line and "recovery.search_speed" in line
+
+
+# ----------------------------------------------------------------------------- item 14: silent no-ops
+
+
+def test_empty_profile_is_warned(tmp_path, capsys):
+    f = tmp_path / "empty.yaml"
+    f.write_text("# nothing here\n")
+    code, out, err = cli(["check-profile", "--profile", str(f)], capsys)
+    assert code == 0
+    assert "warning:" in err and "empty" in err and "default" in err
+
+
+def test_duplicate_profile_key_is_an_error(tmp_path, capsys):
+    f = tmp_path / "dup.yaml"
+    f.write_text("distances: {desired_m: 1.2}\ndistances: {desired_m: 0.8}\n")
+    code, out, err = cli(["check-profile", "--profile", str(f)], capsys)
+    assert code == 2
+    line = one_error_line(err)
+    assert "duplicate key 'distances'" in line and "line 2" in line
+
+
+def test_homography_outside_the_image_is_warned(capsys):
+    code, out, err = cli(["check-profile", "--set", "pose.homography=[[1,0,5000],[0,1,5000],[0,0,1]]"], capsys)
+    assert code == 0
+    assert "warning:" in err and "pose.homography" in err
+    code, out, err = cli(["check-profile"], capsys)
+    assert "warning" not in err
+
+
+def test_stale_frames_say_why_the_robot_is_still(oracle_profile, capsys):
+    from follower import errors
+    from follower.app import FollowerApp
+
+    errors._last_warned.clear()
+    app = FollowerApp(oracle_profile, scenario="1", seed=0)
+    app.setup()
+    app.robot.rgb.read_latest = lambda *a, **k: None  # every frame too old (a --slow robot)
+    m = app.run(4.0, fast=True)
+    err = capsys.readouterr().err
+    assert m.ticks > 0
+    warnings = [ln for ln in err.splitlines() if "not moving" in ln]
+    assert len(warnings) == 1, err  # rate-limited
+    assert "camera.max_frame_age_s" in warnings[0]
