@@ -326,7 +326,12 @@ def load_recording(path: Path | str) -> Recording:
             raise ValueError("not an object")
     except (OSError, UnicodeDecodeError, ValueError) as e:
         raise RecordingError(f"{meta_path} is unreadable: {e}") from None
-    if meta.get("format", FORMAT) > FORMAT:
+    fmt = meta.get("format", FORMAT)
+    if isinstance(fmt, str) and fmt.strip().isdigit():  # "1": read as 1 (follower.replay warns)
+        fmt = int(fmt.strip())
+    if not isinstance(fmt, int) or isinstance(fmt, bool):
+        raise RecordingError(f"{meta_path}: format must be an integer (this version reads {FORMAT}), got {fmt!r}")
+    if fmt > FORMAT:
         raise RecordingError(f"{p} was recorded in format {meta.get('format')}; this version reads format {FORMAT}")
     try:
         data = ticks_path.read_bytes()
