@@ -6,6 +6,7 @@ tree from ``build_tree(recorded profile)``: no robot, simulator or model is need
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -13,9 +14,111 @@ from typing import Any
 import numpy as np
 from rich.console import Console
 
+from follower.errors import warn
 from follower.record import Recording, RecordingError, load_recording
 from follower.tree import build_tree
 from follower.view import LiveView, LogView
+
+
+MAX_GAP_S = 2.0  # a longer gap in the recorded robot clock is played as this long (and said)
+
+
+def _number(v: Any) -> float | None:
+    """A finite real number, else None (bools, strings, NaN and infinities are not numbers here)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def _numbers(v: Any, n: int) -> list[float] | None:
+    """The first ``n``+ entries of a list, all finite numbers, else None."""
+    if not isinstance(v, list) or len(v) < n:
+        return None
+    out = [_number(x) for x in v]
+    return None if any(x is None for x in out[:n]) else out  # type: ignore[return-value]
+
+
+def _str_map(v: Any) -> dict[str, str]:
+    if not isinstance(v, dict):
+        return {}
+    return {str(k): x if isinstance(x, str) else str(x) for k, x in v.items() if x is not None}
+
+
+def clean_tick(s: dict[str, Any], index: int) -> tuple[dict[str, Any] | None, bool]:
+    """A recorded tick the views can draw: (tick, whether a field had to be dropped), or (None, _)
+    when it has no usable robot time ``t`` (missing, null, not a number): such a tick is skipped."""
+    t = _number(s.get("t"))
+    if t is None:
+        return None, True
+    out = dict(s)
+    fixed = False
+
+    def put(key: str, value: Any) -> None:
+        nonlocal fixed
+        if s.get(key) is not None and value is None:
+            fixed = True
+        out[key] = value
+
+    out["t"] = t
+    i = s.get("i")
+    out["i"] = i if isinstance(i, int) and not isinstance(i, bool) else index
+    fixed = fixed or ("i" in s and out["i"] != i)
+    for key in ("hz", "distance_m", "bearing_deg"):
+        put(key, _number(s.get(key)))
+    for key in ("leaf", "frame"):
+        v = s.get(key)
+        put(key, v if isinstance(v, str) else None)
+    tid = s.get("target_id")
+    put("target_id", tid if isinstance(tid, (int, str)) and not isinstance(tid, bool) else None)
+    people = s.get("people")
+    put("people", people if isinstance(people, int) and not isinstance(people, bool) else None)
+    cmd = s.get("cmd")
+    c = None
+    if isinstance(cmd, list) and len(cmd) >= 5 and _numbers(cmd, 3) is not None:
+        c = [_number(x) for x in cmd[:5]]
+    put("cmd", c)
+    safety = s.get("safety")
+    out["safety"] = [str(r) for r in safety] if isinstance(safety, list) else []
+    fixed = fixed or (safety is not None and not isinstance(safety, list))
+    for key in ("status", "feedback", "current"):
+        v = s.get(key)
+        out[key] = _str_map(v)
+        fixed = fixed or (v is not None and not isinstance(v, dict))
+    for key, n in (("tracks", 5), ("detections", 4)):
+        v = s.get(key)
+        rows = [r for r in (v if isinstance(v, list) else []) if _numbers(r, n) is not None]
+        fixed = fixed or (v is not None and (not isinstance(v, list) or len(rows) != len(v)))
+        out[key] = rows
+    return out, fixed
+
+
+def clean_ticks(ticks: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
+    """The ticks a replay can play, in robot-clock order, and one warning per kind of problem:
+    ticks without a usable ``t`` are skipped, a clock going back is held, odd fields are dropped."""
+    out: list[dict[str, Any]] = []
+    skipped, fixed, back = [], 0, 0
+    last_t: float | None = None
+    for k, s in enumerate(ticks):
+        c, was_fixed = clean_tick(s, k) if isinstance(s, dict) else (None, True)
+        if c is None:
+            skipped.append(k + 1)
+            continue
+        fixed += was_fixed
+        if last_t is not None and c["t"] < last_t:
+            c["t"] = last_t
+            back += 1
+        last_t = c["t"]
+        out.append(c)
+    warnings = []
+    if skipped:
+        first = ", ".join(map(str, skipped[:5])) + (", ..." if len(skipped) > 5 else "")
+        warnings.append(f"skipped {len(skipped)} tick(s) without a usable robot time 't' (a finite number): tick(s) {first}")
+    if back:
+        warnings.append(f"{back} tick(s) go back in robot time: held at the previous time")
+    if fixed:
+        warnings.append(f"{fixed} tick(s) had fields of the wrong type: shown as '-'")
+    return out, warnings
 
 
 def _warn(console: Console, rec: Recording) -> None:
@@ -41,10 +144,15 @@ def replay(
     if not speed > 0:
         raise RecordingError(f"--speed must be > 0, got {speed}")
     rec = load_recording(dir)
-    console = console or Console(highlight=False)
+    console = console or Console(highlight=False, soft_wrap=True)
     _warn(console, rec)
+    if isinstance(rec.meta.get("format"), str):
+        warn(f"{rec.path}: meta.json's format is the text {rec.meta['format']!r}, read as the number {int(rec.meta['format'])}")
+    rec.ticks, problems = clean_ticks(rec.ticks)
+    for problem in problems:
+        warn(f"{rec.path}: {problem}")
     if video is not None:
-        out, n = render_video(rec, Path(video))
+        out, n = render_video(rec, Path(video))  # the cleaned ticks
         console.print(f"wrote {out} ({n} frames)", markup=False)
         return
     if not rec.ticks:
@@ -58,15 +166,32 @@ def replay(
 
     def play() -> None:
         last = len(rec.ticks) - 1
+        played = 0.0  # robot time played so far, with long gaps shortened to MAX_GAP_S
+        prev = t0_rec
+        gaps = 0
+        undrawable = 0
         for k, s in enumerate(rec.ticks):
+            gap = s["t"] - prev
+            prev = s["t"]
+            if gap > MAX_GAP_S:
+                gaps += 1
+                if gaps == 1:
+                    warn(f"{rec.path}: a gap of {gap:.1f} s in robot time before tick {s['i']}: played as {MAX_GAP_S:g} s (so are any later ones)")
+                gap = MAX_GAP_S
+            played += gap
             if not fast:
-                wait = (s["t"] - t0_rec) / speed - (time.perf_counter() - t0_wall)
+                wait = played / speed - (time.perf_counter() - t0_wall)
                 if wait > 0:
-                    time.sleep(wait)
-            if use_live:
-                view.show(s, profile, force=(k == last))
-            else:
-                view.show(s)
+                    time.sleep(min(wait, MAX_GAP_S))
+            try:
+                if use_live:
+                    view.show(s, profile, force=(k == last))
+                else:
+                    view.show(s)
+            except (TypeError, ValueError, KeyError, IndexError, AttributeError) as e:
+                undrawable += 1
+                if undrawable == 1:
+                    warn(f"{rec.path}: tick {s.get('i')} cannot be shown ({type(e).__name__}: {e}); skipping such ticks")
 
     try:
         if use_live:

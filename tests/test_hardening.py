@@ -311,3 +311,68 @@ def test_stale_frames_say_why_the_robot_is_still(oracle_profile, capsys):
     warnings = [ln for ln in err.splitlines() if "not moving" in ln]
     assert len(warnings) == 1, err  # rate-limited
     assert "camera.max_frame_age_s" in warnings[0]
+
+
+# ----------------------------------------------------------------------------- item 11: replay lines
+
+
+def _recording(tmp_path: Path, ticks: list, meta_extra: dict | None = None, raw_lines: list[str] | None = None) -> Path:
+    from follower.config import Profile
+
+    d = tmp_path / "rec"
+    d.mkdir()
+    meta = {"format": 1, "profile": Profile().model_dump(mode="json"), "ended": "now", **(meta_extra or {})}
+    (d / "meta.json").write_text(json.dumps(meta))
+    lines = [json.dumps(t) for t in ticks] + (raw_lines or [])
+    (d / "ticks.jsonl").write_text("".join(line + "\n" for line in lines))
+    return d
+
+
+def _tick(i: int, t, **kw) -> dict:
+    s = {"i": i, "t": t, "hz": 15.0, "leaf": "PolicyStep", "status": {"PolicyStep": "RUNNING"}, "feedback": {}, "current": {},
+         "target_id": 1, "people": 1, "distance_m": 1.0, "bearing_deg": 0.0, "cmd": [0.1, 0.0, 0.0, 0.0, 0.0], "safety": []}
+    s.update(kw)
+    if t is ...:
+        del s["t"]
+    return s
+
+
+def test_replay_skips_ticks_without_a_usable_time(tmp_path, capsys):
+    d = _recording(tmp_path, [_tick(0, 0.0), _tick(1, ...), _tick(2, "abc"), _tick(3, None), _tick(4, 0.2)],
+                   raw_lines=['{"i": 5, "t": NaN}'])
+    code, out, err = cli(["replay", str(d), "--no-live", "--fast"], capsys)
+    assert code == 0, err
+    assert "Traceback" not in err
+    assert "skipped 4 tick(s)" in err and "'t'" in err
+    assert "replayed 2 ticks" in out
+
+
+def test_replay_string_format_is_read_with_a_warning(tmp_path, capsys):
+    d = _recording(tmp_path, [_tick(0, 0.0), _tick(1, 0.1)], meta_extra={"format": "1"})
+    code, out, err = cli(["replay", str(d), "--no-live", "--fast"], capsys)
+    assert code == 0, err
+    assert "warning:" in err and "format" in err
+    (tmp_path / "x").mkdir()
+    d2 = _recording(tmp_path / "x", [_tick(0, 0.0)], meta_extra={"format": "one"})
+    code, out, err = cli(["replay", str(d2), "--no-live"], capsys)
+    assert code == 2
+    assert "format" in one_error_line(err)
+
+
+def test_replay_does_not_sleep_through_a_huge_gap(tmp_path, capsys, monkeypatch):
+    import follower.replay as replay_mod
+
+    slept: list[float] = []
+    monkeypatch.setattr(replay_mod.time, "sleep", lambda s: slept.append(s))
+    d = _recording(tmp_path, [_tick(0, 0.0), _tick(1, 1e9), _tick(2, 1e9 + 0.1)])
+    code, out, err = cli(["replay", str(d), "--no-live", "--speed", "100"], capsys)
+    assert code == 0, err
+    assert sum(slept) < 5.0, slept
+    assert "gap" in err and "warning:" in err
+
+
+def test_replay_odd_fields_are_shown_as_dashes(tmp_path, capsys):
+    d = _recording(tmp_path, [_tick(0, 0.0, cmd="fast", distance_m="near", safety=5, status=[1], tracks=[[1, "a"]], leaf=3)])
+    code, out, err = cli(["replay", str(d), "--no-live", "--fast"], capsys)
+    assert code == 0, err
+    assert "wrong type" in err and "replayed 1 ticks" in out
