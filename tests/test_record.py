@@ -19,7 +19,7 @@ from follower.app import FollowerApp
 from follower.config import load_profile
 from follower.record import Recorder, RecordingError, load_recording
 from follower.replay import render_video, replay
-from follower.tree import build_tree
+from follower.tree import LEAF_NAMES, build_tree
 from follower.view import LiveView, LogView, render_text, snapshot
 
 CORRIDOR = {
@@ -95,6 +95,8 @@ def test_recording_holds_what_happened_each_tick(recorded):
         for name, st in w["leaves"].items():
             assert s["status"][name] == st
             leaves_seen.add((name, st))
+        for name in set(LEAF_NAMES) - set(w["leaves"]):  # not ticked this tick: no status, no feedback
+            assert s["status"][name] == "INVALID" and name not in s["feedback"]
         np.testing.assert_allclose(s["truth"]["robot"], w["robot"], atol=1e-5)
         if w["target_distance"] is None:
             assert s["truth"]["target_distance_m"] is None
