@@ -4,6 +4,11 @@ The full loop runs: rendered cameras, the profile's perception (the project's de
 and depth pose by default), the tree, the chosen controller and the safety layer. The figure
 draws both paths over the map, outbound blue and return red, with grey lines joining the
 person's and the robot's positions at the same instants.
+
+``scenario`` is 1, 2, 3, a shipped scenario's name (``corridor_lookalike``, ``zigzag_lookalike``,
+``home_lookalike``: the same walks with a person dressed like the target crossing between robot
+and target) or a path. Identity is by truth at every tick (:mod:`follower.eval.identity`):
+``wrong_person_ticks``, ``wrong_person_s``, ``hijacks`` beside ``target_id_switches``.
 """
 
 from __future__ import annotations
@@ -85,6 +90,8 @@ def eval_follow(
         "max_distance_m": metrics["max_distance_m"],
         "lost_events": metrics["lost_events"],
         "target_id_switches": metrics["target_id_switches"],
+        **{k: metrics.get(k) for k in ("wrong_person_ticks", "wrong_person_s", "hijacks", "right_person_ticks", "ambiguous_ticks",
+                                       "unmatched_ticks", "wrong_people", "identity_rule")},
         "sim_time_s": metrics["sim_time_s"],
         "wall_time_s": metrics["wall_time_s"],
         "status_counts": metrics["status_counts"],
