@@ -230,7 +230,10 @@ class PolicyStep(Leaf):
     every tick: py_trees re-initialises a behaviour that returned SUCCESS on each tick, so
     ``initialise`` cannot tell a new start from the next step.
 
-    [r] tick, target, target_pose, others, robot_state, perception_age_s
+    The observation's velocities are the last command sent (by whichever leaf sent it), as in
+    training; the measured ones before anything was sent.
+
+    [r] tick, target, target_pose, others, robot_state, perception_age_s, command
     [w] observation, action, command, safety_rules
     """
 
@@ -239,7 +242,6 @@ class PolicyStep(Leaf):
 
     def __init__(self, name: str = "PolicyStep") -> None:
         super().__init__(name)
-        self._last_sent: Command | None = None
         self._followed_at: int | None = None  # the tick this leaf last sent a command
 
     def update(self) -> Status:
@@ -254,17 +256,15 @@ class PolicyStep(Leaf):
         tick = self.get(keys.TICK)
         if self._followed_at is None or tick != self._followed_at + 1:  # following starts (again)
             c.controller.reset()
-            self._last_sent = None
         cam = c.profile.camera
         cx, cy = normalised_center(target.box, cam.width, cam.height)
-        last = self._last_sent or Command(state.vx, state.vy, state.vtheta, state.head_yaw, state.head_pitch)
+        last = self.get(keys.COMMAND) or Command(state.vx, state.vy, state.vtheta, state.head_yaw, state.head_pitch)
         obs = build_observation(cx, cy, pose.distance, np.array([last.vx, last.vy, last.vtheta]), np.array([state.head_yaw, state.head_pitch]))
         action = np.asarray(c.controller.act(obs), dtype=np.float64)
         cmd = Command.from_array(action) if action.shape[-1] >= 5 else Command()
         others = self.get(keys.OTHERS) or []
         safe = c.safety.filter(cmd, state, pose, self.get(keys.PERCEPTION_AGE_S, math.inf), others)
         sent = c.robot.send(safe.command)
-        self._last_sent = sent
         self._followed_at = tick
         self.bb.set(keys.OBSERVATION, obs)
         self.bb.set(keys.ACTION, action)
