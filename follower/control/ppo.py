@@ -14,7 +14,7 @@ import numpy as np
 from follower.config import LimitsConfig, Profile
 from follower.control.action import apply_action
 from follower.control.base import Controller
-from follower.control.observation import OBS_DIM
+from follower.control.observation import ACT_DIM, OBS_DIM
 from follower.errors import ModelFileError
 from follower.onnx_session import load_session
 
@@ -31,12 +31,35 @@ class PPOController(Controller):
         self.limits = limits or LimitsConfig()
         self.dt = float(dt)
         self.session = load_session(self.path, "policy", TRAIN_COMMAND)
-        inp = self.session.get_inputs()[0]
-        self._input = inp.name
+        self._input = self._check_layout()
+
+    def _check_layout(self) -> str:
+        """The model must map float32 [N, 8] observations to one float [N, 5] action: say so at load,
+        not at the first tick. Returns the input's name."""
+        ins, outs = self.session.get_inputs(), self.session.get_outputs()
+        expected = f"expected one float32 input [N, {OBS_DIM}] (the observation) and one float output [N, {ACT_DIM}] (the action)"
+
+        def refuse(what: str) -> ModelFileError:
+            return ModelFileError(f"policy model {self.path} {what}; {expected}; remake it with `{TRAIN_COMMAND}`")
+
+        if len(ins) != 1:
+            raise refuse(f"has {len(ins)} inputs ({', '.join(i.name for i in ins)})")
+        inp = ins[0]
+        if inp.type != "tensor(float)":
+            raise refuse(f"takes {inp.type} input '{inp.name}'")
         if len(inp.shape) != 2 or inp.shape[1] != OBS_DIM:
-            raise ModelFileError(
-                f"policy model {self.path} expects input shape {inp.shape}, not (N, {OBS_DIM}); remake it with `{TRAIN_COMMAND}`"
-            )
+            raise refuse(f"expects input shape {list(inp.shape)}, not (N, {OBS_DIM})")
+        if len(outs) != 1:
+            raise refuse(f"has {len(outs)} outputs ({', '.join(o.name for o in outs)})")
+        if outs[0].type not in ("tensor(float)", "tensor(double)"):
+            raise refuse(f"returns {outs[0].type}")
+        try:
+            probe = self.session.run(None, {inp.name: np.zeros((1, OBS_DIM), np.float32)})[0]
+        except Exception as e:  # onnxruntime's own error types
+            raise refuse(f"fails on a zero observation ({' '.join(str(e).split())[:120]})") from None
+        if np.shape(probe) != (1, ACT_DIM):
+            raise refuse(f"returns shape {list(np.shape(probe))} for one observation")
+        return inp.name
 
     @classmethod
     def from_profile(cls, profile: Profile) -> PPOController:

@@ -169,6 +169,18 @@ class CenterNetOnnxDetector(Detector):
                 f"{self.path} is not a follower CenterNet detector (outputs {outs}); "
                 f"use detector.kind: onnx for other models, or regenerate it with `{TRAIN_COMMAND}`"
             )
+        shape = list(inp.shape)
+        if len(self.sess.get_inputs()) != 1 or len(shape) != 4 or _static(shape[3]) != 3:
+            raise ModelFileError(
+                f"{self.path} takes {inp.type} {_shape_str(shape)}; a follower CenterNet detector takes one uint8 image "
+                f"[1, H, W, 3] (NHWC, RGB); regenerate it with `{TRAIN_COMMAND}`"
+            )
+        for o, channels in zip(self.sess.get_outputs()[:3], (1, 2, 2)):
+            if len(o.shape) != 4 or (_static(o.shape[1]) not in (None, channels)) or o.type != "tensor(float)":
+                raise ModelFileError(
+                    f"{self.path} output '{o.name}' is {o.type} {_shape_str(o.shape)}; expected float [1, {channels}, H/4, W/4]; "
+                    f"regenerate it with `{TRAIN_COMMAND}`"
+                )
         self.input_name = inp.name
         shape = inp.shape
         self.net_h = int(shape[1]) if isinstance(shape[1], int) else 240
@@ -243,6 +255,39 @@ def _static(dim: Any) -> int | None:
     return int(dim) if isinstance(dim, int) and dim > 0 else None
 
 
+def _shape_str(shape: Any) -> str:
+    return "[" + ", ".join(str(d) if isinstance(d, int) else (str(d) if d else "?") for d in shape) + "]"
+
+
+# what each layout's outputs look like: (count, check(shapes) -> problem or None, description)
+def _layout_problem(fmt: str, shapes: list[tuple[int, ...]], person_class: int) -> str | None:
+    n = len(shapes)
+    if fmt == "yolo_nas":
+        if n != 4:
+            return f"{n} output(s); yolo_nas has 4 (num_predictions [1, 1], pred_boxes [1, N, 4], pred_scores [1, N], pred_classes [1, N])"
+        return None
+    if fmt == "yolo_nas_flat":
+        if n != 1 or len(shapes[0]) != 2 or shapes[0][-1] != 7:
+            return f"outputs {shapes}; yolo_nas_flat has one [N, 7] output (batch, x1, y1, x2, y2, score, class)"
+        return None
+    if fmt == "yolo_nas_raw":
+        if n != 2 or any(len(sh) != 3 for sh in shapes) or 4 not in (shapes[0][-1], shapes[1][-1]):
+            return f"outputs {shapes}; yolo_nas_raw has two: boxes [1, N, 4] and scores [1, N, classes]"
+        scores = shapes[1] if shapes[0][-1] == 4 else shapes[0]
+        if scores[-1] <= person_class:
+            return f"scores {list(scores)} have no class {person_class} (person)"
+        return None
+    if fmt == "ultralytics":
+        if n != 1 or len(shapes[0]) != 3 or min(shapes[0][1:]) < 5 + person_class:
+            return f"outputs {shapes}; ultralytics has one [1, 4 + classes, anchors] output"
+        return None
+    if fmt == "ultralytics_nms":
+        if n != 1 or len(shapes[0]) != 3 or shapes[0][-1] != 6:
+            return f"outputs {shapes}; ultralytics_nms has one [1, N, 6] output (x1, y1, x2, y2, score, class)"
+        return None
+    return None
+
+
 def detect_format(inputs: list[Any], outputs: list[Any], probe: list[tuple[int, ...]] | None = None) -> str:
     """Which export layout a graph has, from its inputs and outputs (``.name/.shape/.type``).
 
@@ -300,10 +345,20 @@ class OnnxDetector(Detector):
             self.path, threads, "detector",
             "export a YOLO-NAS or Ultralytics model to ONNX, or " + TRAIN_COMMAND,
         )
-        inp = self.sess.get_inputs()[0]
+        inputs = self.sess.get_inputs()
+        inp = inputs[0]
         self.input_name = inp.name
         self.input_uint8 = inp.type == "tensor(uint8)"
         shape = list(inp.shape)
+        image_layout = "one image input, uint8 or float32, [1, 3, H, W] (NCHW) or [1, H, W, 3] (NHWC)"
+        if len(inputs) != 1 or inp.type not in ("tensor(uint8)", "tensor(float)") or len(shape) != 4 or 3 not in (
+            _static(shape[1]), _static(shape[3])
+        ):
+            ins = ", ".join(f"'{i.name}' {i.type} {_shape_str(i.shape)}" for i in inputs)
+            raise ModelFileError(
+                f"{self.path} is not an image detector the follower can feed: it takes {ins}; expected {image_layout} "
+                "(a YOLO-NAS or Ultralytics export)"
+            )
         self.nhwc = len(shape) == 4 and _static(shape[3]) == 3 and _static(shape[1]) != 3
         hdim, wdim = (shape[1], shape[2]) if self.nhwc else (shape[2], shape[3])
         self.net_h = _static(hdim) or int(input_size)
@@ -311,12 +366,19 @@ class OnnxDetector(Detector):
         self.score_threshold = float(score_threshold)
         self.nms_iou = float(nms_iou)
         self.person_class = int(person_class)
+        try:  # one dummy frame: the real output shapes (symbolic in the graph), and the model runs at all
+            probe_outs = self._run(np.zeros((self.net_h, self.net_w, 3), np.uint8))
+        except Exception as e:  # onnxruntime's own error types
+            raise ModelFileError(
+                f"{self.path} fails on a {self.net_w}x{self.net_h} image ({' '.join(str(e).split())[:160]}); expected {image_layout}"
+            ) from None
+        probe = [tuple(np.shape(o)) for o in probe_outs]
+        forced = format != "auto"
         if format == "auto":
             outs = self.sess.get_outputs()
             try:
                 format = detect_format(self.sess.get_inputs(), outs)
             except ConfigError:
-                probe = [tuple(o.shape) for o in self._run(np.zeros((self.net_h, self.net_w, 3), np.uint8))]
                 format = detect_format(self.sess.get_inputs(), outs, probe)
         if format == "center":
             raise ConfigError(f"{self.path} is a follower CenterNet model: use detector.kind: cnn")
@@ -325,6 +387,18 @@ class OnnxDetector(Detector):
         self.format = format
         self.center_pad = bool(center_pad)
         self.name = f"onnx:{format}"
+        given = "detector.format " + format if forced else f"the layout detected ({format})"
+        problem = _layout_problem(format, [tuple(int(d) for d in sh) for sh in probe], self.person_class)
+        if problem is None:
+            try:
+                self.decode(probe_outs)
+            except (IndexError, ValueError, TypeError, KeyError) as e:
+                problem = f"its outputs {probe} cannot be decoded ({type(e).__name__}: {' '.join(str(e).split())[:100]})"
+        if problem is not None:
+            raise ModelFileError(
+                f"{self.path} does not match {given}: {problem}; "
+                f"set detector.format to the model's layout (one of auto, {', '.join(ONNX_FORMATS)})"
+            )
 
     def _run(self, net_image: np.ndarray) -> list[np.ndarray]:
         x = net_image if self.nhwc else net_image.transpose(2, 0, 1)

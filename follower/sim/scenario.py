@@ -274,8 +274,11 @@ def _check_layout(sc: Scenario, m: ScenarioModel) -> None:
         )
 
 
-def scenario_from_dict(d: Any, source: str = "<dict>") -> Scenario:
-    """Validate a scenario mapping; every problem is a one-line :class:`ConfigError`."""
+def scenario_from_dict(d: Any, source: str = "<dict>", check_layout: bool = True) -> Scenario:
+    """Validate a scenario mapping; every problem is a one-line :class:`ConfigError`.
+
+    ``check_layout=False`` skips the placement checks (people clear of walls, furniture and the
+    robot), for scenes the program generates itself (training renders, evaluation set-ups)."""
     from follower.config import format_validation_error
 
     if not isinstance(d, dict):
@@ -324,7 +327,8 @@ def scenario_from_dict(d: Any, source: str = "<dict>") -> Scenario:
     if not all(math.isfinite(v) for w in walls for v in w):
         raise ConfigError(f"invalid scenario {source}: corridors: a turn too sharp to build walls for (the corridor folds back on itself)")
     try:
-        _check_layout(sc, m)
+        if check_layout:
+            _check_layout(sc, m)
     except ValueError as e:
         raise ConfigError(f"invalid scenario {source}: {e}") from None
     return sc
@@ -332,8 +336,8 @@ def scenario_from_dict(d: Any, source: str = "<dict>") -> Scenario:
 
 def load_scenario(name_or_path: str | Path | dict) -> Scenario:
     """``"1"``, ``"corridor"`` or a path to a YAML file; dicts are validated as they are."""
-    if isinstance(name_or_path, dict):
-        return scenario_from_dict(name_or_path)
+    if isinstance(name_or_path, dict):  # made by the program (renders, evaluations): types checked, placement not
+        return scenario_from_dict(name_or_path, check_layout=False)
     key = str(name_or_path)
     stem = BUILTIN.get(key, key)
     path = SCENARIO_DIR / f"{stem}.yaml"
