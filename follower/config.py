@@ -164,6 +164,10 @@ class SafetyConfig(_Section):
     slow_speed: float = Field(0.15, ge=0.0, le=1.0)
     max_perception_age_s: float = Field(0.3, gt=0.0, le=5.0)
     watchdog_s: float = Field(0.5, gt=0.0, le=10.0)
+    # walls and furniture (the base's lasers, sonars, bumpers): the base keeps this gap, braking
+    # at limits.max_acc after a reaction time of obstacle_latency_s (scan age plus one tick)
+    obstacle_clearance_m: float = Field(0.15, ge=0.0, le=1.0)
+    obstacle_latency_s: float = Field(0.15, ge=0.0, le=1.0)
 
 
 class SimConfig(_Section):

@@ -53,6 +53,58 @@ class RobotState:
     x: float = 0.0  # odometry pose in the world/odom frame
     y: float = 0.0
     theta: float = 0.0
+    obstacles: ObstacleScan | None = None  # the base's range sensors; None where a backend has none
+
+
+# Pepper's base range sensors, in the base frame (x forward, y left): origin (x, y), height z and
+# the direction each faces (rad), from Aldebaran's "Pepper - Lasers" / "Pepper - Sonars" pages
+# (positions relative to KneePitch, taken 0.334 m above the floor). Three horizontal laser line
+# scanners ("surroundings": Front, Left, Right), 60 deg wide, 15 segments each (Seg01 on the
+# laser's right, counter-clockwise); two sonars with a 60 deg cone; three bumpers.
+LASERS: dict[str, tuple[float, float, float, float]] = {
+    "Front": (0.1296, -0.0270, 0.034, 0.0),
+    "Left": (-0.0860, 0.1010, 0.034, np.pi / 2),
+    "Right": (-0.0860, -0.1010, 0.034, -np.pi / 2),
+}
+LASER_FOV = np.radians(60.0)
+LASER_SEGMENTS = 15
+LASER_RANGE_M = (0.1, 3.0)  # nearer reads as the minimum, farther as nothing
+SONARS: dict[str, tuple[float, float, float, float]] = {
+    "Front": (0.0699, 0.0, 0.232, 0.0),
+    "Back": (-0.0718, 0.0, 0.281, np.pi),
+}
+SONAR_CONE = np.radians(60.0)
+SONAR_RANGE_M = (0.15, 5.0)
+BUMPERS = ("FrontLeft", "FrontRight", "Back")  # pressed when the base touches something in that sector
+
+
+def laser_segment_angles() -> np.ndarray:
+    """Direction of each of a laser's 15 segments relative to the way it faces (rad, Seg01 first)."""
+    step = LASER_FOV / LASER_SEGMENTS
+    return -LASER_FOV / 2 + step * (np.arange(LASER_SEGMENTS) + 0.5)
+
+
+@dataclass(frozen=True, eq=False)
+class ObstacleScan:
+    """One reading of the base's range sensors (walls and furniture; people are the tracker's).
+
+    ``laser_points``: (45, 2) base-frame points, Front Seg01..15, then Left, then Right; NaN
+    where a segment saw nothing in range (what NAOqi's ``.../LaserSensor/<Side>/Horizontal/SegNN/
+    {X,Y}/Sensor/Value`` give, moved into the base frame). ``laser_ranges``: the same as
+    distances from each laser's origin (inf = nothing). Sonars: metres, inf = nothing in range.
+    """
+
+    t: float
+    laser_points: np.ndarray
+    laser_ranges: np.ndarray
+    sonar_front: float = float("inf")
+    sonar_back: float = float("inf")
+    bumpers: tuple[bool, bool, bool] = (False, False, False)  # FrontLeft, FrontRight, Back
+
+    def laser(self, side: str) -> np.ndarray:
+        """The 15 points of one laser ("Front", "Left", "Right")."""
+        i = list(LASERS).index(side)
+        return self.laser_points[i * LASER_SEGMENTS : (i + 1) * LASER_SEGMENTS]
 
 
 @dataclass(frozen=True)

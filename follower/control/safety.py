@@ -6,7 +6,14 @@ Whatever a controller asks for, the command that reaches the robot
 * never moves the base when perception is older than ``safety.max_perception_age_s``,
 * never approaches the target faster than the robot could brake before ``distances.min_m``,
 * moves toward or past a person closer than ``safety.slow_zone_m`` at ``safety.slow_speed`` at
-  most; backing away is never slowed (that is how the robot gives way).
+  most; backing away is never slowed (that is how the robot gives way),
+* never drives into walls or furniture (``obstacle``): for every point the base's lasers, sonars
+  and bumpers report (``RobotState.obstacles``), the speed closing on it is limited so the base,
+  a disc of ``BASE_RADIUS``, can still stop short of it by ``safety.obstacle_clearance_m`` (for
+  points dead ahead; less for points off to the side, down to ``SIDE_CLEARANCE_M`` abeam, so
+  doorways stay passable), braking at ``limits.max_acc`` after ``safety.obstacle_latency_s``.
+  Only the closing components are taken away, so a command into a wall slides along it.
+  Backends without range sensors (``obstacles`` None) are not limited by this rule.
 
 Each rule that fires is reported by name so the tree's view and the recorder can show it.
 """
@@ -18,9 +25,29 @@ from dataclasses import dataclass
 import numpy as np
 
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
-from follower.types import Command, RobotState, TargetPose
+from follower.geometry import BASE_RADIUS
+from follower.types import BUMPERS, SONAR_CONE, SONARS, Command, ObstacleScan, RobotState, TargetPose
 
 MARGIN_M = 0.05
+SIDE_CLEARANCE_M = 0.03  # the gap kept to an obstacle abeam of the motion (see obstacle_clearances)
+_BUMPER_SECTORS = {"FrontLeft": (0.0, np.pi / 2), "FrontRight": (-np.pi / 2, 0.0), "Back": (np.pi / 2, 3 * np.pi / 2)}
+
+
+def obstacle_points(scan: ObstacleScan) -> np.ndarray:
+    """Base-frame points (N, 2) the base must not run into: laser hits, each sonar's range as an
+    arc over its cone (a sonar does not say where in the cone), and a pressed bumper as points on
+    the base's rim across its sector."""
+    pts = [scan.laser_points[np.all(np.isfinite(scan.laser_points), axis=1)]]
+    for (ox, oy, _z, yaw), r in zip(SONARS.values(), (scan.sonar_front, scan.sonar_back)):
+        if np.isfinite(r):
+            a = yaw + np.linspace(-SONAR_CONE / 2, SONAR_CONE / 2, 7)
+            pts.append(np.stack([ox + r * np.cos(a), oy + r * np.sin(a)], axis=1))
+    for name, pressed in zip(BUMPERS, scan.bumpers):
+        if pressed:
+            lo, hi = _BUMPER_SECTORS[name]
+            a = np.linspace(lo, hi, 7)
+            pts.append(BASE_RADIUS * np.stack([np.cos(a), np.sin(a)], axis=1))
+    return np.concatenate(pts, axis=0) if pts else np.zeros((0, 2))
 
 
 @dataclass(frozen=True)
@@ -34,6 +61,52 @@ class SafetyFilter:
         self.cfg = cfg
         self.distances = distances
         self.limits = limits
+
+    def obstacle_speed(self, free: float) -> float:
+        """Fastest speed from which the base stops within ``free`` metres: v*latency + v^2/(2a)."""
+        if free <= 0.0:
+            return 0.0
+        if not np.isfinite(free):
+            return float("inf")
+        a, tau = self.limits.max_acc, self.cfg.obstacle_latency_s
+        return float(a * (-tau + np.sqrt(tau * tau + 2.0 * free / a)))
+
+    def obstacle_clearances(self, points: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The gap each point must keep from the base when moving along unit ``u``: the full
+        ``safety.obstacle_clearance_m`` dead ahead, shrinking to ``SIDE_CLEARANCE_M`` abeam (a
+        0.8 m doorway leaves a 0.5 m base 0.15 m a side only when it is perfectly centred)."""
+        r = np.maximum(np.hypot(points[:, 0], points[:, 1]), 1e-9)
+        cos_phi = np.clip((points @ u) / r, 0.0, 1.0)
+        c = self.cfg.obstacle_clearance_m
+        return np.minimum(c, SIDE_CLEARANCE_M) + max(c - SIDE_CLEARANCE_M, 0.0) * cos_phi
+
+    def _obstacle_limit(self, v: np.ndarray, points: np.ndarray, slide: bool) -> np.ndarray:
+        """``v`` limited by the obstacle rule: the speed closing on each point is at most what
+        lets the base stop its clearance short of it. ``slide``: take away the offending
+        components (the base slides along a wall); then, or else, scale the whole command down
+        (which keeps every other rule's limit, as they are all upper bounds on a closing speed)."""
+        speed = float(np.hypot(*v))
+        if speed < 1e-6 or not len(points):
+            return v
+        r = np.maximum(np.hypot(points[:, 0], points[:, 1]), 1e-9)
+        pu = points / r[:, None]
+        room = r - BASE_RADIUS - self.obstacle_clearances(points, v / speed)
+        limit = np.array([self.obstacle_speed(float(x)) for x in room])
+        out = v.copy()
+        if slide:
+            for _ in range(6):
+                excess = pu @ out - limit
+                i = int(np.argmax(excess))
+                if excess[i] <= 1e-9:
+                    break
+                out = out - excess[i] * pu[i]
+        closing = pu @ out
+        over = closing > limit + 1e-9
+        if over.any():
+            out = out * float(max(0.0, np.min(limit[over] / closing[over])))
+        if np.hypot(*(out - v)) < 1e-9:
+            return v
+        return out
 
     def allowed_approach_speed(self, gap: float) -> float:
         """Fastest approach from which the base can still stop before the minimum distance."""
@@ -59,7 +132,13 @@ class SafetyFilter:
             return SafetyResult(Command(0.0, 0.0, 0.0, state.head_yaw, state.head_pitch), ("non_finite",))
         if not np.isfinite(perception_age_s) or perception_age_s > self.cfg.max_perception_age_s:
             return SafetyResult(Command(0.0, 0.0, 0.0, cmd.head_yaw, cmd.head_pitch), ("stale_perception",))
-        v = a[:2].copy()
+        # within the base's limits first: the robot would clip axis by axis, turning the command
+        v = np.clip(a[:2], [-self.limits.max_vx, -self.limits.max_vy], [self.limits.max_vx, self.limits.max_vy])
+        scan = state.obstacles
+        points = obstacle_points(scan) if scan is not None else np.zeros((0, 2))
+        limited = self._obstacle_limit(v, points, slide=True)
+        obstacle = limited is not v
+        v = limited
         people: list[tuple[float, float, float]] = []  # (ux, uy, gap)
         if target is not None and target.valid and np.isfinite(target.x) and np.isfinite(target.y):
             people.append((target.x, target.y, target.distance))
@@ -95,6 +174,12 @@ class SafetyFilter:
             if capped:
                 v = along * nearest_u + side
                 rules.append("slow_zone")
+        # the person rules may have turned the command: it still must not run into anything
+        v = np.clip(v, [-self.limits.max_vx, -self.limits.max_vy], [self.limits.max_vx, self.limits.max_vy])
+        limited = self._obstacle_limit(v, points, slide=False)
+        if obstacle or limited is not v:
+            v = limited
+            rules.append("obstacle")
         return SafetyResult(Command(float(v[0]), float(v[1]), cmd.vtheta, cmd.head_yaw, cmd.head_pitch), tuple(rules))
 
 

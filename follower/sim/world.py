@@ -36,7 +36,19 @@ from follower.sim.people import (
     seg_distance,
 )
 from follower.sim.scenario import PersonSpec, Scenario, load_scenario
-from follower.types import CameraInfo, Command, PersonTruth, RobotState
+from follower.types import (
+    LASER_RANGE_M,
+    LASERS,
+    SONAR_CONE,
+    SONAR_RANGE_M,
+    SONARS,
+    CameraInfo,
+    Command,
+    ObstacleScan,
+    PersonTruth,
+    RobotState,
+    laser_segment_angles,
+)
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +60,7 @@ SKIN_LINKS = (2, 5, 8)
 PANTS_LINKS = (9, 10, 12, 13)
 SHOE_LINKS = (11, 14)
 NEAR, FAR = 0.05, 12.0
+OBSTACLE_GROUP = 8  # pybullet collision group of walls and furniture (what the range sensors see)
 
 
 @contextlib.contextmanager
@@ -191,6 +204,13 @@ class SimWorld:
             )
         for b in sc.boxes:
             self.static_bodies.append(self._box(b.center, [b.size[0] / 2, b.size[1] / 2, b.height / 2], b.color))
+        # walls and furniture: what the base's lasers and sonars see (people and the robot do not
+        # carry this collision group, so the ray casts pass through them)
+        self.obstacle_bodies = [b for b in self.static_bodies if b != self.floor]
+        for b in self.obstacle_bodies:
+            self.p.setCollisionFilterGroupMask(b, -1, OBSTACLE_GROUP, 0xFFFF, physicsClientId=self.client)
+        self.contact_steps = 0  # steps in which the robot's base touched a wall or furniture
+        self._scan_cache: tuple[int, ObstacleScan] | None = None
 
     def _build_robot(self) -> None:
         """A Pepper-like robot from primitives: a skirt-shaped base, torso, yaw and pitch head joints."""
@@ -213,8 +233,13 @@ class SimWorld:
             physicsClientId=cid,
         )
         neck_vis = p.createVisualShape(p.GEOM_CYLINDER, radius=0.04, length=0.04, rgbaColor=grey, physicsClientId=cid)
+        # the base's footprint as a collision shape: contacts with walls and furniture are counted
+        base_col = p.createCollisionShape(
+            p.GEOM_CYLINDER, radius=geometry.BASE_RADIUS, height=0.3, collisionFramePosition=[0, 0, 0.15], physicsClientId=cid
+        )
         self.robot = p.createMultiBody(
             baseMass=0,
+            baseCollisionShapeIndex=base_col,
             baseVisualShapeIndex=base_vis,
             basePosition=[0, 0, 0],
             linkMasses=[0, 0, 0],
@@ -390,6 +415,7 @@ class SimWorld:
             x=float(self._pose[0]),
             y=float(self._pose[1]),
             theta=float(self._pose[2]),
+            obstacles=self.scan(),
         )
 
     def touch_head(self) -> None:
@@ -473,6 +499,8 @@ class SimWorld:
             person.state = advance(person.state, speed, yaw, dt, self.segments)
             self._pose_person(person)
         self._pose_robot()
+        if self.obstacle_contacts():
+            self.contact_steps += 1
         self.t += dt
         self.steps += 1
 
@@ -489,9 +517,68 @@ class SimWorld:
             q = q + (n / norm if norm > 1e-9 else np.array([1.0, 0.0])) * (r - d[i] + 1e-4)
         return q
 
+    # ------------------------------------------------------------------ base range sensors
+    def obstacle_contacts(self) -> list[int]:
+        """Walls and furniture the robot's base touches now (pybullet closest points at distance 0)."""
+        p, cid = self.p, self.client
+        return [b for b in self.obstacle_bodies if p.getClosestPoints(self.robot, b, 0.0, -1, -1, physicsClientId=cid)]
+
+    def scan(self) -> ObstacleScan:
+        """Pepper's base lasers, sonars and bumpers now, by pybullet ray casts (``rayTestBatch``)
+        against walls and furniture; cached per step. See :class:`follower.types.ObstacleScan`."""
+        c = self._scan_cache
+        if c is not None and c[0] == self.steps:
+            return c[1]
+        p, cid = self.p, self.client
+        x, y, th = self._pose
+        rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        origins, dirs, zs, lens = [], [], [], []
+        seg = laser_segment_angles()
+        for ox, oy, oz, yaw in LASERS.values():
+            for a in seg:
+                origins.append((ox, oy))
+                dirs.append((np.cos(yaw + a), np.sin(yaw + a)))
+                zs.append(oz)
+                lens.append(LASER_RANGE_M[1])
+        n_laser = len(origins)
+        sonar_rays = np.linspace(-SONAR_CONE / 2, SONAR_CONE / 2, 9)
+        for ox, oy, oz, yaw in SONARS.values():
+            for a in sonar_rays:
+                origins.append((ox, oy))
+                dirs.append((np.cos(yaw + a), np.sin(yaw + a)))
+                zs.append(oz)
+                lens.append(SONAR_RANGE_M[1])
+        o_b = np.asarray(origins)
+        d_b = np.asarray(dirs)
+        L = np.asarray(lens)[:, None]
+        o_w = o_b @ rot.T + np.array([x, y])
+        e_w = (o_b + d_b * L) @ rot.T + np.array([x, y])
+        z = np.asarray(zs)[:, None]
+        hits = p.rayTestBatch(
+            np.hstack([o_w, z]).tolist(), np.hstack([e_w, z]).tolist(), collisionFilterMask=OBSTACLE_GROUP, physicsClientId=cid
+        )
+        frac = np.array([h[2] if h[0] >= 0 else np.inf for h in hits])
+        rng = frac * L[:, 0]
+        laser_r = rng[:n_laser]
+        laser_r = np.where(np.isfinite(laser_r), np.maximum(laser_r, LASER_RANGE_M[0]), np.inf)
+        pts = o_b[:n_laser] + d_b[:n_laser] * np.where(np.isfinite(laser_r), laser_r, np.nan)[:, None]
+        sonar = rng[n_laser:].reshape(len(SONARS), -1).min(axis=1)
+        sonar = np.where(np.isfinite(sonar), np.maximum(sonar, SONAR_RANGE_M[0]), np.inf)
+        # bumpers: where the base's collision cylinder touches something, by sector
+        bump = [False, False, False]
+        for b in self.obstacle_bodies:
+            for cp in p.getClosestPoints(self.robot, b, 0.005, -1, -1, physicsClientId=cid):
+                bx, by = self.to_base(np.array(cp[5][:2]))
+                ang = float(np.arctan2(by, bx))
+                bump[2 if abs(ang) > np.pi / 2 else (0 if ang >= 0 else 1)] = True
+        out = ObstacleScan(self.t, pts, laser_r, float(sonar[0]), float(sonar[1]), (bump[0], bump[1], bump[2]))
+        self._scan_cache = (self.steps, out)
+        return out
+
     # ------------------------------------------------------------------ posing bodies
     def _pose_robot(self) -> None:
         p = self.p
+        self._scan_cache = None
         x, y, th = self._pose
         p.resetBasePositionAndOrientation(self.robot, [x, y, 0], p.getQuaternionFromEuler([0, 0, th]), physicsClientId=self.client)
         p.resetJointState(self.robot, 1, float(self._head[0]), physicsClientId=self.client)

@@ -1,0 +1,266 @@
+"""The base's range sensors (lasers, sonars, bumpers) in the simulator, and the safety layer's
+obstacle rule: never into walls or furniture, whatever the controller asks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from follower.config import load_profile
+from follower.control.proportional import ProportionalController
+from follower.control.safety import SafetyFilter, obstacle_points
+from follower.geometry import BASE_RADIUS
+from follower.sim.world import SimWorld
+from follower.types import LASER_RANGE_M, LASERS, SONAR_CONE, SONARS, Command, ObstacleScan, RobotState, laser_segment_angles
+
+HALF_WALL = 0.05  # the simulator's walls are 0.1 m thick boxes around their segment
+ROOM = {  # a 6 m x 4 m room (wall centre lines), centred on the origin
+    "walls": [[-3, -2, 3, -2], [3, -2, 3, 2], [3, 2, -3, 2], [-3, 2, -3, -2]],
+    "robot": {"x": 0.0, "y": 0.0, "theta": 0.0},
+}
+
+
+@pytest.fixture(scope="module")
+def prof():
+    return load_profile("sim", ["perception=oracle"])
+
+
+def _room_range(o: np.ndarray, d: np.ndarray) -> float:
+    """Distance along unit ``d`` from ``o`` (inside ROOM) to the inner face of its walls."""
+    t = []
+    for k, half in ((0, 3.0 - HALF_WALL), (1, 2.0 - HALF_WALL)):
+        if abs(d[k]) > 1e-12:
+            t.append(((half if d[k] > 0 else -half) - o[k]) / d[k])
+    return min(t)
+
+
+def _expected_lasers(x: float, y: float, th: float) -> np.ndarray:
+    out = []
+    for ox, oy, _z, yaw in LASERS.values():
+        o = np.array([x + ox * math.cos(th) - oy * math.sin(th), y + ox * math.sin(th) + oy * math.cos(th)])
+        for a in laser_segment_angles():
+            d = np.array([math.cos(th + yaw + a), math.sin(th + yaw + a)])
+            r = _room_range(o, d)
+            out.append(r if r <= LASER_RANGE_M[1] else math.inf)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_laser_and_sonar_readings_match_ray_casts_to_known_walls(prof, seed):
+    rng = np.random.default_rng(seed)
+    with SimWorld(prof, ROOM, seed=seed) as w:
+        for _ in range(5):
+            x, y, th = rng.uniform(-2.4, 2.4), rng.uniform(-1.4, 1.4), rng.uniform(-math.pi, math.pi)
+            w.set_robot_pose(x, y, th)
+            scan = w.robot_state().obstacles
+            assert isinstance(scan, ObstacleScan)
+            want = _expected_lasers(x, y, th)
+            got = scan.laser_ranges
+            assert np.array_equal(np.isinf(got), np.isinf(want)), (got, want)
+            fin = np.isfinite(want)
+            assert np.abs(got[fin] - want[fin]).max() < 0.01
+            # the points are the same readings in the base frame
+            for i, (ox, oy, _z, yaw) in enumerate(LASERS.values()):
+                side = list(LASERS)[i]
+                pts = scan.laser(side)
+                r = got[i * 15 : (i + 1) * 15]
+                ang = yaw + laser_segment_angles()
+                ok = np.isfinite(r)
+                assert np.allclose(pts[ok, 0], ox + r[ok] * np.cos(ang[ok]), atol=1e-6)
+                assert np.all(np.isnan(pts[~ok]))
+            # sonar: the nearest wall within its cone
+            for (ox, oy, _z, yaw), reading in zip(SONARS.values(), (scan.sonar_front, scan.sonar_back)):
+                o = np.array([x + ox * math.cos(th) - oy * math.sin(th), y + ox * math.sin(th) + oy * math.cos(th)])
+                cone = [_room_range(o, np.array([math.cos(th + yaw + a), math.sin(th + yaw + a)])) for a in np.linspace(-SONAR_CONE / 2, SONAR_CONE / 2, 9)]
+                assert reading == pytest.approx(min(cone), abs=0.01)
+            assert scan.bumpers == (False, False, False)
+
+
+def test_sensors_see_walls_and_furniture_not_people(prof):
+    sc = dict(ROOM, boxes=[{"center": [1.5, 0.0], "size": [0.6, 0.6], "height": 0.45}])
+    with SimWorld(prof, sc, seed=0) as w:
+        front = w.robot_state().obstacles.laser("Front")
+        # the box's near face at x = 1.2 from the centre, seen by the laser's middle segments
+        assert np.nanmin(front[:, 0]) == pytest.approx(1.2, abs=0.01)
+        pid = w.spawn_person(0.8, 0.0, math.pi)
+        w.set_robot_pose(0.0, 0.0, 0.0)
+        again = w.robot_state().obstacles.laser("Front")
+        assert np.allclose(front, again, equal_nan=True)
+        w.set_present(pid, False)
+
+
+def test_bumpers_and_contacts_when_pressed_against_a_wall(prof):
+    with SimWorld(prof, ROOM, seed=0) as w:
+        w.set_robot_pose(3.0 - HALF_WALL - BASE_RADIUS + 0.01, 1.0, 0.3)  # 1 cm into the wall, facing it
+        scan = w.robot_state().obstacles
+        assert scan.bumpers[1] and not scan.bumpers[2]  # the wall is ahead and to the right
+        assert len(w.obstacle_contacts()) == 1
+        w.set_robot_pose(3.0 - HALF_WALL - BASE_RADIUS - 0.02, 1.0, 0.3)
+        assert not any(w.robot_state().obstacles.bumpers) and w.obstacle_contacts() == []
+
+
+def _drive(w: SimWorld, filt: SafetyFilter, cmd: Command, seconds: float, dt: float) -> list[tuple[str, ...]]:
+    rules = []
+    for _ in range(int(seconds / dt)):
+        r = filt.filter(cmd, w.robot_state(), None, 0.0)
+        rules.append(r.rules)
+        w.set_command(r.command)
+        w.step(dt)
+    return rules
+
+
+@pytest.mark.parametrize(
+    "cmd, face",
+    [
+        (Command(10.0, 0.0, 0.0), (3.0 - HALF_WALL, None)),  # full speed ahead toward x = 2.95
+        (Command(0.0, 10.0, 0.0), (None, 2.0 - HALF_WALL)),  # full speed to the left, wall at y = 1.95
+        (Command(0.0, -10.0, 0.0), (None, -(2.0 - HALF_WALL))),
+        (Command(-10.0, 0.0, 0.0), (-(3.0 - HALF_WALL), None)),  # backwards: the back sonar
+    ],
+)
+def test_full_speed_command_stops_at_the_clearance(prof, cmd, face):
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, ROOM, seed=0) as w:
+        rules = _drive(w, filt, cmd, 12.0, prof.dt)
+        x, y, _ = w.robot_pose()
+        gap = (abs(face[0] - x) if face[0] is not None else abs(face[1] - y)) - BASE_RADIUS
+        assert gap == pytest.approx(prof.safety.obstacle_clearance_m, abs=0.02), gap
+        assert w.contact_steps == 0
+        assert "obstacle" in rules[-1]
+        assert abs(w.robot_state().vx) + abs(w.robot_state().vy) < 0.01
+        # it had driven at full speed on the way
+        assert any(not r for r in rules[:10])
+
+
+def test_blocked_command_slides_along_the_wall(prof):
+    """Diagonally into a wall: the base keeps going along it instead of stopping dead."""
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, ROOM, seed=0) as w:
+        w.set_robot_pose(-2.0, 1.2, 0.0)
+        _drive(w, filt, Command(0.3, 0.3, 0.0), 6.0, prof.dt)
+        x, y, _ = w.robot_pose()
+        assert x > -2.0 + 1.2  # moved on along the wall
+        assert 2.0 - HALF_WALL - y - BASE_RADIUS >= prof.safety.obstacle_clearance_m - 0.03
+        assert w.contact_steps == 0
+
+
+def test_rule_is_inactive_without_sensors_and_when_clear(prof):
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    cmd = Command(0.4, 0.1, 0.2)
+    assert filt.filter(cmd, RobotState(0.0), None, 0.0).command.vx == pytest.approx(0.4)
+    empty = ObstacleScan(0.0, np.full((45, 2), np.nan), np.full(45, np.inf))
+    r = filt.filter(cmd, RobotState(0.0, obstacles=empty), None, 0.0)
+    assert r.rules == () and r.command.vy == pytest.approx(0.1)
+
+
+def test_rule_geometry(prof):
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    c = prof.safety.obstacle_clearance_m
+
+    def scan_with(points, bumpers=(False, False, False)):
+        pts = np.full((45, 2), np.nan)
+        if len(points):
+            pts[: len(points)] = points
+        return RobotState(0.0, obstacles=ObstacleScan(0.0, pts, np.hypot(pts[:, 0], pts[:, 1]), bumpers=bumpers))
+
+    # a wall point dead ahead just at the clearance: no motion toward it, sideways is free
+    st = scan_with([[BASE_RADIUS + c, 0.0]])
+    r = filt.filter(Command(0.4, 0.0, 0.0), st, None, 0.0)
+    assert r.command.vx == pytest.approx(0.0, abs=1e-9) and r.rules == ("obstacle",)
+    r = filt.filter(Command(0.4, 0.2, 0.0), st, None, 0.0)  # diagonal: slides, the clearance a bit less
+    assert r.command.vx < 0.07 and r.command.vy == pytest.approx(0.2)
+    assert filt.filter(Command(-0.4, 0.0, 0.0), st, None, 0.0).command.vx == pytest.approx(-0.4)  # away
+    # a door jamb beside the base, 6 cm off its rim: passing it is allowed
+    st = scan_with([[0.05, BASE_RADIUS + 0.06], [0.05, -(BASE_RADIUS + 0.06)]])
+    assert filt.filter(Command(0.3, 0.0, 0.0), st, None, 0.0).command.vx == pytest.approx(0.3)
+    # farther points allow more speed, and the allowed speed brakes in time: v*tau + v^2/2a = room
+    v1 = filt.filter(Command(0.5, 0.0, 0.0), scan_with([[0.8, 0.0]]), None, 0.0).command.vx
+    v2 = filt.filter(Command(0.5, 0.0, 0.0), scan_with([[0.6, 0.0]]), None, 0.0).command.vx
+    room = 0.6 - BASE_RADIUS - c
+    assert 0.0 < v2 < v1 and v2 * prof.safety.obstacle_latency_s + v2**2 / (2 * prof.limits.max_acc) == pytest.approx(room)
+    # a pressed back bumper: no backing up, forward is fine
+    st = scan_with([], bumpers=(False, False, True))
+    assert filt.filter(Command(-0.3, 0.0, 0.0), st, None, 0.0).command.vx == pytest.approx(0.0, abs=1e-9)
+    assert filt.filter(Command(0.3, 0.0, 0.0), st, None, 0.0).command.vx == pytest.approx(0.3)
+    assert len(obstacle_points(st.obstacles)) == 7
+
+
+SCENARIOS = ["1", "2", "3"]
+
+
+def _free_poses(w: SimWorld, rng: np.random.Generator, n: int) -> list[tuple[float, float, float]]:
+    from follower.sim.people import seg_distance
+
+    segs = w.segments
+    lo, hi = segs.reshape(-1, 2).min(axis=0), segs.reshape(-1, 2).max(axis=0)
+    out = []
+    while len(out) < n:
+        q = rng.uniform(lo, hi)
+        d, _ = seg_distance(q, segs)
+        if d.min() > BASE_RADIUS + HALF_WALL + 0.2 and w._inside(q):
+            out.append((float(q[0]), float(q[1]), float(rng.uniform(-math.pi, math.pi))))
+    return out
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_adversarial_commands_never_touch_walls_or_furniture(prof, scenario):
+    """Full speed ahead, sideways (both ways), backwards and diagonally, from random free poses
+    in each shipped scenario, through the safety layer: no pybullet contact ever."""
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    rng = np.random.default_rng(int(scenario))
+    cmds = [Command(10, 0, 0), Command(0, 10, 0), Command(0, -10, 0), Command(-10, 0, 0), Command(10, 10, 0.3), Command(10, -10, -0.6)]
+    with SimWorld(prof, scenario, seed=0) as w:
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        for pose in _free_poses(w, rng, 6):
+            for cmd in cmds:
+                w.set_robot_pose(*pose)
+                w._vel[:] = 0.0
+                _drive(w, filt, cmd, 5.0, prof.dt)
+        assert w.contact_steps == 0
+
+
+class FullSpeed(ProportionalController):
+    """The proportional controller's head and turn (the person stays in view) with the base driven
+    at full speed in one direction whatever the person does."""
+
+    def __init__(self, profile, vx: float, vy: float) -> None:
+        from follower.types import CameraInfo
+
+        cam = profile.camera
+        super().__init__(profile.controller, profile.distances, profile.limits, CameraInfo("top", cam.width, cam.height, cam.rgb_hfov_deg, cam.rgb_vfov_deg))
+        self.v = (vx, vy)
+        self.name = f"adversary-{vx:+.0f}-{vy:+.0f}"
+
+    def act(self, obs):
+        a = np.asarray(super().act(obs), dtype=np.float64).copy()
+        a[0], a[1] = self.v
+        return a
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_adversarial_controllers_in_the_tree_never_touch_walls(scenario):
+    from follower.app import FollowerApp
+    from follower.sim.people import seg_distance
+
+    prof = load_profile("sim", ["perception=oracle", "controller.kind=proportional"])
+    for v in ((10.0, 0.0), (0.0, 10.0), (0.0, -10.0)):
+        app = FollowerApp(prof, scenario=scenario, seed=1)
+        app.setup()
+        app.components.controller = FullSpeed(prof, *v)
+        world = app.world
+        closest = math.inf
+        try:
+            for _ in range(int(40 * prof.control_rate_hz)):
+                app.tick()
+                app.robot.advance(prof.dt)
+                d, _ = seg_distance(np.array(world.robot_pose()[:2]), world.segments)
+                closest = min(closest, float(d.min()) - HALF_WALL - BASE_RADIUS)
+        finally:
+            contacts = world.contact_steps
+            app.shutdown()
+        assert contacts == 0, (scenario, v, contacts)
+        assert closest < 0.3, (scenario, v, closest)  # the adversary did reach a wall
