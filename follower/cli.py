@@ -102,6 +102,9 @@ def run(
     metrics_out: Annotated[Optional[Path], typer.Option("--metrics-out", help="Write the run's metrics as JSON here.")] = None,
     record: Annotated[Optional[Path], typer.Option("--record", help="Flight recorder: write every tick (statuses, tracks, pose, command...) to this directory.")] = None,
     record_frames: Annotated[int, typer.Option("--record-frames", help="With --record: also save a downscaled camera frame every N ticks (0 = none).")] = 0,
+    rerun: Annotated[bool, typer.Option("--rerun", help="Show the run live in a Rerun viewer (spawned; needs the viz extra).")] = False,
+    rerun_save: Annotated[Optional[Path], typer.Option("--rerun-save", help="Write a Rerun recording of the run to this .rrd (no viewer needed).")] = None,
+    record_mcap: Annotated[Optional[Path], typer.Option("--record-mcap", help="Write the run as MCAP (Foxglove's schemas) to this .mcap.")] = None,
     set_: SetOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO level.")] = False,
 ) -> None:
@@ -146,6 +149,16 @@ def run(
             except BaseException:
                 fapp.shutdown()
                 raise
+        viz: list = []
+        if rerun or rerun_save is not None or record_mcap is not None:
+            from follower.viz.hooks import attach_loggers
+
+            _PHASE[0] = "opening the Rerun / MCAP outputs"
+            try:
+                viz = attach_loggers(fapp, rerun=rerun, rerun_save=rerun_save, record_mcap=record_mcap)
+            except BaseException:
+                fapp.shutdown()
+                raise
     except KeyboardInterrupt:
         sig = _SIGNAL[0] or signal.SIGINT
         what = f"stopped by {signal.Signals(sig).name} while {_PHASE[0]}: the run did not start (base stopped)"
@@ -171,6 +184,10 @@ def run(
     finally:
         if rec is not None:
             rec.close()
+        if viz:
+            from follower.viz.hooks import close_all
+
+            close_all(viz)
     result = write("ok")
     mean = result["mean_abs_distance_error_m"]
     console.print(
@@ -190,8 +207,26 @@ def replay(
     fast: Annotated[bool, typer.Option("--fast", help="As fast as possible.")] = False,
     live: Annotated[bool, typer.Option("--live/--no-live", help="Live tree panel, or one summary line per second.")] = True,
     video: Annotated[Optional[Path], typer.Option("--video", help="Render the recorded camera view with boxes, ids and the tree's state to this .mp4 instead.")] = None,
+    rerun_save: Annotated[Optional[Path], typer.Option("--rerun-save", help="Convert the recording to a Rerun .rrd instead (viz extra).")] = None,
+    mcap: Annotated[Optional[Path], typer.Option("--mcap", help="Convert the recording to MCAP for Foxglove instead (viz extra).")] = None,
+    tree_picture: Annotated[Optional[Path], typer.Option("--tree-picture", help="Draw the tree of tick --tick, coloured by its statuses, to this .png / .svg / .dot / .txt instead.")] = None,
+    tick: Annotated[int, typer.Option("--tick", help="With --tree-picture: the tick (its index in the recording).")] = 0,
 ) -> None:
     """Play a flight recording back in the terminal view (or render it to a video)."""
+    if rerun_save is not None or mcap is not None or tree_picture is not None:
+        from follower.viz.hooks import convert
+
+        for line in convert(directory, rerun_save=rerun_save, mcap=mcap):
+            print(line)
+        if tree_picture is not None:
+            from follower.viz.tree_picture import picture_of_tick
+
+            fmt = {".txt": "text", ".dot": "dot", ".png": "png", ".svg": "svg"}.get(tree_picture.suffix.lower())
+            if fmt is None:
+                raise ConfigError(f"--tree-picture must end in .png, .svg, .dot or .txt, got {tree_picture}")
+            picture_of_tick(directory, tick, fmt, tree_picture)
+            print(f"wrote {tree_picture} (tick {tick})")
+        return
     from follower.replay import replay as do_replay
 
     do_replay(directory, live=live, speed=speed, fast=fast, video=video)
@@ -220,12 +255,26 @@ def perceive(
 
 
 @app.command()
-def tree(profile: ProfileOpt = "sim", set_: SetOpt = None) -> None:
-    """Print the behaviour tree that `run` would tick, without starting anything."""
+def tree(
+    profile: ProfileOpt = "sim",
+    set_: SetOpt = None,
+    format_: Annotated[str, typer.Option("--format", help="text, dot (Graphviz source), png or svg (drawn with matplotlib).")] = "text",
+    out: Annotated[Optional[Path], typer.Option("--out", help="Write here (needed for png / svg; text and dot print without it).")] = None,
+) -> None:
+    """Print (or draw) the behaviour tree that `run` would tick, without starting anything."""
     from follower.tree import build_tree, render
 
     prof = _profile(profile, set_)
-    print(render(build_tree(prof), status=False))
+    if format_ == "text" and out is None:
+        print(render(build_tree(prof), status=False))
+        return
+    from follower.viz.tree_picture import render as picture
+
+    result = picture(build_tree(prof), format_, out)
+    if isinstance(result, str) and out is None:
+        print(result, end="")
+    else:
+        print(f"wrote {result if not isinstance(result, str) else out}")
 
 
 OutDir = Annotated[Path, typer.Option("--out", help="Output directory (metrics.json and plots).")]

@@ -1,0 +1,347 @@
+"""One tick as plain values, for the Rerun and MCAP writers.
+
+The source of truth is the per-tick snapshot of :mod:`follower.view` (what the live view draws
+and the flight recorder writes). Live, a :class:`LiveSource` adds what only the running app
+holds: the full-size camera image the tracker used, the depth image, the base's laser points,
+the odometry pose and the detector / tracker times of this tick. From a recording, a
+:class:`RecordingSource` adds the recorded (downscaled) frames and, in simulation, the
+scenario's walls and furniture. Boxes are always given in the pixels of the image logged with
+them (a recording's frames are scaled by ``frame_scale``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+import weakref
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+NOT_TICKED = "INVALID"  # the status of a node this tick did not reach
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
+@dataclass
+class StaticScene:
+    """What does not move: walls (segments) and furniture boxes, world frame, metres."""
+
+    walls: list[tuple[float, float, float, float]] = field(default_factory=list)
+    boxes: list[tuple[float, float, float, float, float, tuple[float, float, float]]] = field(default_factory=list)  # cx, cy, sx, sy, h, rgb
+    wall_height: float = 2.2
+    name: str = ""
+
+
+def static_from_scenario(sc: Any) -> StaticScene | None:
+    if sc is None:
+        return None
+    boxes = [
+        (float(b.center[0]), float(b.center[1]), float(b.size[0]), float(b.size[1]), float(b.height), tuple(float(c) for c in (b.color or (0.55, 0.4, 0.25))))
+        for b in sc.boxes
+    ]
+    return StaticScene([tuple(map(float, w)) for w in sc.walls], boxes, float(sc.wall_height), str(sc.name))
+
+
+@dataclass
+class TickScene:
+    """Everything the writers log for one tick. Positions: ``*_xy`` robot base frame unless named world."""
+
+    i: int
+    t: float
+    snapshot: dict[str, Any]
+    image: np.ndarray | None = None  # RGB uint8, only on ticks with a new frame
+    jpeg: bytes | None = None
+    depth_mm: np.ndarray | None = None  # uint16 millimetres (0 = no value), only on new depth frames
+    image_size: tuple[int, int] | None = None  # (w, h) of the image boxes are in
+    detections: list[tuple[tuple[float, float, float, float], float]] = field(default_factory=list)
+    tracks: list[tuple[int, tuple[float, float, float, float], float, bool]] = field(default_factory=list)
+    target_id: int | None = None
+    target_xy: tuple[float, float] | None = None
+    others_xy: list[tuple[float, float]] = field(default_factory=list)
+    others_source: str = "perception"  # or "truth" (a recording without perceived positions)
+    people_world: list[tuple[int, float, float, bool, bool]] = field(default_factory=list)  # sim truth: id, x, y, present, is target
+    robot_pose: tuple[float, float, float] | None = None  # world x, y, yaw
+    laser_xy: np.ndarray | None = None  # (N, 2) base frame, finite points only
+    head: tuple[float, float] | None = None  # yaw, pitch (rad)
+    cmd: list[float | None] | None = None
+    safety: list[str] = field(default_factory=list)
+    nodes: list[tuple[str, str, str]] = field(default_factory=list)  # name, status this tick, feedback this tick
+    tree_text: str = ""
+    scalars: dict[str, float] = field(default_factory=dict)
+
+
+CMD_NAMES = ("vx", "vy", "vtheta", "head_yaw", "head_pitch")
+
+
+def tree_text(tree: Any, s: dict[str, Any]) -> str:
+    """The tree as the live view draws it for snapshot ``s`` (plain text, no colours)."""
+    import py_trees
+
+    from follower.view import apply_snapshot
+
+    apply_snapshot(tree, s)
+    return _ANSI.sub("", py_trees.display.unicode_tree(tree.root, show_status=True)).rstrip("\n")
+
+
+def node_rows(tree: Any, s: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """(name, status, feedback) of every node in tree order; nodes this tick did not tick are INVALID."""
+    status, feedback = s.get("status") or {}, s.get("feedback") or {}
+    visited = s.get("visited")
+    seen = set(visited) if isinstance(visited, list) else None
+    rows = []
+    for node in tree.root.iterate():
+        name = node.name
+        if seen is not None and name not in seen:
+            rows.append((name, NOT_TICKED, ""))
+        else:
+            rows.append((name, str(status.get(name, NOT_TICKED)), str(feedback.get(name, ""))))
+    rows.reverse()  # iterate() is post-order: root last; writers want the root first
+    return rows
+
+
+def _jpeg(img: np.ndarray, quality: int = 85) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return buf.tobytes() if ok else b""
+
+
+def depth_to_mm(depth: np.ndarray) -> np.ndarray:
+    d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    return np.clip(np.round(d * 1000.0), 0, 65535).astype(np.uint16)
+
+
+def _to_robot(pose: tuple[float, float, float], x: float, y: float) -> tuple[float, float]:
+    rx, ry, th = pose
+    dx, dy = x - rx, y - ry
+    c, s = math.cos(th), math.sin(th)
+    return (c * dx + s * dy, -s * dx + c * dy)
+
+
+def _num(v: Any) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
+def base_scene(s: dict[str, Any], tree: Any, scale: float = 1.0) -> TickScene:
+    """The parts of a tick that come from the snapshot alone."""
+    tid = s.get("target_id")
+    sc = TickScene(i=int(s["i"]), t=float(s["t"]), snapshot=s, target_id=tid)
+    for d in s.get("detections") or []:
+        sc.detections.append((tuple(float(v) * scale for v in d[:4]), float(d[4]) if len(d) > 4 else 1.0))  # type: ignore[arg-type]
+    for tr in s.get("tracks") or []:
+        sc.tracks.append((int(tr[0]), tuple(float(v) * scale for v in tr[1:5]), float(tr[5]) if len(tr) > 5 else 1.0, tid is not None and tr[0] == tid))  # type: ignore[arg-type]
+    pose = s.get("pose") or {}
+    if pose.get("valid") and _num(pose.get("x")) is not None and _num(pose.get("y")) is not None:
+        sc.target_xy = (float(pose["x"]), float(pose["y"]))
+    if isinstance(s.get("others"), list):
+        sc.others_xy = [(float(p[0]), float(p[1])) for p in s["others"] if p is not None and None not in p[:2]]
+    st = s.get("state")
+    if isinstance(st, list) and len(st) >= 5 and st[3] is not None and st[4] is not None:
+        sc.head = (float(st[3]), float(st[4]))
+    sc.cmd = s.get("cmd")
+    sc.safety = [str(r) for r in (s.get("safety") or [])]
+    truth = s.get("truth")
+    if isinstance(truth, dict):
+        r = truth.get("robot")
+        if isinstance(r, list) and len(r) >= 3 and None not in r[:3]:
+            sc.robot_pose = (float(r[0]), float(r[1]), float(r[2]))
+        ttid = truth.get("target_id")
+        for p in truth.get("people") or []:
+            if None in p[:3]:
+                continue
+            sc.people_world.append((int(p[0]), float(p[1]), float(p[2]), bool(p[4]) if len(p) > 4 else True, p[0] == ttid))
+    if tree is not None:
+        sc.nodes = node_rows(tree, s)
+        sc.tree_text = tree_text(tree, s)
+    for key, name in (
+        ("distance_m", "distance_m"), ("bearing_deg", "bearing_deg"), ("tick_ms", "tick_ms"), ("hz", "loop_hz"),
+        ("detector_ms", "detector_ms"), ("tracker_ms", "tracker_ms"), ("lost_for_s", "lost_for_s"), ("people", "people"),
+    ):
+        v = _num(s.get(key))
+        if v is not None:
+            sc.scalars[name] = v
+    if isinstance(truth, dict) and _num(truth.get("target_distance_m")) is not None:
+        sc.scalars["truth_distance_m"] = float(truth["target_distance_m"])
+    return sc
+
+
+class _StageTimes:
+    """Milliseconds spent in the detector's ``detect`` and the tracker's ``update`` this tick."""
+
+    _by_id: dict[int, tuple[Any, _StageTimes]] = {}  # id(components) -> (weak ref, timer): one wrap per app
+
+    @classmethod
+    def of(cls, components: Any) -> _StageTimes:
+        hit = cls._by_id.get(id(components))
+        if hit is not None and hit[0]() is components:
+            return hit[1]
+        st = cls(components)
+        try:
+            ref = weakref.ref(components)
+        except TypeError:
+            ref = lambda c=components: c  # noqa: E731 - not weak-referenceable: keep it
+        cls._by_id = {k: v for k, v in cls._by_id.items() if v[0]() is not None}
+        cls._by_id[id(components)] = (ref, st)
+        return st
+
+    def __init__(self, components: Any) -> None:
+        self.ms = {"detector_ms": 0.0, "tracker_ms": 0.0}
+        self._calls = {"detector_ms": 0, "tracker_ms": 0}
+        for obj, method, key in ((components.detector, "detect", "detector_ms"), (components.tracker, "update", "tracker_ms")):
+            self._wrap(obj, method, key)
+
+    def _wrap(self, obj: Any, method: str, key: str) -> None:
+        orig = getattr(obj, method, None)
+        if orig is None:
+            return
+        ms, calls = self.ms, self._calls
+
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return orig(*a, **k)
+            finally:
+                ms[key] += (time.perf_counter() - t0) * 1000.0
+                calls[key] += 1
+
+        try:
+            setattr(obj, method, timed)
+        except AttributeError:  # a slotted or frozen object: no timing for it
+            pass
+
+    def take(self) -> dict[str, float]:
+        out = {k: v for k, v in self.ms.items() if self._calls[k]}
+        for k in self.ms:
+            self.ms[k], self._calls[k] = 0.0, 0
+        return out
+
+
+class LiveSource:
+    """Builds a :class:`TickScene` from a running :class:`~follower.app.FollowerApp` after each tick.
+
+    Attach before the first tick (the stage timers wrap the detector and the tracker).
+    ``image_every`` / ``depth_every``: log every N-th new camera / depth frame (1 = all).
+    """
+
+    def __init__(self, app: Any, image_every: int = 1, depth_every: int = 1, jpeg_quality: int = 85) -> None:
+        from follower.tree import build_tree
+        from follower.view import Snapshotter
+
+        Snapshotter.of(app)
+        self.tree = build_tree(app.profile)  # display copy
+        self.times = _StageTimes.of(app.components) if app.components is not None else None
+        self.image_every, self.depth_every = max(1, int(image_every)), max(1, int(depth_every))
+        self.quality = int(jpeg_quality)
+        self._rgb_seq: Any = None
+        self._depth_seq: Any = None
+        self._n_rgb = 0
+        self._n_depth = 0
+        world = getattr(app, "world", None)
+        self.static = static_from_scenario(getattr(world, "scenario", None)) if world is not None else None
+        self.images = 0  # images handed to the writers
+        self._last: tuple[int, TickScene] | None = None
+
+    _shared: dict[int, tuple[Any, LiveSource]] = {}
+
+    @classmethod
+    def shared(cls, app: Any, image_every: int = 1, depth_every: int = 1) -> LiveSource:
+        """One source per app, so a Rerun and an MCAP logger of the same run share each tick's work."""
+        hit = cls._shared.get(id(app))
+        if hit is not None and hit[0]() is app:
+            return hit[1]
+        src = cls(app, image_every, depth_every)
+        cls._shared = {k: v for k, v in cls._shared.items() if v[0]() is not None}
+        cls._shared[id(app)] = (weakref.ref(app), src)
+        return src
+
+    def scene(self, app: Any) -> TickScene:
+        """The scene of the tick just run (built once per tick, however many writers ask)."""
+        count = app.tree.count
+        if self._last is not None and self._last[0] == count:
+            return self._last[1]
+        sc = self._build(app)
+        self._last = (count, sc)
+        return sc
+
+    def _build(self, app: Any) -> TickScene:
+        from follower.behaviors import keys
+        from follower.view import snapshot
+
+        s = snapshot(app)
+        sc = base_scene(s, self.tree)
+        if self.times is not None:
+            for k, v in self.times.take().items():
+                sc.scalars.setdefault(k, v)
+        frame = app.blackboard(keys.RGB_FRAME)
+        if frame is not None and frame.seq != self._rgb_seq:
+            self._rgb_seq = frame.seq
+            if self._n_rgb % self.image_every == 0:
+                img = np.ascontiguousarray(frame.image)
+                sc.image, sc.jpeg = img, _jpeg(img, self.quality)
+                self.images += 1
+            self._n_rgb += 1
+        if frame is not None:
+            sc.image_size = (int(frame.image.shape[1]), int(frame.image.shape[0]))
+        depth = app.robot.depth.read_latest()
+        if depth is not None and depth.seq != self._depth_seq:
+            self._depth_seq = depth.seq
+            if self._n_depth % self.depth_every == 0:
+                sc.depth_mm = depth_to_mm(depth.image)
+            self._n_depth += 1
+        state = app.blackboard(keys.ROBOT_STATE)
+        if sc.robot_pose is None and state is not None:
+            sc.robot_pose = (float(state.x), float(state.y), float(state.theta))
+        if not sc.others_xy:
+            others = app.blackboard(getattr(keys, "OTHERS", "others")) or []
+            sc.others_xy = [(float(p[0]), float(p[1])) for p in others if p is not None]
+        scan = getattr(state, "obstacles", None) if state is not None else None
+        if scan is not None:
+            pts = np.asarray(scan.laser_points, dtype=np.float64).reshape(-1, 2)
+            sc.laser_xy = pts[np.all(np.isfinite(pts), axis=1)]
+        return sc
+
+
+class RecordingSource:
+    """Scenes of a flight recording (``follower.record.load_recording``), one per recorded tick."""
+
+    def __init__(self, rec: Any) -> None:
+        from follower.tree import build_tree
+
+        self.rec = rec
+        self.tree = build_tree(rec.profile)
+        cam = rec.meta.get("camera") or [320, 240]
+        self.cam = (int(cam[0]), int(cam[1]))
+        self.static = None
+        scen = rec.meta.get("scenario")
+        if rec.meta.get("backend", "sim") == "sim" and scen is not None:
+            try:
+                from follower.sim.scenario import load_scenario
+
+                self.static = static_from_scenario(load_scenario(scen))
+            except Exception:  # a scenario file moved or changed since: no walls then
+                self.static = None
+        self.images = 0
+
+    def scenes(self):
+        for s in self.rec.ticks:
+            img = self.rec.frame(s) if s.get("frame") else None
+            scale = 1.0
+            if img is not None:
+                scale = img.shape[1] / self.cam[0]
+            else:
+                scale = float(self.rec.meta.get("frame_scale") or 1.0) if self.rec.meta.get("frames_every") else 1.0
+            sc = base_scene(s, self.tree, scale)
+            sc.image_size = (round(self.cam[0] * scale), round(self.cam[1] * scale))
+            if img is not None:
+                sc.image, sc.jpeg = img, (self.rec.path / s["frame"]).read_bytes()
+                sc.image_size = (int(img.shape[1]), int(img.shape[0]))
+                self.images += 1
+            if not sc.others_xy and sc.robot_pose is not None:  # no perceived positions recorded: the truth's
+                sc.others_xy = [_to_robot(sc.robot_pose, x, y) for _pid, x, y, present, is_t in sc.people_world if present and not is_t]
+                sc.others_source = "truth"
+            yield sc
+
+
+__all__ = ["LiveSource", "RecordingSource", "StaticScene", "TickScene", "base_scene", "node_rows", "tree_text"]
