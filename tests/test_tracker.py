@@ -8,7 +8,7 @@ view, so people are placed by bearing and a head turn moves them by ``fx * tan``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -18,7 +18,7 @@ import pytest
 from follower.config import TrackerConfig
 from follower.errors import ModelFileError
 from follower.perception.reid import HistogramEmbedder, OnnxEmbedder, make_embedder
-from follower.perception.tracker import EgoMotion, Tracker
+from follower.perception.tracker import EgoMotion, Tracker, iou_matrix
 from follower.types import CameraInfo, Detection
 
 W, H = 320, 240
@@ -100,8 +100,12 @@ def _box_mask(b):
     return m
 
 
-def run(people, n, cam_yaws=None, wall=None, seed=0, compensate=True, tracker=None, on_frame=None):
-    """Run the tracker; returns per-frame dict person -> track id (matched tracks only) and the tracker."""
+def run(people, n, cam_yaws=None, wall=None, seed=0, compensate=True, tracker=None, on_frame=None, with_xy=False):
+    """Run the tracker; returns per-frame dict person -> track id (matched tracks only) and the tracker.
+
+    ``with_xy``: detections carry the person's odometry-frame position (robot at the origin facing
+    +x, as the Track leaf computes it from depth) with 3 cm of noise.
+    """
     rng = np.random.default_rng(seed)
     cfg = TrackerConfig(embedder="histogram")
     trk = tracker or Tracker(cfg, HistogramEmbedder(), CAM)
@@ -109,6 +113,8 @@ def run(people, n, cam_yaws=None, wall=None, seed=0, compensate=True, tracker=No
     history = []
     for k in range(n):
         img, dets, truth = render(people, k, cam_yaws[k], rng, wall)
+        if with_xy:
+            dets = [replace(d, xy=_odom_xy(people[truth[i]].path[k], rng)) for i, d in enumerate(dets)]
         ego = EgoMotion(cam_yaws[k] - cam_yaws[k - 1], 0.0) if (compensate and k > 0) else None
         tracks = trk.update(dets, img, k / FPS, ego)
         ids = {}
@@ -128,10 +134,12 @@ def run(people, n, cam_yaws=None, wall=None, seed=0, compensate=True, tracker=No
 
 
 def _iou(a, b):
-    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
-    x2, y2 = min(a[2], b[2]), min(a[3], b[3])
-    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+    return float(iou_matrix(np.array([a]), np.array([b]))[0, 0])
+
+
+def _odom_xy(bearing_dist, rng):
+    b, d = bearing_dist
+    return (d * np.cos(b) + rng.normal(0, 0.03), d * np.sin(b) + rng.normal(0, 0.03))
 
 
 RED, BLUE, GREEN, YELLOW, BLACK, WHITE = (200, 30, 30), (30, 40, 190), (30, 160, 40), (220, 200, 30), (25, 25, 25), (230, 230, 230)
@@ -325,3 +333,111 @@ def test_train_reid_smoke(tmp_path):
     emb = OnnxEmbedder(tmp_path / "reid.onnx")
     assert emb.dim == 64 and (tmp_path / "reid.json").exists()
     assert set(m["cnn"]) >= {"rank1", "same_distance", "different_distance"}
+
+
+# ---------------------------------------------------------------- identity (issue 14), real embedder
+
+
+def _cnn_tracker(**cfg):
+    return Tracker(TrackerConfig(embedder="cnn", **cfg), OnnxEmbedder(REID_MODEL), CAM)
+
+
+needs_reid = pytest.mark.skipif(not REID_MODEL.exists(), reason="models/reid.onnx not built (follower train reid)")
+
+
+def _crossing_scene(n=60):
+    # the target stands at 3.2 m, slightly right; a look-alike in the same clothes walks across
+    # between the robot and the target (2.4 m, 0.8 m nearer), hiding the target for a while
+    tgt = [(-0.05, 3.2)] * n
+    look: list = [None] * 10 + linear(0.45, -0.45, 2.4, 2.4, 40) + [None] * (n - 50)
+    return [Person(RED, BLUE, tgt), Person(RED, BLUE, look)], n
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_look_alike_crossing_in_front_does_not_take_the_target_box(seed):
+    people, n = _crossing_scene()
+    targets = []
+    hist, trk = run(people, n, seed=seed, tracker=_cnn_tracker(), with_xy=True, on_frame=lambda k, t, ids: targets.append(t.target()))
+    tid = hist[5][0]
+    assert trk.target_id == tid
+    for k in range(n):
+        assert hist[k].get(1) != tid, f"frame {k}: the look-alike in front carries the target id"
+        tg = targets[k]
+        if tg is not None and tg.xy is not None:
+            assert abs(np.hypot(*tg.xy) - 3.2) < 0.3, f"frame {k}: the target's box is someone at {np.hypot(*tg.xy):.2f} m"
+    assert hist[-1].get(0) == tid and trk.target() is not None
+
+
+def _out_of_reach_scene():
+    # target seen for 1 s at 2.5 m straight ahead, then gone; 0.3 s later a person in the same
+    # clothes appears 2.5 m from where the target was (4.5 m away, to the left) and stays 0.8 s:
+    # no one walks 2.5 m in 1.1 s at the bound of 1.5 m/s (reach 0.4 + 1.5 * 1.1 = 2.05 m)
+    n = 15 + 4 + 12
+    tgt: list = [(0.0, 2.5)] * 15 + [None] * 16
+    look: list = [None] * 19 + [(0.42, 4.5)] * 12
+    return [Person(RED, BLUE, tgt), Person(RED, BLUE, look)], n
+
+
+@needs_reid
+def test_candidate_outside_the_reachable_region_is_refused():
+    people, n = _out_of_reach_scene()
+    hist, trk = run(people, n, tracker=_cnn_tracker(), with_xy=True)
+    tid = hist[5][0]
+    assert all(h.get(1) != tid for h in hist), "a person the target cannot have reached took the target id"
+    assert trk.target() is None and trk.target_id == tid
+    centre, radius = trk.target_region((n - 1) / FPS)
+    assert np.hypot(centre[0] - 2.5, centre[1]) < 0.2 and radius < 2.5
+
+
+@needs_reid
+def test_without_depth_the_same_look_alike_is_taken():
+    """Control for the test above: with image evidence alone the look-alike is re-acquired (so
+    the refusal there is the reachable region's doing, not a weak embedder's)."""
+    people, n = _out_of_reach_scene()
+    hist, trk = run(people, n, tracker=_cnn_tracker(), with_xy=False)
+    assert hist[-1].get(1) == hist[5][0]
+
+
+def _twins_scene():
+    # the target stands in front and disappears (behind something); 0.8 s later two people dressed
+    # exactly like it appear on either side of where it was, both within reach
+    tgt: list = [(0.0, 2.5)] * 14 + [None] * 36
+    a: list = [None] * 26 + [(0.16, 2.6)] * 24
+    b: list = [None] * 26 + [(-0.16, 2.6)] * 24
+    return [Person(RED, BLUE, tgt), Person(RED, BLUE, a), Person(RED, BLUE, b)], 50
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1])
+def test_two_indistinguishable_candidates_abstain_and_report(seed):
+    people, n = _twins_scene()
+    amb = []
+    hist, trk = run(people, n, seed=seed, tracker=_cnn_tracker(), with_xy=True, on_frame=lambda k, t, ids: amb.append(t.ambiguity()))
+    tid = hist[5][0]
+    assert all(h.get(1) != tid and h.get(2) != tid for h in hist), "the tracker picked one of two twins"
+    assert trk.target() is None
+    assert all(a is None for a in amb[:26]), "no ambiguity before the twins appear"
+    a = amb[-1]
+    assert a is not None and a.candidates == 2 and "cannot tell" in a.reason
+    assert 26 / FPS <= a.since_t <= 36 / FPS
+    trk.release()
+    assert trk.ambiguity() is None
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1])
+def test_true_target_is_reacquired_after_a_loss_with_depth(seed):
+    # the target walks out to the right and comes back 1.5 s later; a bystander in other clothes
+    # stands beside it the whole time, and one in the target's shirt (other trousers) too
+    tgt: list = [(0.0, 2.5)] * 12 + linear(0.0, -0.6, 2.5, 2.5, 8) + [None] * 22 + linear(-0.6, -0.05, 2.5, 2.5, 8) + [(-0.05, 2.5)] * 20
+    by: list = [(0.35, 3.4)] * 70
+    sim: list = [(0.25, 2.2)] * 70
+    people = [Person(RED, BLUE, tgt), Person(GREEN, BLACK, by), Person(RED, BLACK, sim)]
+    hist, trk = run(people, 70, seed=seed, tracker=_cnn_tracker(), with_xy=True)
+    tid = hist[5][0]
+    assert trk.target_id == tid
+    assert all(h.get(1) != tid and h.get(2) != tid for h in hist)
+    assert any(0 not in h for h in hist[20:42]), "the scene should lose the target"
+    assert hist[-1].get(0) == tid and trk.target() is not None
+    assert trk.ambiguity() is None

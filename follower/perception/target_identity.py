@@ -91,15 +91,17 @@ class PlanarMotion:
 
 
 class Galleries:
-    """The target's gallery and the negatives' (people seen beside the target)."""
+    """The target's gallery and the negatives' (people seen beside the target, each feature
+    tagged with the internal id of the track it came from)."""
 
     K_NEAREST = 5
 
     def __init__(self, size: int, negative_size: int) -> None:
         self.target: deque[np.ndarray] = deque(maxlen=size)
-        self.negatives: deque[np.ndarray] = deque(maxlen=negative_size)
+        self.negatives: deque[tuple[int, np.ndarray]] = deque(maxlen=negative_size)
         self._tmat: np.ndarray | None = None
         self._nmat: np.ndarray | None = None
+        self._nown: np.ndarray | None = None
 
     def __bool__(self) -> bool:
         return bool(self.target)
@@ -107,39 +109,56 @@ class Galleries:
     def clear(self) -> None:
         self.target.clear()
         self.negatives.clear()
-        self._tmat = self._nmat = None
+        self._tmat = self._nmat = self._nown = None
 
     def add_target(self, f: np.ndarray) -> None:
         self.target.append(np.asarray(f, dtype=np.float32).copy())
         self._tmat = None
 
-    def add_negative(self, f: np.ndarray) -> None:
-        self.negatives.append(np.asarray(f, dtype=np.float32).copy())
+    def add_negative(self, f: np.ndarray, owner: int) -> None:
+        self.negatives.append((owner, np.asarray(f, dtype=np.float32).copy()))
         self._nmat = None
 
-    @classmethod
-    def _knn(cls, mat: np.ndarray, f: np.ndarray) -> float:
+    @staticmethod
+    def _knn(mat: np.ndarray, f: np.ndarray, k: int) -> float:
         d = 1.0 - mat @ f
-        k = min(cls.K_NEAREST, len(d))
+        k = min(k, len(d))
         return float(np.mean(np.partition(d, k - 1)[:k]))
 
-    def target_distance(self, f: np.ndarray) -> float:
-        """Cosine distance of ``f`` to the target gallery: mean of the 5 nearest entries."""
+    def target_distance(self, f: np.ndarray, k: int = K_NEAREST) -> float:
+        """Cosine distance of ``f`` to the target gallery: mean of the ``k`` nearest entries."""
         if not self.target:
             return float("inf")
         if self._tmat is None:
             self._tmat = np.stack(self.target)
-        return self._knn(self._tmat, f)
+        return self._knn(self._tmat, f, k)
 
-    def negative_distance(self, f: np.ndarray) -> float:
-        """The same against the negatives (``inf`` when there are none)."""
-        if not self.negatives:
-            return float("inf")
-        if self._nmat is None:
-            self._nmat = np.stack(self.negatives)
-        return self._knn(self._nmat, f)
+    def negative_margin(self, f: np.ndarray, exclude: set[int] = frozenset()) -> tuple[float, float]:
+        """``(d_target, d_negative)`` compared like with like: the mean of the same number of
+        nearest entries on both sides (the negatives are fewer). Negatives of the tracks in
+        ``exclude`` (people seen elsewhere right now, so not this candidate) do not count."""
+        if self._nmat is None and self.negatives:
+            self._nmat = np.stack([v for _, v in self.negatives])
+            self._nown = np.array([o for o, _ in self.negatives])
+        if self._nmat is None or not self.target:
+            return self.target_distance(f), float("inf")
+        mat = self._nmat
+        if exclude:
+            keep = ~np.isin(self._nown, list(exclude))
+            if not keep.any():
+                return self.target_distance(f), float("inf")
+            mat = mat[keep]
+        k = min(self.K_NEAREST, len(mat))
+        return self.target_distance(f, k), self._knn(mat, f, k)
 
 
-def ratio_ok(best: float, second: float, ratio: float) -> bool:
-    """Lowe's ratio test on distances: ``best`` is clearly smaller than ``second``."""
-    return not np.isfinite(second) or best <= ratio * second
+RATIO_FLOOR = 0.1  # cosine distance added to both sides of a ratio test
+
+
+def ratio_ok(best: float, second: float, ratio: float, floor: float = RATIO_FLOOR) -> bool:
+    """Lowe's ratio test on distances, regularised: ``best + floor <= ratio * (second + floor)``.
+
+    The floor keeps two near-zero distances (two people in the same clothes, 0.02 and 0.03) from
+    passing on noise; for distances well above it the test is the plain ratio.
+    """
+    return not np.isfinite(second) or best + floor <= ratio * (second + floor)

@@ -56,6 +56,7 @@ ones, with predicted boxes.
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -74,6 +75,7 @@ __all__ = ["Ambiguity", "EgoMotion", "Tracker", "covered_fraction", "iou_matrix"
 
 CHI2_95_4DOF = 9.4877
 _INF = 1e5
+_UIDS = itertools.count(1)
 TENTATIVE, CONFIRMED, DELETED = 0, 1, 2
 _EYE8 = np.eye(8)
 _SHIFT8 = np.eye(8, k=4)  # position += dt * velocity
@@ -115,6 +117,7 @@ class _Track:
 
     def __init__(self, track_id: int, z: np.ndarray, score: float, frame: int, t: float, max_speed: float) -> None:
         self.track_id = track_id
+        self.uid = next(_UIDS)  # never reused or swapped (track ids are, by merges and re-acquisition)
         kf = KalmanFilter(dim_x=8, dim_z=4)
         kf.x = np.r_[z, np.zeros(4)].reshape(8, 1)
         kf.H = np.hstack([np.eye(4), np.zeros((4, 4))])
@@ -325,7 +328,7 @@ class Tracker:
             other.reacquire_streak = 0
             if other.coexisted_with_target and self._clearly_apart(other, tr):
                 for f in other.recent_features:
-                    self._galleries.add_negative(f)
+                    self._galleries.add_negative(f, other.uid)
                 other.negative_frame = self._frame
         self._target_seen = (tr.last_t, tr.to_track().box, tr.to_track().velocity) if seen else None
 
@@ -374,8 +377,8 @@ class Tracker:
         return self._galleries.target_distance(feature)
 
     def negative_distance(self, feature: np.ndarray) -> float:
-        """The same against the negatives (people seen beside the target); ``inf`` if none."""
-        return self._galleries.negative_distance(feature)
+        """Distance to the negatives (people seen beside the target); ``inf`` if none."""
+        return self._galleries.negative_margin(feature)[1]
 
     # ------------------------------------------------------------------ the steps of update()
 
@@ -507,22 +510,27 @@ class Tracker:
         cols = list(range(len(row))) if cols is None else list(cols)
         ok: list[tuple[float, int]] = []
         for c, i in enumerate(cols):
-            if row[c] >= _INF:
+            if row[c] >= _INF and not fr.target_lost:
                 continue
             if fr.target_lost or fr.contested[i]:
                 g = self._target_may_take(fr, i, j)
-                if g is None:
+                if g is None or g > self.cfg.reacquire_distance:
                     row[c] = _INF
-                    continue
-                ok.append((g, c))
+                if g is not None:
+                    ok.append((g, c))
         if not fr.target_lost or len(ok) < 2:
             return
+        # every detection that passes the identity gates counts for the ratio test, also those
+        # the image-motion gate (meaningless after a while lost) keeps from this track and
+        # those a little beyond reacquire_distance
         ok.sort()
+        if ok[0][0] > self.cfg.reacquire_distance:
+            return
         if ratio_ok(ok[0][0], ok[1][0], self.cfg.candidate_ratio):
             for _, c in ok[1:]:
                 row[c] = _INF
             return
-        n_alike = sum(1 for g, _ in ok if ok[0][0] > self.cfg.candidate_ratio * g)
+        n_alike = sum(1 for g, _ in ok[1:] if not ratio_ok(ok[0][0], g, self.cfg.candidate_ratio)) + 1
         self._note_ambiguity(fr, n_alike, f"{n_alike} candidates, cannot tell")
         for _, c in ok:
             row[c] = _INF
@@ -643,7 +651,7 @@ class Tracker:
             tr.reacquire_streak = 0
             f = tr.fresh_feature(fr.frame)
             if f is not None and fr.frame - tr.negative_frame >= self.GALLERY_EVERY and self._clearly_apart(tr, target):
-                self._galleries.add_negative(f)
+                self._galleries.add_negative(f, tr.uid)
                 tr.negative_frame = fr.frame
         f = target.fresh_feature(fr.frame)
         if f is not None and fr.frame - self._gallery_added_frame >= self.GALLERY_EVERY:
@@ -661,7 +669,9 @@ class Tracker:
                 tr.reacquire_streak = 0
                 tr.gallery_distances.clear()
                 continue
-            cands.append((self._galleries.target_distance(f), self._galleries.negative_distance(f), tr))
+            elsewhere = {o.uid for o in seen_now if o is not tr}
+            g_k, neg = self._galleries.negative_margin(f, elsewhere)
+            cands.append((self._galleries.target_distance(f), neg if ratio_ok(g_k, neg, self.cfg.negative_ratio) else -1.0, tr))
         if not cands:
             return None
         cands.sort(key=lambda c: c[0])
@@ -675,12 +685,12 @@ class Tracker:
             tr.gallery_distances.clear()
             return None
         if not ratio_ok(g, second, self.cfg.candidate_ratio):
-            n_alike = sum(1 for c in cands if g > self.cfg.candidate_ratio * c[0])
+            n_alike = sum(1 for c in cands[1:] if not ratio_ok(g, c[0], self.cfg.candidate_ratio)) + 1
             self._note_ambiguity(fr, n_alike, f"{n_alike} candidates, cannot tell")
             tr.reacquire_streak = 0
             tr.gallery_distances.clear()
             return None
-        if not ratio_ok(g, neg, self.cfg.negative_ratio):
+        if neg < 0.0:  # not clearly nearer the target than someone seen beside it
             self._note_ambiguity(fr, 1, "1 candidate, as like someone seen beside the target")
             tr.reacquire_streak = 0
             tr.gallery_distances.clear()
@@ -696,23 +706,42 @@ class Tracker:
     # ------------------------------------------------------------------ identity tests
 
     def _target_may_take(self, fr: _Frame, i: int, j: int) -> float | None:
-        """The gallery distance of detection ``i`` if the target's track ``j`` may take it, else None."""
+        """The gallery distance of detection ``i`` if it passes the target's identity gates, else
+        None (the caller compares it with ``reacquire_distance`` and the other candidates).
+
+        With depth, a detection inside the (followed) target's tight gate and no one else's is
+        the target's whatever it looks like, and one inside the tight gate of another track seen
+        in the previous frame is that person's, not a lost target's. Otherwise (no depth, or both
+        near) the crop must be in the target's region, near its gallery, no nearer a track
+        overlapping it, and clearly nearer the gallery than any negative not seen elsewhere now.
+        """
         feature = fr.feats[i]
         if feature is None:
             return None
         if not self._galleries:
             return 0.0
-        if not self._in_target_region(fr.det_xy(i), fr.t):
-            return None
         g = self._galleries.target_distance(feature)
-        if g > self.cfg.reacquire_distance:
+        if fr.det_xy(i) is not None:
+            claimed = [
+                k for k, o in enumerate(self._tracks)
+                if k != j and o.state == CONFIRMED and o.time_since_update == 1 and o.motion and fr.xy_ok[k, i]
+            ]
+            mine = bool(self._tracks[j].motion) and fr.xy_ok[j, i]
+            if not fr.target_lost and mine and not claimed:
+                return 0.0  # where the target is and no one else: appearance does not matter
+            if fr.target_lost and claimed:
+                return None
+        if not self._in_target_region(fr.det_xy(i), fr.t):
             return None
         for k, other in enumerate(self._tracks):
             if k == j or other.feature is None or other.state != CONFIRMED or fr.iou_dt[i, k] < 0.1:
                 continue
             if 1.0 - float(other.feature @ feature) < g:
                 return None  # the crop looks more like the person overlapping it
-        if not ratio_ok(g, self._galleries.negative_distance(feature), self.cfg.negative_ratio):
+        elsewhere = {
+            o.uid for k, o in enumerate(self._tracks) if k != j and o.time_since_update == 1 and fr.iou_dt[i, k] < 0.1
+        }
+        if not ratio_ok(*self._galleries.negative_margin(feature, elsewhere), self.cfg.negative_ratio):
             return None  # as like someone seen beside the target as like the target
         return g
 
