@@ -376,3 +376,72 @@ def test_replay_odd_fields_are_shown_as_dashes(tmp_path, capsys):
     code, out, err = cli(["replay", str(d), "--no-live", "--fast"], capsys)
     assert code == 0, err
     assert "wrong type" in err and "replayed 1 ticks" in out
+
+
+# ----------------------------------------------------------------------------- item 10: ONNX layouts
+
+
+def _onnx(path: Path, inputs: list[tuple[str, int, list]], outputs: list[tuple[str, int, list]]) -> Path:
+    """A tiny valid model: every output a constant of its (static) shape; the inputs are declared only."""
+    import numpy as np
+    from onnx import TensorProto, helper, numpy_helper, save
+
+    np_types = {TensorProto.FLOAT: np.float32, TensorProto.DOUBLE: np.float64, TensorProto.UINT8: np.uint8, TensorProto.INT64: np.int64}
+    nodes, outs = [], []
+    for name, etype, shape in outputs:
+        arr = np.zeros([d if isinstance(d, int) else 1 for d in shape], np_types[etype])
+        nodes.append(helper.make_node("Constant", [], [name], value=numpy_helper.from_array(arr, name=name + "_v")))
+        outs.append(helper.make_tensor_value_info(name, etype, shape))
+    ins = [helper.make_tensor_value_info(n, t, s) for n, t, s in inputs]
+    model = helper.make_model(helper.make_graph(nodes, "g", ins, outs), opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    save(model, str(path))
+    return path
+
+
+def _models(tmp_path: Path) -> dict[str, Path]:
+    from onnx import TensorProto as T
+
+    F, D, U = T.FLOAT, T.DOUBLE, T.UINT8
+    centernet_outs = [("heat", F, [1, 1, 60, 80]), ("wh", F, [1, 2, 60, 80]), ("offset", F, [1, 2, 60, 80])]
+    return {
+        "nchw_centernet": _onnx(tmp_path / "nchw.onnx", [("image", U, [1, 3, 240, 320])], centernet_outs),
+        "policy_3_outputs": _onnx(tmp_path / "p3.onnx", [("obs", F, ["batch", 8])],
+                                  [("action", F, [1, 5]), ("value", F, [1, 1]), ("log_prob", F, [1, 1])]),
+        "policy_float64": _onnx(tmp_path / "p64.onnx", [("obs", D, ["batch", 8])], [("action", F, [1, 5])]),
+        "policy_wrong_action": _onnx(tmp_path / "p4.onnx", [("obs", F, ["batch", 8])], [("action", F, [1, 4])]),
+        "ultralytics": _onnx(tmp_path / "u.onnx", [("images", F, [1, 3, 64, 64])], [("output0", F, [1, 84, 100])]),
+    }
+
+
+@pytest.mark.parametrize(
+    "model, sets, text",
+    [
+        ("nchw_centernet", [], "[1, H, W, 3]"),
+        ("policy_3_outputs", ["controller.kind=ppo"], "3 outputs"),
+        ("policy_float64", ["controller.kind=ppo"], "tensor(double)"),
+        ("policy_wrong_action", ["controller.kind=ppo"], "[1, 4]"),
+        ("policy_3_outputs", ["detector.kind=onnx"], "[1, 3, H, W]"),
+        ("ultralytics", ["detector.kind=onnx", "detector.format=yolo_nas_flat"], "detector.format yolo_nas_flat"),
+        ("ultralytics", ["detector.kind=onnx", "detector.format=ultralytics_nms"], "[1, N, 6]"),
+        ("ultralytics", ["detector.kind=onnx", "detector.format=yolo_nas"], "expected 4 for yolo_nas"),
+    ],
+)
+def test_wrong_onnx_layout_is_refused_at_load(tmp_path, capsys, model, sets, text):
+    path = _models(tmp_path)[model]
+    key = "controller.policy" if sets and sets[0].startswith("controller") else "detector.model"
+    args = ["run", "--profile", "sim", "--fast", "--no-live", "--duration", "1", "--set", f"{key}={path}"]
+    for s in sets:
+        args += ["--set", s]
+    code, out, err = cli(args, capsys)
+    assert code == 2, err
+    line = one_error_line(err)
+    assert str(path) in line and text in line and "expected" in line, line
+
+
+def test_matching_onnx_layout_still_loads(tmp_path):
+    from follower.perception.detector import OnnxDetector
+
+    det = OnnxDetector(_models(tmp_path)["ultralytics"], format="ultralytics")
+    assert det.format == "ultralytics"
+    assert OnnxDetector(_models(tmp_path)["ultralytics"]).format == "ultralytics"

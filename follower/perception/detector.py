@@ -172,8 +172,8 @@ class CenterNetOnnxDetector(Detector):
         shape = list(inp.shape)
         if len(self.sess.get_inputs()) != 1 or len(shape) != 4 or _static(shape[3]) != 3:
             raise ModelFileError(
-                f"{self.path} takes {inp.type} {_shape_str(shape)}; a follower CenterNet detector takes one uint8 image "
-                f"[1, H, W, 3] (NHWC, RGB); regenerate it with `{TRAIN_COMMAND}`"
+                f"{self.path} takes {inp.type} {_shape_str(shape)}; expected one uint8 image [1, H, W, 3] (NHWC, RGB) "
+                f"for a follower CenterNet detector (detector.kind: cnn); regenerate it with `{TRAIN_COMMAND}`"
             )
         for o, channels in zip(self.sess.get_outputs()[:3], (1, 2, 2)):
             if len(o.shape) != 4 or (_static(o.shape[1]) not in (None, channels)) or o.type != "tensor(float)":
@@ -264,26 +264,26 @@ def _layout_problem(fmt: str, shapes: list[tuple[int, ...]], person_class: int) 
     n = len(shapes)
     if fmt == "yolo_nas":
         if n != 4:
-            return f"{n} output(s); yolo_nas has 4 (num_predictions [1, 1], pred_boxes [1, N, 4], pred_scores [1, N], pred_classes [1, N])"
+            return f"{n} output(s); expected 4 for yolo_nas (num_predictions [1, 1], pred_boxes [1, N, 4], pred_scores [1, N], pred_classes [1, N])"
         return None
     if fmt == "yolo_nas_flat":
         if n != 1 or len(shapes[0]) != 2 or shapes[0][-1] != 7:
-            return f"outputs {shapes}; yolo_nas_flat has one [N, 7] output (batch, x1, y1, x2, y2, score, class)"
+            return f"outputs {shapes}; expected one [N, 7] output for yolo_nas_flat (batch, x1, y1, x2, y2, score, class)"
         return None
     if fmt == "yolo_nas_raw":
         if n != 2 or any(len(sh) != 3 for sh in shapes) or 4 not in (shapes[0][-1], shapes[1][-1]):
-            return f"outputs {shapes}; yolo_nas_raw has two: boxes [1, N, 4] and scores [1, N, classes]"
+            return f"outputs {shapes}; expected two for yolo_nas_raw: boxes [1, N, 4] and scores [1, N, classes]"
         scores = shapes[1] if shapes[0][-1] == 4 else shapes[0]
         if scores[-1] <= person_class:
-            return f"scores {list(scores)} have no class {person_class} (person)"
+            return f"scores {list(scores)} have no class {person_class} (person); expected [1, N, classes > {person_class}]"
         return None
     if fmt == "ultralytics":
         if n != 1 or len(shapes[0]) != 3 or min(shapes[0][1:]) < 5 + person_class:
-            return f"outputs {shapes}; ultralytics has one [1, 4 + classes, anchors] output"
+            return f"outputs {shapes}; expected one [1, 4 + classes, anchors] output for ultralytics"
         return None
     if fmt == "ultralytics_nms":
         if n != 1 or len(shapes[0]) != 3 or shapes[0][-1] != 6:
-            return f"outputs {shapes}; ultralytics_nms has one [1, N, 6] output (x1, y1, x2, y2, score, class)"
+            return f"outputs {shapes}; expected one [1, N, 6] output for ultralytics_nms (x1, y1, x2, y2, score, class)"
         return None
     return None
 
@@ -393,7 +393,7 @@ class OnnxDetector(Detector):
             try:
                 self.decode(probe_outs)
             except (IndexError, ValueError, TypeError, KeyError) as e:
-                problem = f"its outputs {probe} cannot be decoded ({type(e).__name__}: {' '.join(str(e).split())[:100]})"
+                problem = f"expected outputs it can decode, but {probe} fail ({type(e).__name__}: {' '.join(str(e).split())[:100]})"
         if problem is not None:
             raise ModelFileError(
                 f"{self.path} does not match {given}: {problem}; "
@@ -445,23 +445,90 @@ class OnnxDetector(Detector):
             k = nms(boxes, s, self.nms_iou)
             return boxes[k], s[k]
         if f == "ultralytics":
-            a = np.asarray(outs[0])[0]  # [4+nc, A]
-            if a.shape[0] > a.shape[1]:
-                a = a.T
-            s = a[4 + pc]
-            keep = s >= thr
-            if not np.any(keep):
-                return empty
-            cx, cy, w, h = a[0, keep], a[1, keep], a[2, keep], a[3, keep]
-            boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1).astype(np.float64)
-            s = s[keep].astype(np.float64)
-            k = nms(boxes, s, self.nms_iou)
-            return boxes[k], s[k]
+            return decode_ultralytics(outs[0], pc, thr, self.nms_iou, num_classes=model_num_classes(self.sess))
         if f == "ultralytics_nms":
-            a = np.asarray(outs[0])[0]  # [N, 6]: x1 y1 x2 y2 score class
-            keep = (a[:, 5].astype(np.int64) == pc) & (a[:, 4] >= thr)
-            return a[keep, :4].astype(np.float64), a[keep, 4].astype(np.float64)
+            return decode_ultralytics_nms(outs[0], pc, thr)
         raise ConfigError(f"unknown detector format {f}")
+
+
+# ----------------------------------------------------------------------------- Ultralytics decode
+# Verified against the reference (ultralytics 8.4 ``utils/nms.py`` non_max_suppression, and the NMS
+# that ``export(nms=True)`` puts in the graph) on a trained model: tests/test_adapters.py.
+
+
+def model_num_classes(sess: Any) -> int | None:
+    """The class count an Ultralytics export records in its metadata (``names``), or None."""
+    cached = getattr(sess, "_follower_nc", False)
+    if cached is not False:
+        return cached
+    nc = None
+    try:
+        names = sess.get_modelmeta().custom_metadata_map.get("names")
+        if names:
+            import ast
+
+            parsed = ast.literal_eval(names)
+            nc = len(parsed) if isinstance(parsed, (dict, list, tuple)) and parsed else None
+    except Exception:  # no or unreadable metadata: every row after the box is a class score
+        nc = None
+    try:
+        sess._follower_nc = nc
+    except AttributeError:
+        pass
+    return nc
+
+
+def decode_ultralytics(
+    out: np.ndarray,
+    person_class: int,
+    threshold: float,
+    nms_iou: float,
+    num_classes: int | None = None,
+    max_det: int = 300,
+    max_nms: int = 30000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A raw Ultralytics YOLOv8/YOLO11 head ``[1, 4+nc(+extra), A]`` -> person boxes (x1 y1 x2 y2, network px), scores.
+
+    As the reference does it: each anchor keeps its *best* class and that class's score; anchors
+    whose best score is above ``threshold`` (strictly) and whose best class is ``person_class``
+    survive, then NMS (one class, so class-aware NMS is plain NMS), at most ``max_det``. An anchor
+    whose person score passes but another class scores higher is not a person here, nor there.
+    Rows after ``4 + num_classes`` (segmentation mask coefficients) are ignored.
+    """
+    a = np.asarray(out)
+    a = a[0] if a.ndim == 3 else a
+    if a.shape[0] > a.shape[1]:
+        a = a.T  # [A, 4+nc] layouts
+    nc = int(num_classes) if num_classes else a.shape[0] - 4
+    if person_class >= nc:
+        raise ConfigError(f"person class {person_class} is not among the model's {nc} classes")
+    cls = a[4 : 4 + nc]
+    best = np.argmax(cls, axis=0)
+    conf = cls[best, np.arange(cls.shape[1])]
+    keep = (conf > threshold) & (best == person_class)
+    if not np.any(keep):
+        return np.zeros((0, 4)), np.zeros(0)
+    cx, cy, w, h = (a[k, keep].astype(np.float64) for k in range(4))
+    boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
+    s = conf[keep].astype(np.float64)
+    if s.size > max_nms:
+        top = np.argsort(-s, kind="stable")[:max_nms]
+        boxes, s = boxes[top], s[top]
+    k = nms(boxes, s, nms_iou)[:max_det]
+    return boxes[k], s[k]
+
+
+def decode_ultralytics_nms(out: np.ndarray, person_class: int, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """An export with NMS in the graph ``[1, max_det, 6]`` (x1 y1 x2 y2 score class, zero-padded) -> person boxes, scores.
+
+    The graph already kept each anchor's best class and ran NMS with the threshold and IoU given at
+    export; here only rows scoring strictly above ``threshold`` (the padding scores 0) and of
+    ``person_class`` are kept, as the reference's predictor does for end-to-end outputs.
+    """
+    a = np.asarray(out)
+    a = a[0] if a.ndim == 3 else a
+    keep = (a[:, 4] > threshold) & (np.rint(a[:, 5]).astype(np.int64) == person_class)
+    return a[keep, :4].astype(np.float64), a[keep, 4].astype(np.float64)
 
 
 # ----------------------------------------------------------------------------- HOG
