@@ -45,7 +45,7 @@ def ran(app) -> dict[str, Status]:
 
 def step(app, seconds, each=None) -> list[dict[str, Status]]:
     out = []
-    for _ in range(int(round(seconds * app.profile.control_rate_hz))):
+    for _ in range(round(seconds * app.profile.control_rate_hz)):
         app.tick()
         for cb in app.on_tick:  # what app.run does after each tick: views, recorder
             cb(app)
@@ -110,7 +110,7 @@ def test_view_after_seen_lost_seen_shows_only_this_ticks_statuses(tmp_path):
             assert s["status"]["HoldOn"] != "SUCCESS" and s["status"]["LookWhereLastSeen"] == "INVALID"
             assert "LookWhereLastSeen" not in s["feedback"] and "HoldOn" not in s["visited"]
             assert s["distance_m"] is not None
-        py_trees_stale = [n for n in app.tree.root.iterate() if n.name == "LookWhereLastSeen"][0].status
+        py_trees_stale = next(n for n in app.tree.root.iterate() if n.name == "LookWhereLastSeen").status
         assert py_trees_stale == Status.SUCCESS  # what the old view copied: py_trees keeps it
         # while lost: no frozen distance, pose, observation or action
         for i in lost_ticks:
@@ -201,7 +201,7 @@ def test_track_places_the_others_and_note_sighting_runs_as_a_leaf():
         tracks = app.blackboard(keys.TRACKS)
         assert len(tracks) == 2 and all(tr.xy is not None for tr in tracks)
         other = next(p for p in world.people if p.person_id != world.target_id)
-        x, y, th = world.robot_pose()
+        x, y, _ = world.robot_pose()
         true = np.array(other.xy) - np.array([x, y])
         (ox, oy), = app.blackboard(keys.OTHERS)  # base frame; the robot has barely turned
         np.testing.assert_allclose([ox, oy], true, atol=0.25)

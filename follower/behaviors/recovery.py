@@ -24,7 +24,7 @@ from follower.behaviors.search import (
     fallback_sighting,
     image_angles,
 )
-from follower.geometry import wrap_angle, world_to_base
+from follower.geometry import world_to_base, wrap_angle
 from follower.types import Command, RobotState, TargetPose
 
 __all__ = ["LookWhereLastSeen", "NoteSighting", "Retarget", "RotateSearch", "Sighting", "Speak", "WaitForHeadTouch"]

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from follower.geometry import wrap_angle, world_to_base
+from follower.geometry import world_to_base, wrap_angle
 from follower.types import CameraInfo, Command, RobotState
 
 
