@@ -1,0 +1,75 @@
+"""The look-alike evaluation options run at tiny sizes and write the identity keys."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from follower.cli import app as cli_app
+from follower.config import load_profile
+from follower.errors import ConfigError
+
+IDENTITY_KEYS = ("wrong_person_ticks", "wrong_person_s", "hijacks")
+
+
+def _oracle_quick():
+    return load_profile("sim", ["perception=oracle", "controller.kind=proportional", "recovery.lost_timeout_s=0.5",
+                                "recovery.search_timeout_s=0.2", "sim.render_depth=false"])
+
+
+def test_eval_recovery_with_a_lookalike_bystander_writes_identity_and_help_keys(tmp_path):
+    from follower.eval.recovery import eval_recovery
+
+    m = eval_recovery(1, 3, tmp_path, _oracle_quick(), progress=False, perception="oracle", bystanders=1, lookalike=True,
+                      bystander_motion="walking")
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    for k in (*IDENTITY_KEYS, "wrong_person_rate", "first_stage_success_rate", "asked_for_help", "second_stage_rate",
+              "neither_found_nor_mistaken", "hijack_without_loss", "identity_rule"):
+        assert k in saved, k
+    rec = m["records"][0]
+    assert rec["bystanders"] == 1 and rec["bystander_motion"] == ["walking"] and rec["lookalike"]
+    assert all(de < 15.0 for de in rec["bystander_de"][0])
+    assert m["asked_for_help"] == int(rec["reached_second_stage"])
+    # oracle identities cannot be fooled by clothes: never the wrong person
+    assert m["wrong_person_rate"] == 0.0 and m["hijacks"] == 0
+
+
+def test_eval_recovery_refuses_lookalike_without_bystanders(tmp_path):
+    from follower.eval.recovery import eval_recovery
+
+    with pytest.raises(ConfigError, match="bystanders"):
+        eval_recovery(1, 0, tmp_path, _oracle_quick(), progress=False, perception="oracle", lookalike=True)
+    with pytest.raises(ConfigError, match="motion"):
+        eval_recovery(1, 0, tmp_path, _oracle_quick(), progress=False, perception="oracle", bystanders=1, bystander_motion="running")
+
+
+def test_eval_tracking_lookalike_fraction_from_the_cli(tmp_path):
+    r = CliRunner().invoke(cli_app, ["eval", "tracking", "--sequences", "1", "--boxes", "noisy-truth", "--lookalike-fraction", "1",
+                                     "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    for k in (*IDENTITY_KEYS, "target_id_switches", "target_kept_rate", "hijacked_sequences", "lookalike_people", "crossers"):
+        assert k in m, k
+    assert m["lookalike_fraction"] == 1.0 and m["lookalike_people"] == m["crossers"] >= 1
+    assert [p.name for p in (tmp_path / "sequences").glob("*.npz")] == ["seq_0_000_la100.npz"]
+    assert "hijacks" in m["per_kind"]["crossing"]
+
+
+def test_eval_follow_takes_a_lookalike_scenario_by_name(tmp_path, oracle_profile):
+    from follower.eval.follow import eval_follow
+
+    m = eval_follow("corridor_lookalike", "proportional", 0, tmp_path, oracle_profile, max_sim_s=2.0, progress=False)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    for k in (*IDENTITY_KEYS, "target_id_switches", "in_range_fraction"):
+        assert k in saved, k
+    assert m["scenario"] == "corridor_lookalike" and m["wrong_person_ticks"] == 0 and m["right_person_ticks"] > 0
+
+
+def test_eval_cli_lists_the_lookalike_options():
+    runner = CliRunner()
+    rec = runner.invoke(cli_app, ["eval", "recovery", "--help"], env={"COLUMNS": "200"})
+    assert all(o in rec.output for o in ("--bystanders", "--lookalike", "--bystander-motion"))
+    trk = runner.invoke(cli_app, ["eval", "tracking", "--help"], env={"COLUMNS": "200"})
+    assert "--lookalike-fraction" in trk.output
