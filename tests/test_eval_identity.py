@@ -6,8 +6,21 @@ import numpy as np
 import pytest
 
 from follower.eval import identity
-from follower.eval.identity import ABSENT, AMBIGUOUS, RIGHT, UNMATCHED, WRONG, IdentityLog, classify
-from follower.sim.people import delta_e76, lookalike_clothes, random_clothes, srgb_to_lab
+from follower.eval.identity import (
+    ABSENT,
+    AMBIGUOUS,
+    RIGHT,
+    UNMATCHED,
+    WRONG,
+    IdentityLog,
+    classify,
+)
+from follower.sim.people import (
+    delta_e76,
+    lookalike_clothes,
+    random_clothes,
+    srgb_to_lab,
+)
 
 TARGET, OTHER = 1, 2
 # the target on the left, another person on the right, apart
@@ -127,7 +140,11 @@ def test_lookalike_fraction_changes_only_the_crossers_clothes():
 
 
 def test_tracking_identity_counts_a_target_box_on_another_person_from_the_ground_truth():
-    from follower.eval.tracking import SequenceResult, TrackingSequence, sequence_identity
+    from follower.eval.tracking import (
+        SequenceResult,
+        TrackingSequence,
+        sequence_identity,
+    )
     from follower.types import CameraInfo
 
     n = 20
