@@ -97,6 +97,7 @@ def main() -> None:
     ap.add_argument("--boxes", choices=["noisy-truth", "detector"], default="noisy-truth",
                     help="detections for every tracker: segmentation boxes with noise, or the project's CNN detector")
     ap.add_argument("--sequence-dir", type=Path, default=None, help="where the sequences are (or go); default OUT/sequences")
+    ap.add_argument("--json", type=Path, default=None, help="also write the table as JSON here (what `make bench` passes)")
     args = ap.parse_args()
     try:
         import torch
@@ -135,6 +136,9 @@ def main() -> None:
         print(f"{name}: done in {m['wall_s']:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench.json").write_text(json.dumps(rows, indent=2))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"sequences": len(seqs), "boxes": args.boxes, "embedder": cfg.embedder, "rows": rows}, indent=2) + "\n")
     hdr = f"{'tracker':26s} {'HOTA':>6s} {'IDF1':>6s} {'MOTA':>6s} {'IDsw':>5s} {'kept':>5s} {'ms/frame':>9s} {'cpu ms':>7s}"
     print(f"\n{len(seqs)} sequences, {sum(len(s) for s in seqs)} frames, embedder {cfg.embedder}, detections: {args.boxes}")
     print(hdr)
