@@ -25,6 +25,10 @@ class RobotConnectionError(FollowerError):
     exit_code = 3
 
 
+class RobotBusyError(RobotConnectionError):
+    """Another follower holds the robot's lease (one follower per robot)."""
+
+
 class FrameError(FollowerError):
     """A camera frame could not be decoded (malformed buffer, wrong size)."""
 

@@ -15,6 +15,7 @@ pytest.importorskip("pybullet")
 from follower.config import Profile  # noqa: E402
 from follower.errors import FrameError, RobotConnectionError  # noqa: E402
 from follower.hw.naoqi import NaoqiRobot, decode_image, redact_url, resolve_credentials  # noqa: E402
+from follower.hw.naoqi.lease import LEASE_KEY  # noqa: E402
 from follower.sim.naoqi_server import VirtualPepper, depth_to_mm  # noqa: E402
 from follower.types import Command  # noqa: E402
 
@@ -330,6 +331,10 @@ def test_robot_that_vanishes_still_raises(pepper):
     finally:
         r.disconnect()
         vp._listen()  # bring the virtual Pepper back for any later test
+        # as after a restart: the vanished client could restore nothing, and its lease would expire in 3 s
+        vp._memory.pop(LEASE_KEY, None)
+        vp._life_state, vp._awareness = "solitary", True
+        vp._subs.clear()
 
 
 def test_unanswered_calls_count_as_lost(pepper):
@@ -380,6 +385,10 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
         ctl = s.service("FollowerSimControl")
         assert ctl.counts()["FollowerSimControl.dropConnection"] == 1
         assert ctl.counts()["ALMotion.stopMove"] >= 1 and ctl.baseCommand() == [0.0, 0.0, 0.0]
+        # #19.1: lost, then back: the client left the robot as it found it
+        assert s.service("ALAutonomousLife").getState() == "solitary"
+        assert s.service("ALBasicAwareness").isEnabled() is True
+        assert list(s.service("ALVideoDevice").getSubscribers()) == []
         s.close()
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=10)
@@ -406,3 +415,90 @@ def test_slow_responses_age_frames_but_keep_the_robot(pepper):
     finally:
         vp.faults.slow_s = 0.0
         r.disconnect()
+
+
+# ----------------------------------------------------------------------------- leaving the robot as found (#19)
+def _left_as_found(vp, handles) -> None:
+    assert vp._life_state == "solitary" and vp._awareness is True
+    assert not any(h in vp._subs for h in handles)
+    assert vp._memory.get(LEASE_KEY) in (None, "")
+
+
+def test_lost_then_back_restores_on_exit(pepper):
+    """#19.1: a blip marks the robot lost; on exit life, awareness and subscriptions are put back."""
+    profile, _, vp = pepper
+    r = NaoqiRobot(profile)
+    r.connect()
+    handles = [r.rgb.handle, r.depth.handle]
+    assert vp._life_state == "disabled" and vp._awareness is False and all(h in vp._subs for h in handles)
+    try:
+        vp.drop_connection(0.0)  # the robot listens again at once: the rescue reconnects
+        assert wait_for(lambda: r.lost, 2.0) == "connection lost"
+        with pytest.raises(RobotConnectionError, match="stop sent after reconnecting"):
+            r.state()
+    finally:
+        r.disconnect()
+    _left_as_found(vp, handles)
+
+
+def test_back_only_after_the_rescue_gave_up_still_restores_on_exit(pepper):
+    """#19.1: down for longer than the rescue's budget, back before the follower exits."""
+    profile, _, vp = pepper
+    r = NaoqiRobot(profile, rescue_timeout_s=0.5)
+    r.connect()
+    handles = [r.rgb.handle, r.depth.handle]
+    try:
+        vp.drop_connection(1.0)
+        assert wait_for(lambda: r.lost, 2.0)
+        with pytest.raises(RobotConnectionError, match="could not be sent"):
+            r.state()
+        assert vp._life_state == "disabled"  # nobody could restore it yet
+        assert wait_for(lambda: vp._session is not None, 3.0)  # the robot is back
+    finally:
+        r.disconnect()
+    _left_as_found(vp, handles)
+
+
+def test_second_follower_is_refused_and_touches_nothing(pepper):
+    """#19.2: one follower per robot; the refused one changes nothing on the robot."""
+    from follower.errors import RobotBusyError
+
+    profile, _, vp = pepper
+    a = NaoqiRobot(profile)
+    a.connect()
+    try:
+        handles = [a.rgb.handle, a.depth.handle]
+        calls = dict(vp.counts)
+        b = NaoqiRobot(profile)
+        with pytest.raises(RobotBusyError, match="already driven by another follower") as e:
+            b.connect()
+        assert "\n" not in str(e.value) and profile.robot.url in str(e.value)
+        b.disconnect()
+        assert vp._life_state == "disabled" and vp._awareness is False and all(h in vp._subs for h in handles)
+        for name in ("ALAutonomousLife.setState", "ALVideoDevice.subscribeCamera", "ALMotion.wakeUp"):
+            assert vp.counts.get(name, 0) == calls.get(name, 0), name
+        time.sleep(1.0)  # a's heartbeat goes on: it still drives
+        assert a.lost is None and a.state() is not None
+    finally:
+        a.disconnect()
+    _left_as_found(vp, handles)
+
+
+def test_a_crashed_followers_lease_expires(pepper):
+    """#19.2: a lease whose heartbeat stopped does not lock the robot for ever."""
+    import os
+    import socket as _socket
+
+    profile, _, vp = pepper
+    host = _socket.gethostname()
+    vp._memory[LEASE_KEY] = ["crashed", host, os.getpid() + 1, 7, time.time() - 5.0, 3.0]  # same host: stamp is read
+    r = NaoqiRobot(profile)
+    r.connect()
+    r.disconnect()
+    vp._memory[LEASE_KEY] = ["elsewhere", "other-host", 1, 7, time.time() + 1e6, 1.0]  # another clock: seq is watched
+    t0 = time.monotonic()
+    r = NaoqiRobot(profile)
+    r.connect()
+    assert time.monotonic() - t0 >= 1.0  # it watched the heartbeat for the lease's ttl first
+    r.disconnect()
+    assert vp._memory.get(LEASE_KEY) == ""

@@ -187,3 +187,105 @@ def test_sigterm_sends_stop(server):
     session.close()
     assert p.returncode == 143  # stopped by SIGTERM: cut short, not a success (issue 19 item 4)
     assert abs(cmd[0]) < 1e-9 and abs(cmd[1]) < 1e-9 and abs(cmd[2]) < 1e-9, cmd
+
+
+def robot_state_seen_by(port: int) -> dict:
+    """What a plain NAOqi client sees on the virtual Pepper: life, awareness, subscribers, lease."""
+    import qi
+
+    s = qi.Session()
+    s.connect(f"tcp://127.0.0.1:{port}")
+    try:
+        for name in ("ALAutonomousLife", "ALBasicAwareness", "ALVideoDevice", "ALMemory"):
+            s.waitForService(name, _async=True).value(5000)
+        try:
+            lease = s.service("ALMemory").getData("Follower/Lease")
+        except RuntimeError:
+            lease = None
+        return {"life": s.service("ALAutonomousLife").getState(), "awareness": s.service("ALBasicAwareness").isEnabled(),
+                "subscribers": list(s.service("ALVideoDevice").getSubscribers()), "lease": lease}
+    finally:
+        s.close()
+
+
+def read_lines(stream, out: list) -> "threading.Thread":
+    import threading
+
+    def run() -> None:
+        for line in stream:
+            out.append((time.monotonic(), line))
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+AS_FOUND = {"life": "solitary", "awareness": True, "subscribers": [], "lease": ""}
+
+
+def test_lost_then_back_leaves_the_robot_as_found(server):
+    """#19.1: a blip marks the robot lost; the follower exits (status 3) and the robot is as it was found."""
+    p = follower(server, "--duration", "60")
+    wait_until_ticking(p)
+    during = robot_state_seen_by(server)
+    assert during["life"] == "disabled" and during["awareness"] is False and len(during["subscribers"]) == 2
+    session, ctl = control(server)
+    try:
+        ctl.dropConnection(0.0)  # every connection closed; the robot listens again at once
+    except RuntimeError as e:
+        assert "closed" in str(e).lower(), e
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 3, err[-2000:]
+    assert "stop sent after reconnecting" in err and "Traceback" not in err
+    assert robot_state_seen_by(server) == AS_FOUND, err[-2000:]
+
+
+def test_second_follower_on_the_same_robot_is_refused(server):
+    """#19.2: one follower per robot; the refused one leaves the first one's robot alone."""
+    a = follower(server, "--duration", "90")
+    a_err: list = []
+    read_lines(a.stderr, a_err)
+    try:
+        wait_until_ticking(a)
+        before = robot_state_seen_by(server)
+        b = follower(server, "--duration", "10")
+        _, err = b.communicate(timeout=60)
+        errors = [line for line in err.splitlines() if line.startswith("error:")]
+        assert b.returncode == 3 and len(errors) == 1, err[-2000:]
+        assert "already driven by another follower" in errors[0] and f"127.0.0.1:{server}" in errors[0]
+        assert "Traceback" not in err
+        time.sleep(1.0)
+        assert a.poll() is None  # the first one still drives
+        after = robot_state_seen_by(server)
+        assert after.pop("lease")[0] == before.pop("lease")[0]  # still the first one's (its heartbeat goes on)
+        assert after == before
+    finally:
+        a.send_signal(signal.SIGTERM)
+        a.wait(timeout=30)
+    assert a.returncode in (0, 130, 143), "".join(line for _, line in a_err)[-2000:]
+    assert robot_state_seen_by(server) == AS_FOUND
+
+
+def test_frozen_robot_exits_soon_after_the_message():
+    """#19.3: SIGSTOP on the robot: the lost-robot line comes, then the process exits within 2 s."""
+    port = free_port()
+    srv = start_server(port)
+    try:
+        p = follower(port, "--duration", "60")
+        lines: list = []
+        reader = read_lines(p.stderr, lines)
+        wait_until_ticking(p)
+        srv.send_signal(signal.SIGSTOP)
+        try:
+            p.wait(timeout=30)
+            t_exit = time.monotonic()
+        finally:
+            srv.send_signal(signal.SIGCONT)
+        reader.join(timeout=5)
+    finally:
+        stop_server(srv)
+    errors = [(t, line) for t, line in lines if line.startswith("error:")]
+    assert p.returncode == 3 and len(errors) == 1, "".join(line for _, line in lines)[-2000:]
+    assert "lost the robot" in errors[0][1] and "no answer" in errors[0][1]
+    assert lines[-1][1] == errors[0][1]  # nothing after the message (no traceback, no late warning)
+    assert t_exit - errors[0][0] < 2.0  # part of the contract: a frozen peer does not hold the exit

@@ -35,3 +35,14 @@ def close_quietly(session: Any) -> None:
         session.close()
     except RuntimeError:
         pass
+
+
+def close_bounded(session: Any, timeout_s: float) -> bool:
+    """Close ``session`` from a daemon thread, waiting at most ``timeout_s`` (a frozen peer can
+    hold ``close()``; the process must still be able to exit). True if it closed in time."""
+    import threading
+
+    t = threading.Thread(target=close_quietly, args=(session,), name="naoqi-close", daemon=True)
+    t.start()
+    t.join(timeout_s)
+    return not t.is_alive()

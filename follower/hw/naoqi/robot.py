@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from follower.config import Profile
-from follower.errors import ConfigError, RobotConnectionError
+from follower.errors import ConfigError, RobotBusyError, RobotConnectionError
 from follower.hw.base import Camera, Robot, SpeechHandle
 from follower.hw.naoqi.autonomy import quiet_autonomy, restore_autonomy
 from follower.hw.naoqi.camera import NaoqiCamera
@@ -39,11 +39,14 @@ from follower.hw.naoqi.images import (
     K_TOP_CAMERA,
     RESOLUTIONS,
 )
+from follower.hw.naoqi.lease import Lease
 from follower.hw.naoqi.qicalls import (
     DEAD_CONNECTION,
     SoftFailure,
+    close_bounded,
     is_connected,
     one_line,
+    timed,
 )
 from follower.types import CameraInfo, Command, RobotState
 from follower.urls import check_robot_url, redact_url
@@ -76,7 +79,8 @@ class NaoqiRobot(Robot):
     """A Pepper (real or the virtual one) over NAOqi at ``profile.robot.url``."""
 
     def __init__(self, profile: Profile, url: str | None = None, call_timeout_s: float = 2.0,
-                 connect_timeout_s: float = 5.0, state_rate_hz: float = 30.0, rescue_timeout_s: float = 1.2) -> None:
+                 connect_timeout_s: float = 5.0, state_rate_hz: float = 30.0, rescue_timeout_s: float = 1.2,
+                 restore_timeout_s: float = 1.0, lease_ttl_s: float = 3.0) -> None:
         self.profile = profile
         self.limits = profile.limits
         self._raw_url = url or profile.robot.url
@@ -89,6 +93,7 @@ class NaoqiRobot(Robot):
         self.connect_timeout_s = connect_timeout_s
         self.state_rate_hz = state_rate_hz
         self.rescue_timeout_s = rescue_timeout_s  # reconnect budget for the stop after a lost connection
+        self.restore_timeout_s = restore_timeout_s  # budget to leave a lost robot as found, on exit
         cam = profile.camera
         if (cam.width, cam.height) not in RESOLUTIONS:
             raise ConfigError(f"camera: NAOqi serves 160x120, 320x240, 640x480 or 1280x960, not {cam.width}x{cam.height}")
@@ -112,7 +117,9 @@ class NaoqiRobot(Robot):
         self._lost_lock = threading.Lock()
         self._rescue_done = threading.Event()
         self._rescue_result = ""
-        self._restore: dict[str, Any] = {}
+        self._restore: dict[str, Any] = {}  # what quiet_autonomy() found, until restored
+        self._lease = Lease(self.url, ttl_s=lease_ttl_s)
+        self._lease_held = False
         self._truth: dict[str, Any] | None = None
         self._connected = False
         self._closed = False
@@ -153,8 +160,9 @@ class NaoqiRobot(Robot):
             except RuntimeError:
                 pass
         except RuntimeError as e:
-            session.close()
+            self._abandon_session()
             raise RobotConnectionError(f"robot at {self.url} does not offer {name}: {one_line(e)}") from None
+        self._claim()
         session.disconnected.connect(self._on_disconnected)
         try:
             self._start_up(first_frame_timeout_s)
@@ -162,6 +170,43 @@ class NaoqiRobot(Robot):
             self.disconnect()  # restore what was changed; the caller need not call disconnect()
             raise
         log.info("connected to the robot at %s", self.url)
+
+    def _claim(self) -> None:
+        """Take the robot's lease before changing anything on it (a refused follower leaves the
+        robot exactly as the one driving it has it)."""
+        mem = self._svc.get("ALMemory")
+        if mem is None:
+            log.warning("robot at %s has no ALMemory: cannot make sure no other follower drives it", self.url)
+            return
+        try:
+            self._lease.acquire(mem, timeout_s=self.call_timeout_s)
+        except RobotBusyError:
+            self._abandon_session()
+            raise
+        except RuntimeError as e:
+            self._abandon_session()
+            raise RobotConnectionError(f"robot at {self.url}: cannot claim it in ALMemory: {one_line(e)}") from None
+        self._lease_held = True
+
+    def _abandon_session(self) -> None:
+        """Close a session that never got going (nothing on the robot was changed)."""
+        self._svc = {}
+        s, self._session = self._session, None
+        if s is not None:
+            close_bounded(s, 1.0)
+        self._closed = True
+
+    def _lease_loop(self) -> None:
+        mem = self._svc.get("ALMemory")
+        while mem is not None and not self._stopping.wait(self._lease.period_s) and self._lost is None:
+            try:
+                other = self._lease.beat(mem, self.call_timeout_s)
+            except RuntimeError:
+                continue  # a dead or mute robot is the state poller's to report
+            if other is not None:
+                self._lease_held = False
+                self._mark_lost(f"another follower ({other.describe()}) took the robot over")
+                return
 
     def _start_up(self, first_frame_timeout_s: float) -> None:
         self._restore = quiet_autonomy(self._svc.get("ALAutonomousLife"), self._svc.get("ALBasicAwareness"))
@@ -174,7 +219,10 @@ class NaoqiRobot(Robot):
                                     cam.colorspace, int(np.clip(round(self.profile.camera.fps), 1, 30)))
         self._poll_state()
         self._connected = True
-        for target, name in ((self._state_loop, "naoqi-state"), (self._send_loop, "naoqi-send")):
+        loops = [(self._state_loop, "naoqi-state"), (self._send_loop, "naoqi-send")]
+        if self._lease_held:
+            loops.append((self._lease_loop, "naoqi-lease"))
+        for target, name in loops:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -215,12 +263,107 @@ class NaoqiRobot(Robot):
             raise RobotConnectionError(f"cannot reach the robot at {self.url}: {msg}") from None
         return s
 
-    def _restore_found(self) -> None:
+    @property
+    def left_as_found(self) -> bool:
+        """Cameras unsubscribed, autonomy restored, lease released (or never taken)."""
+        return not (self._rgb.handle or self._depth.handle or self._restore or self._lease_held)
+
+    def _leave_as_found(self, svc: dict[str, Any], timeout_s: float) -> None:
+        """Restore life / awareness, unsubscribe the cameras, release the lease, over the
+        services ``svc`` of any session to the robot, in about ``timeout_s`` (each call gets at
+        least 0.5 s; the first call left unanswered ends the attempt). What succeeded is not done
+        twice. If another follower holds the robot by now, touch nothing."""
+        deadline = time.monotonic() + timeout_s
+
+        def left(cap: float = 5.0) -> float:
+            return max(0.5, min(cap, deadline - time.monotonic()))
+
+        def mute(e: RuntimeError) -> bool:
+            return "timeout" in str(e).lower()
+
+        mem = svc.get("ALMemory")
+        if self._lease_held and mem is not None:
+            try:
+                other = self._lease.held_by_other(mem, left(1.0))
+            except RuntimeError as e:
+                if mute(e):
+                    return
+                other = None
+            if other is not None:
+                log.warning("robot at %s is driven by another follower (%s) now: leaving its cameras and "
+                            "autonomy alone", self.url, other.describe())
+                self._lease_held = False
+                self._restore.clear()
+                self._rgb.handle = self._depth.handle = None
+                return
+        needs = {"ALAutonomousLife" if k == "life" else "ALBasicAwareness" for k in self._restore}
+        if not needs <= set(svc):
+            return  # a robot still registering its services after a restart: not restored yet
+        if self._restore:
+            try:
+                restore_autonomy(svc.get("ALAutonomousLife"), svc.get("ALBasicAwareness"), self._restore, timeout_s=left())
+                self._restore.clear()
+            except RuntimeError as e:
+                log.warning("could not restore autonomous life / awareness on %s: %s", self.url, one_line(e))
+                if mute(e):
+                    return
+        vid = svc.get("ALVideoDevice")
+        for cam in (self._rgb, self._depth):
+            if cam.handle and vid is not None:
+                try:
+                    timed(vid.unsubscribe, cam.handle, timeout_s=left(1.0))
+                    cam.handle = None
+                except RuntimeError as e:
+                    if mute(e):
+                        return
+        if self._lease_held and mem is not None:
+            try:
+                self._lease.release(mem, left(1.0))
+                self._lease_held = False
+            except RuntimeError:
+                pass
+
+    def _session_services(self, session: Any, timeout_s: float) -> dict[str, Any]:
+        """The services :meth:`_leave_as_found` needs, from a fresh session (missing ones left out)."""
+        out: dict[str, Any] = {}
+        deadline = time.monotonic() + timeout_s
+        for name in ("ALMemory", "ALVideoDevice", "ALAutonomousLife", "ALBasicAwareness"):
+            try:  # a robot that just came back may still be registering them
+                timed(session.waitForService, name, timeout_s=max(0.05, deadline - time.monotonic()))
+                out[name] = timed(session.service, name, timeout_s=max(0.05, deadline - time.monotonic()))
+            except RuntimeError:
+                pass
+        return out
+
+    def _restore_after_loss(self) -> None:
+        """On exit after a loss: one bounded try (``restore_timeout_s``) to leave the robot as found,
+        over the old session if it is still up, else over a fresh one (the robot may be back)."""
+        deadline = time.monotonic() + self.restore_timeout_s
+
+        def left() -> float:
+            return max(0.05, deadline - time.monotonic())
+
+        if self._session is not None and is_connected(self._session):
+            self._leave_as_found(self._svc, left())
+        if not self.left_as_found and time.monotonic() < deadline:
+            s = None
+            try:
+                s = self._open_session(left(), self._credentials())
+                self._leave_as_found(self._session_services(s, left()), left())
+            except RobotConnectionError:
+                pass
+            finally:
+                if s is not None:
+                    close_bounded(s, 0.5)
+        if not self.left_as_found:
+            log.warning("robot at %s: could not reach it again to restore it: autonomous life and awareness "
+                        "may stay off and camera subscriptions remain until it restarts", self.url)
+
+    def _credentials(self) -> Credentials | None:
         try:
-            restore_autonomy(self._svc.get("ALAutonomousLife"), self._svc.get("ALBasicAwareness"), self._restore)
-        except RuntimeError as e:
-            log.warning("could not restore autonomous life / awareness on %s: %s", self.url, one_line(e))
-        self._restore.clear()
+            return resolve_credentials(self._raw_url, self.profile.robot.credentials_file, self.profile)
+        except (RobotConnectionError, ConfigError):
+            return None
 
     def _subscribe_tactile(self) -> None:
         mem = self._svc.get("ALMemory")
@@ -300,11 +443,7 @@ class NaoqiRobot(Robot):
                 if self._stop_over(self._svc.get("ALMotion"), min(0.5, left())):
                     self._rescue_result = "base stop sent"
                     return
-            creds = None
-            try:
-                creds = resolve_credentials(self._raw_url, self.profile.robot.credentials_file, self.profile)
-            except (RobotConnectionError, ConfigError):
-                pass
+            creds = self._credentials()
             while time.monotonic() < deadline and not self._closed:
                 try:
                     s = self._open_session(left(), creds)
@@ -313,13 +452,12 @@ class NaoqiRobot(Robot):
                     continue
                 try:
                     ok = self._stop_over(self._service(s, "ALMotion", left()), left())
+                    if ok:  # the robot is back: leave it as found now, over this session
+                        self._leave_as_found(self._session_services(s, self.restore_timeout_s), self.restore_timeout_s)
                 except RuntimeError:
                     ok = False
                 finally:
-                    try:
-                        s.close()
-                    except RuntimeError:
-                        pass
+                    close_bounded(s, 0.5)
                 if ok:
                     self._rescue_result = "base stop sent after reconnecting"
                     log.info("robot at %s: base stop sent %.2f s after the loss", self.url, time.monotonic() - t0)
@@ -349,7 +487,7 @@ class NaoqiRobot(Robot):
         """Raise the one-line RobotConnectionError once the robot is lost (after the stop attempt)."""
         if self._lost is None:
             return
-        self._rescue_done.wait(self.rescue_timeout_s + 0.5)
+        self._rescue_done.wait(self.rescue_timeout_s + 2 * self.restore_timeout_s + 0.5)
         result = self._rescue_result or "stopping the base"
         raise RobotConnectionError(f"lost the robot at {self.url}: {self._lost} ({result})")
 
@@ -487,7 +625,11 @@ class NaoqiRobot(Robot):
 
     # ------------------------------------------------------------------ disconnect
     def disconnect(self) -> None:
-        """Stop the base, unsubscribe the cameras, restore autonomy, close. Never raises."""
+        """Stop the base, unsubscribe the cameras, restore autonomy, release the lease, close.
+
+        After a loss too: then within ``restore_timeout_s``, over a fresh session if need be.
+        Never raises, and never waits on a frozen robot for long (libqi calls have timeouts and
+        the session is closed from a daemon thread)."""
         if self._closed:
             return
         if self._lost is None and self._session is not None:
@@ -501,28 +643,20 @@ class NaoqiRobot(Robot):
                 pass
         self._stopping.set()
         if self._lost is not None:
-            self._rescue_done.wait(self.rescue_timeout_s + 0.5)
+            self._rescue_done.wait(self.rescue_timeout_s + self.restore_timeout_s + 0.5)
         with self._send_cv:
             self._send_cv.notify_all()
         deadline = time.monotonic() + 1.0
         for t in self._threads:
             t.join(timeout=max(0.0, deadline - time.monotonic()))
-        if self._lost is None and self._session is not None:
-            vid = self._svc.get("ALVideoDevice")
-            for cam in (self._rgb, self._depth):
-                if cam.handle and vid is not None:
-                    try:
-                        vid.unsubscribe(cam.handle, _async=True).value(1000)
-                    except RuntimeError:
-                        pass
-                    cam.handle = None
-            self._restore_found()
+        if self._session is not None and not self.left_as_found:
+            if self._lost is None:
+                self._leave_as_found(self._svc, 8.0)
+            else:
+                self._restore_after_loss()
         self._closed = True
         if self._session is not None:
-            try:
-                self._session.close()
-            except RuntimeError:
-                pass
+            close_bounded(self._session, 0.5)
         # drop the qi objects now, not during interpreter shutdown (which can abort the process)
         self._tactile_subs.clear()
         self._svc = {}
