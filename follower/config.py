@@ -18,11 +18,13 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    field_serializer,
     field_validator,
     model_validator,
 )
 
 from follower.errors import ConfigError
+from follower.urls import check_robot_url, redact_url
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 ROBOT_URL_ENV = "FOLLOWER_ROBOT_URL"
@@ -186,9 +188,21 @@ class SimConfig(_Section):
 
 
 class RobotConfig(_Section):
+    """The robot's URL is checked here (so ``check-profile`` and ``run`` agree) and any
+    ``user:password@`` in it is left out whenever the profile is dumped (shown or stored)."""
+
     backend: Literal["sim", "naoqi"] = "sim"
     url: str = "tcp://127.0.0.1:9559"
     credentials_file: str | None = None
+
+    @field_validator("url")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        return check_robot_url(v)
+
+    @field_serializer("url")
+    def _url_shown(self, v: str) -> str:
+        return redact_url(v)
 
 
 class Profile(_Section):
@@ -278,7 +292,7 @@ def format_validation_error(err: ValidationError, source: str, what: str = "prof
         ).replace(".[", "[")
         loc = loc or "(top level)"
         given = e.get("input")
-        given_s = repr(given) if not isinstance(given, dict) else "a mapping"
+        given_s = redact_url(repr(given)) if not isinstance(given, dict) else "a mapping"  # no secrets in errors
         if len(given_s) > 60:
             given_s = given_s[:57] + "..."
         msg = e["msg"]

@@ -20,23 +20,23 @@ def redact_url(url: str) -> str:
 
 
 def check_robot_url(url: str) -> str:
-    """``url`` if it is a usable robot URL, else ValueError saying what is allowed (redacted)."""
-    shown = redact_url(url)
+    """``url`` if it is a usable robot URL, else ValueError saying what is allowed (the URL
+    itself is not in the message: the caller shows it, redacted)."""
     try:
         parts = urlsplit(url)
         host = parts.hostname
     except ValueError as e:  # e.g. an unclosed IPv6 bracket
-        raise ValueError(f"'{shown}' is not a URL ({e}); expected {ALLOWED}") from None
+        raise ValueError(f"not a URL ({e}); expected {ALLOWED}") from None
     if parts.scheme not in ROBOT_SCHEMES:
         raise ValueError(f"scheme '{parts.scheme}' is not tcp or tcps; expected {ALLOWED}")
     if not host:
-        raise ValueError(f"'{shown}' has no host; expected {ALLOWED}")
+        raise ValueError(f"no host; expected {ALLOWED}")
     try:
         port = parts.port
     except ValueError:
         port = -1
     if port is None or not 1 <= port <= 65535:
-        raise ValueError(f"'{shown}' needs a port 1-65535; expected {ALLOWED}")
+        raise ValueError(f"the port must be 1-65535; expected {ALLOWED}")
     if parts.path not in ("", "/") or parts.query or parts.fragment:
-        raise ValueError(f"'{shown}' has a path or query; expected {ALLOWED}")
+        raise ValueError(f"no path or query allowed; expected {ALLOWED}")
     return url

@@ -502,3 +502,69 @@ def test_a_crashed_followers_lease_expires(pepper):
     assert time.monotonic() - t0 >= 1.0  # it watched the heartbeat for the lease's ttl first
     r.disconnect()
     assert vp._memory.get(LEASE_KEY) == ""
+
+
+# ----------------------------------------------------------------------------- secrets and URLs (#19)
+def _cli(*args: str, env: dict | None = None):
+    import os
+    import subprocess
+    import sys
+
+    e = dict(os.environ)
+    e.pop("FOLLOWER_ROBOT_URL", None)
+    e.update(env or {})
+    return subprocess.run([sys.executable, "-m", "follower.cli", *args], capture_output=True, text=True, timeout=120, env=e)
+
+
+def test_check_profile_never_shows_a_password_in_the_url():
+    """#19.6: user-info is redacted from check-profile's output, from --set and from FOLLOWER_ROBOT_URL."""
+    r = _cli("check-profile", "--profile", "pepper", "--set", "robot.url=tcps://nao:s3cretpw@10.0.0.2:9503")
+    assert r.returncode == 0, r.stderr
+    assert "s3cretpw" not in r.stdout + r.stderr and "url: tcps://10.0.0.2:9503" in r.stdout
+    r = _cli("check-profile", "--profile", "pepper", env={"FOLLOWER_ROBOT_URL": "tcps://nao:s3cretpw@10.0.0.2:9503"})
+    assert r.returncode == 0, r.stderr
+    assert "s3cretpw" not in r.stdout + r.stderr and "url: tcps://10.0.0.2:9503" in r.stdout
+
+
+def test_recording_meta_never_holds_a_password(tmp_path):
+    """#19.6: a recording's meta.json stores the profile without the URL's user-info."""
+    from follower.config import load_profile
+    from follower.record import Recorder
+
+    prof = load_profile("pepper", ["robot.url=tcps://nao:s3cretpw@10.0.0.2:9503"])
+    assert prof.robot.url == "tcps://nao:s3cretpw@10.0.0.2:9503"  # the backend still gets it
+    rec = Recorder(tmp_path / "rec", prof)
+    rec.close()
+    meta = (tmp_path / "rec" / "meta.json").read_text()
+    assert "s3cretpw" not in meta and "tcps://10.0.0.2:9503" in meta
+
+
+@pytest.mark.parametrize("url", ["tcp://u:p@127.0.0.1:99999", "tcp://u:p@[::1", "http://127.0.0.1:9559"])
+def test_bad_robot_urls_are_one_line_errors_in_check_profile_and_run(url):
+    """#19.7: the profile model checks the URL, so check-profile and run agree: status 2, one line."""
+    for cmd in (["check-profile"], ["run", "--no-live", "--duration", "1"]):
+        r = _cli(*cmd, "--profile", "pepper", "--set", f"robot.url={url}")
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, (cmd, r.stderr)
+        assert lines[0].startswith("error:") and "robot.url" in lines[0] and "tcp://HOST:PORT" in lines[0]
+        assert ":p@" not in r.stderr and "Traceback" not in r.stderr
+
+
+def test_credentials_file_readable_by_others_warns_without_its_content(tmp_path, caplog):
+    """#19.8: like ssh: a credentials file group or others can read is named with a warning."""
+    import os
+
+    f = tmp_path / "cred.yaml"
+    f.write_text("user: nao\npassword: filepw-s3cret\n")
+    os.chmod(f, 0o644)
+    with caplog.at_level(logging.WARNING, logger="follower.hw.naoqi"):
+        c = resolve_credentials("tcps://r:9503", str(f), env={})
+    assert c.token == "filepw-s3cret"
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and str(f) in warned[0] and "0644" in warned[0] and "chmod 600" in warned[0]
+    assert not any("s3cret" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    os.chmod(f, 0o600)
+    with caplog.at_level(logging.WARNING, logger="follower.hw.naoqi"):
+        resolve_credentials("tcps://r:9503", str(f), env={})
+    assert not caplog.records

@@ -88,7 +88,7 @@ class NaoqiRobot(Robot):
         try:
             check_robot_url(self._raw_url)
         except ValueError as e:
-            raise ConfigError(f"robot.url: {e}") from None
+            raise ConfigError(f"robot.url: {e} (given '{self.url}')") from None
         self.call_timeout_s = call_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.state_rate_hz = state_rate_hz
