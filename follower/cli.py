@@ -470,6 +470,26 @@ def serve_naoqi_cmd(
     os._exit(0)
 
 
+@sim_app.command("generate")
+def sim_generate_cmd(
+    seed: SeedOpt = 0,
+    out: Annotated[Path, typer.Option("--out", help="Scenario YAML to write.")] = Path("out/layouts/generated.yaml"),
+    max_speed: Annotated[Optional[float], typer.Option(help="Fastest the target may walk (m/s); default: the profile's limits.max_vx.")] = None,
+    profile: ProfileOpt = "sim",
+    set_: SetOpt = None,
+) -> None:
+    """A random layout (corridors with turns or rooms with doorways, furniture, a target path, other
+    people), feasible for the robot and the same for the same seed; use it with --scenario."""
+    from follower.sim.generate import write
+
+    limit = max_speed if max_speed is not None else _profile(profile, set_).limits.max_vx
+    d = write(seed, out, max_target_speed=limit)
+    gen = d["generator"]
+    Console(highlight=False).print(
+        f"{gen['kind']} layout, target at {d['target']['speed']} m/s, {len(d['people'])} other people\nwritten to {out}"
+    )
+
+
 @app.command("check-profile")
 def check_profile(profile: ProfileOpt = "sim", set_: SetOpt = None) -> None:
     """Validate a profile and print it with every default filled in."""
