@@ -568,3 +568,35 @@ def test_credentials_file_readable_by_others_warns_without_its_content(tmp_path,
     with caplog.at_level(logging.WARNING, logger="follower.hw.naoqi"):
         resolve_credentials("tcps://r:9503", str(f), env={})
     assert not caplog.records
+
+
+# ----------------------------------------------------------------------------- NAOqi conformance (#19)
+def test_get_image_remote_is_none_before_the_first_frame():
+    """#19.15: NAOqi answers None while it has no image; clients written from the docs check for it."""
+    import qi
+
+    from follower.sim.world import SimWorld
+
+    port = free_port()
+    profile = Profile(robot={"backend": "naoqi", "url": f"tcp://127.0.0.1:{port}"})
+    world = SimWorld(profile, "1", seed=0)
+    vp = VirtualPepper(world, profile, port=port, render=False).start()  # never renders: no image, ever
+    try:
+        s = qi.Session()
+        s.connect(vp.url)
+        video = s.service("ALVideoDevice")
+        h = video.subscribeCamera("doc_client", 0, 1, 11, 15)
+        assert video.getImageRemote(h) is None
+        video.unsubscribe(h)
+        s.close()
+        r = NaoqiRobot(profile)
+        r.connect(first_frame_timeout_s=0.5)
+        try:
+            time.sleep(0.5)
+            assert r.lost is None and r.rgb.read_latest() is None and r.depth.read_latest() is None
+            assert r.rgb.errors == 0 and r.rgb.rejected == 0 and r.depth.errors == 0  # None is not a failure
+        finally:
+            r.disconnect()
+    finally:
+        vp.close()
+        world.close()

@@ -16,6 +16,8 @@ What we learned serving with ``qi`` 3.1.5 (libqi-python) on loopback:
 * A Python return value of ``bytes``/``bytearray`` arrives as a *string* ``"b'..'"`` unless the
   return signature is declared: ``@qi.bind(returnType=S)`` with ``S`` a ``qi._type._Signature``
   subclass whose ``signature = "(iiiiiiriffff)"`` delivers a tuple holding a ``bytearray``.
+  An optional of it, ``"+(iiiiiiriffff)"``, also lets the method return None (``getImageRemote``
+  before the first frame, as NAOqi documents) and still delivers the ``bytearray``.
 * Methods with optional arguments need ``paramsType=qi.AnyArguments`` (defaults are not used).
 * Returning a Python object with a ``qi.Signal`` attribute under ``returnType=qi.Object`` gives
   the client a remote object whose ``signal.connect(cb)`` receives events (ALMemory subscriber).
@@ -460,14 +462,13 @@ class VirtualPepper:
                 out.append(float(self._head_set[0] if j == "HeadYaw" else self._head_set[1]))
         return out
 
-    def image_remote(self, handle: str) -> tuple:
+    def image_remote(self, handle: str) -> tuple | None:
         sub = self._subs.get(handle)
         if sub is None:
             raise RuntimeError(f"ALVideoDevice.getImageRemote: unknown handle '{handle}'")
         img = self._shots["depth" if sub.camera == K_DEPTH_CAMERA else "top"]
         if img is None:
-            # Like a real robot before the first frame: the call fails (None is not the layout).
-            raise RuntimeError("ALVideoDevice.getImageRemote: no image yet")
+            return None  # NAOqi's documented answer while no image is available
         self._frame_calls += 1
         w, h = RESOLUTIONS[sub.resolution]
         key = (w, h, sub.colorspace)
@@ -687,7 +688,7 @@ class _ALVideoDevice(_Service):
     def getSubscribers(self):
         return list(self._vp._subs)
 
-    @_typed(params="(s)", ret=IMAGE_SIGNATURE)
+    @_typed(params="(s)", ret="+" + IMAGE_SIGNATURE)  # optional: None before the first frame
     def getImageRemote(self, handle):
         vp = self._enter("getImageRemote")
         return vp.image_remote(str(handle))
