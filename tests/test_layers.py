@@ -56,7 +56,7 @@ def test_a_simulated_run_imports_neither_torch_nor_gymnasium() -> None:
         "from follower.cli import main\n"
         "sys.argv = ['follower', 'run', '--profile', 'sim', '--duration', '1', '--fast', '--no-live']\n"
         "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
-        "print('LOADED', sorted(m for m in ('torch', 'gymnasium', 'stable_baselines3') if m in sys.modules))\n"
+        "print('LOADED', sorted(m for m in ('torch', 'gymnasium', 'stable_baselines3', 'rerun', 'mcap') if m in sys.modules))\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
