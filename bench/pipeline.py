@@ -11,6 +11,7 @@ the simulator (rendering included) is run to report its real-time factor.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import sys
@@ -179,6 +180,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--loop-seconds", type=float, default=30.0)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--rerun-seconds", type=float, default=10.0, help="closed-loop seconds per run of the --rerun-save comparison (0: skip)")
     args = ap.parse_args()
     profile = load_profile(args.profile, ["perception=camera", "controller.kind=ppo"])
     console = Console()
@@ -188,6 +190,12 @@ def main() -> None:
             res[n] = bench_pipeline(profile, n, args.frames)
     with console.status("closed loop in the simulator (rendering included)"):
         loop = bench_closed_loop(profile, args.loop_seconds)
+    viz = None  # the loop rate with --rerun-save on and off (bench/viz_overhead.py; needs the viz extra)
+    if args.rerun_seconds > 0 and importlib.util.find_spec("rerun") is not None:
+        from viz_overhead import overhead, table as viz_table
+
+        with console.status("closed loop with and without --rerun-save"):
+            viz = overhead(profile, args.rerun_seconds, repeats=3, with_mcap=False)
     table = Table(title=f"pipeline at 320x240, {os.cpu_count()} CPU cores, control rate {profile.control_rate_hz:g} Hz")
     table.add_column("stage")
     table.add_column("1 person (ms)", justify="right")
@@ -200,7 +208,10 @@ def main() -> None:
         f"closed loop (render + perception + control): {loop['sim_time_s']:.1f} s simulated in {loop['wall_time_s']:.1f} s "
         f"-> real-time factor {loop['sim_real_time_factor']:.2f}x (in range {loop['in_range_fraction']:.0%})"
     )
+    if viz is not None:
+        console.print(viz_table(viz))
     out = {
+        "rerun_save": viz,
         "ticks_per_s_1_person": res[1]["ticks_per_s"],
         "ticks_per_s_5_people": res[5]["ticks_per_s"],
         "sim_real_time_factor": loop["sim_real_time_factor"],
