@@ -167,6 +167,96 @@ def bench_pipeline(profile, people: int, n_frames: int) -> dict:
     return out
 
 
+class WallClockPlayer(FramePlayer):
+    """Pre-rendered frames served as a camera would: frame k is captured at k / fps of the wall clock."""
+
+    def __init__(self, profile, frames, rgb_info, depth_info, fps: float):
+        super().__init__(profile, frames, rgb_info, depth_info)
+        self.fps = fps
+        self.t0 = time.monotonic()
+
+    def now(self):
+        return time.monotonic() - self.t0
+
+    def frame(self, kind):
+        k = int(self.now() * self.fps)
+        rgb, depth, yaw, pitch = self.frames[k % len(self.frames)]
+        return Frame(rgb if kind == "rgb" else depth, k / self.fps, k, kind, yaw, pitch)
+
+
+class PaddedDetector:
+    """The real detector, padded with a sleep to ``ms`` per call: a stand-in for a slow real CNN."""
+
+    def __init__(self, inner, ms: float):
+        self.inner, self.s = inner, ms / 1000.0
+        self.name = f"{getattr(inner, 'name', 'detector')}+pad{ms:g}ms"
+
+    def detect(self, image):
+        t = time.perf_counter()
+        out = self.inner.detect(image)
+        left = self.s - (time.perf_counter() - t)
+        if left > 0:
+            time.sleep(left)
+        return out
+
+    def close(self):
+        self.inner.close()
+
+
+def bench_slow_detector(profile, n_ticks: int, detector_ms: float = 40.0, use_async: bool = True) -> dict:
+    """The tree paced at control_rate_hz on the wall clock with a ``detector_ms`` detector, inline or async.
+
+    frame_to_command_ms: when a tick's command is out, how old the camera frame is that the boxes
+    behind it were detected on (the tracker's detection time for async, the frame's capture otherwise).
+    """
+    prof = load_profile(profile, ["perception=camera", "controller.kind=ppo", f"detector.async={str(use_async).lower()}"])
+    frames, (rgb_info, depth_info) = render_frames(prof, 2, 60)
+    robot = WallClockPlayer(prof, frames, rgb_info, depth_info, prof.camera.fps)
+    comps = make_components(prof, robot)
+    det = comps.detector
+    if use_async:
+        det.inner = PaddedDetector(det.inner, detector_ms)
+    else:
+        comps.detector = PaddedDetector(det, detector_ms)
+    tree = build_tree(prof)
+    tree.setup(timeout=15, components=comps)
+    period = 1.0 / prof.control_rate_hz
+    lat, ticks = [], 0
+    for _ in range(10):
+        tree.tick()
+    t_start = time.monotonic()
+    next_t = t_start
+    for _ in range(n_ticks):
+        tree.tick()
+        ticks += 1
+        now = robot.now()
+        if use_async:
+            age = comps.tracker.detection_age_s(now)
+        else:  # the frame time of the tracker's last update: the frame just detected
+            last = getattr(comps.tracker, "_last_t", None)
+            age = float("inf") if last is None else now - last
+        if np.isfinite(age):
+            lat.append(age * 1000.0)
+        next_t += period
+        sleep = next_t - time.monotonic()
+        if sleep > 0:
+            time.sleep(sleep)
+        else:
+            next_t = time.monotonic()  # late: do not try to catch up
+    wall = time.monotonic() - t_start
+    tree.shutdown()
+    close = getattr(comps.detector, "close", None)
+    if callable(close):
+        close()
+    return {
+        "ticks_per_s": ticks / wall,
+        "frame_to_command_ms_p50": float(np.percentile(lat, 50)) if lat else None,
+        "frame_to_command_ms_p95": float(np.percentile(lat, 95)) if lat else None,
+        "detector_ms": detector_ms,
+        "async": use_async,
+    }
+
+
 def bench_closed_loop(profile, seconds: float) -> dict:
     app = FollowerApp(profile, scenario="1", seed=0)
     app.setup()
@@ -179,6 +269,7 @@ def main() -> None:
     ap.add_argument("--profile", default="sim")
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--loop-seconds", type=float, default=30.0)
+    ap.add_argument("--slow-ticks", type=int, default=150, help="ticks of the 40 ms detector runs (paced at control_rate_hz)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--rerun-seconds", type=float, default=10.0, help="closed-loop seconds per run of the --rerun-save comparison (0: skip)")
     args = ap.parse_args()
@@ -196,6 +287,10 @@ def main() -> None:
 
         with console.status("closed loop with and without --rerun-save"):
             viz = overhead(profile, args.rerun_seconds, repeats=3, with_mcap=False)
+    slow = {}
+    for use_async in (False, True):
+        with console.status(f"a 40 ms detector, {'async' if use_async else 'inline'}, paced at control_rate_hz"):
+            slow["async" if use_async else "inline"] = bench_slow_detector(args.profile, args.slow_ticks, 40.0, use_async)
     table = Table(title=f"pipeline at 320x240, {os.cpu_count()} CPU cores, control rate {profile.control_rate_hz:g} Hz")
     table.add_column("stage")
     table.add_column("1 person (ms)", justify="right")
@@ -208,10 +303,18 @@ def main() -> None:
         f"closed loop (render + perception + control): {loop['sim_time_s']:.1f} s simulated in {loop['wall_time_s']:.1f} s "
         f"-> real-time factor {loop['sim_real_time_factor']:.2f}x (in range {loop['in_range_fraction']:.0%})"
     )
+    for k, v in slow.items():
+        console.print(
+            f"40 ms detector, {k}: {v['ticks_per_s']:.1f} ticks/s (target {profile.control_rate_hz:g}), "
+            f"frame to command p50 {v['frame_to_command_ms_p50']:.0f} ms, p95 {v['frame_to_command_ms_p95']:.0f} ms"
+        )
     if viz is not None:
         console.print(viz_table(viz))
     out = {
         "rerun_save": viz,
+        "ticks_per_s_detector_40ms": slow["async"]["ticks_per_s"],
+        "p95_frame_to_command_ms": slow["async"]["frame_to_command_ms_p95"],
+        "detector_40ms": slow,
         "ticks_per_s_1_person": res[1]["ticks_per_s"],
         "ticks_per_s_5_people": res[5]["ticks_per_s"],
         "sim_real_time_factor": loop["sim_real_time_factor"],

@@ -74,6 +74,13 @@ def make_components(profile: Profile, robot: Robot, controller: str | None = Non
         detector = make_detector(profile.detector, profile.resolve)
         tracker = Tracker(profile.tracker, make_embedder(profile.tracker, profile.resolve), rgb_info)
         pose = PoseEstimator(profile.pose, profile.depth, rgb_info, depth_info)
+        if profile.detector.async_:  # detection in a worker thread, the tracker predicting between results
+            from follower.perception.async_detector import wrap_async
+
+            # a detect() may wait up to 3/4 of a tick for its own frame: a fast detector then gives this
+            # frame's boxes, a slow one the newest finished while the loop keeps its rate
+            detector, tracker = wrap_async(detector, tracker, hold_s=profile.safety.max_perception_age_s,
+                                           wait_s=0.75 / profile.control_rate_hz)
     return Components(
         profile=profile,
         robot=robot,

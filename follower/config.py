@@ -93,6 +93,12 @@ class DetectorConfig(_Section):
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
     input_size: int = Field(320, ge=32, le=2048)
     threads: int = Field(1, ge=1, le=64)  # onnxruntime intra-op threads (bench/detector.py: 1 vs 2)
+    # detection in a worker thread, the tracker predicting between results (follower/perception/async_detector.py)
+    async_: bool = Field(False, alias="async")
+    # the NAOqi backend refuses a model trained only on the simulator unless this is true
+    allow_simulator_model: bool = False
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
 
 class TrackerConfig(_Section):

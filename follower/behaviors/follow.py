@@ -126,6 +126,9 @@ class Track(Leaf):
         if frame.seq != self._last_frame_seq:
             self._last_frame_seq = frame.seq
             self._perceive(frame, state)
+        det_age = getattr(c.tracker, "detection_age_s", None)  # detector.async: the boxes are older than the frame
+        if callable(det_age):
+            self.bb.set(keys.PERCEPTION_AGE_S, max(0.0, frame.age(now), det_age(now)))
         target = c.tracker.target()
         if target is not None:
             target = self._tracks.get(target.track_id, target)
