@@ -157,7 +157,7 @@ def _low_freq(rng: np.random.Generator, shape: tuple[int, int], cells: int) -> n
     return cv2.resize(g, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
-def _augment(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndarray | None = None) -> np.ndarray:
+def _augment_heavy(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndarray | None = None) -> np.ndarray:
     """Heavy appearance randomisation, so that the features hold on cameras and clothes the
     simulator does not render: box jitter (as a detector's), scale, flip; colour (white balance,
     gamma, saturation, a small hue shift), uneven light (gradient and shading), cloth texture
@@ -215,6 +215,28 @@ def _augment(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndarray | 
         else:
             c[:, IN_W - ow :] = o[:, :ow]
     elif r < 0.45:  # a partial occluder (furniture, a bag) or a cut-off edge
+        eh, ew = int(rng.uniform(0.15, 0.4) * IN_H), int(rng.uniform(0.3, 1.0) * IN_W)
+        ey, ex = int(rng.integers(0, IN_H - eh + 1)), int(rng.integers(0, IN_W - ew + 1))
+        c[ey : ey + eh, ex : ex + ew] = rng.uniform(0, 255, 3)
+    return np.clip(c, 0, 255).astype(np.uint8)
+
+
+def _augment_standard(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndarray | None = None) -> np.ndarray:
+    """Random box jitter (as a detector's), scale, flip, brightness/colour gain, blur, erasing."""
+    H, W = crop.shape[:2]
+    inner_h, inner_w = H / (1 + 2 * CONTEXT), W / (1 + 2 * CONTEXT)
+    cy, cx = H / 2 + rng.normal(0, 0.04) * inner_h, W / 2 + rng.normal(0, 0.06) * inner_w
+    sh = inner_h * rng.uniform(0.9, 1.12)
+    sw = inner_w * rng.uniform(0.85, 1.2)
+    y1, y2 = int(max(0, cy - sh / 2)), int(min(H, cy + sh / 2))
+    x1, x2 = int(max(0, cx - sw / 2)), int(min(W, cx + sw / 2))
+    c = cv2.resize(crop[y1:y2, x1:x2], (IN_W, IN_H), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    if rng.random() < 0.5:
+        c = c[:, ::-1]
+    c = c * rng.uniform(0.7, 1.3) * rng.uniform(0.92, 1.08, 3) + rng.normal(0, 4, c.shape)
+    if rng.random() < 0.2:
+        c = cv2.GaussianBlur(c, (3, 3), 0)
+    if rng.random() < 0.3:  # a partial occluder or a cut-off edge
         eh, ew = int(rng.uniform(0.15, 0.4) * IN_H), int(rng.uniform(0.3, 1.0) * IN_W)
         ey, ex = int(rng.integers(0, IN_H - eh + 1)), int(rng.integers(0, IN_W - ew + 1))
         c[ey : ey + eh, ex : ex + ew] = rng.uniform(0, 255, 3)
@@ -299,8 +321,17 @@ def train_reid(
     iterations: int = 1500,
     dim: int = 64,
     log: Callable[[str], None] = print,
+    augment: str = "standard",
 ) -> dict:
-    """Render data, train, export ONNX to ``out``; returns held-out metrics (also ``out``.json)."""
+    """Render data, train, export ONNX to ``out``; returns held-out metrics (also ``out``.json).
+
+    ``augment``: ``standard`` (the committed model) or ``heavy`` (:func:`_augment_heavy`: better
+    separation on held-out and real crops, ROC AUC 0.971 -> 0.980 on vtest.avi, but it lost a
+    target once in ``eval tracking``'s 52 sequences, so it is not the default).
+    """
+    aug = {"standard": _augment_standard, "heavy": _augment_heavy}.get(augment)
+    if aug is None:
+        raise ConfigError(f"train reid: augment must be standard or heavy, not {augment!r}")
     import torch
 
     if n_ids < 16 or views < 2 or iterations < 1:
@@ -327,8 +358,8 @@ def train_reid(
     for it in range(iterations):
         chosen = rng.choice(ids, size=min(P, len(ids)), replace=False)
         idx = np.concatenate([rng.choice(by_id[int(i)], size=K, replace=len(by_id[int(i)]) < K) for i in chosen])
-        occ = rng.integers(0, len(tr_crops), len(idx))
-        x = np.stack([_augment(tr_crops[i], rng, tr_crops[o] if tr_labels[o] != tr_labels[i] else None) for i, o in zip(idx, occ)])
+        occ = rng.integers(0, len(tr_crops), len(idx)) if augment == "heavy" else idx  # the standard draws stay as they were
+        x = np.stack([aug(tr_crops[i], rng, tr_crops[o] if tr_labels[o] != tr_labels[i] else None) for i, o in zip(idx, occ)])
         xt = torch.from_numpy(x).permute(0, 3, 1, 2).float() / 255.0
         yt = torch.from_numpy(tr_labels[idx])
         f = model(xt)
@@ -363,6 +394,7 @@ def train_reid(
         "train_crops": int(len(tr_crops)),
         "test_crops": int(len(te_crops)),
         "iterations": iterations,
+        "augment": augment,
         "render_s": round(t_render, 1),
         "total_s": round(time.perf_counter() - t0, 1),
         "model_bytes": out.stat().st_size,
