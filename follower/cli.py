@@ -427,6 +427,26 @@ def eval_follow_cmd(
                        "target_id_switches", "wrong_person_ticks", "wrong_person_s", "hijacks"), out)
 
 
+@eval_app.command("suite")
+def eval_suite_cmd(
+    scenarios: Annotated[int, typer.Option(help="How many generated layouts (seeds --seed, --seed+1, ...).")] = 10,
+    seed: SeedOpt = 0,
+    controller: Annotated[str, typer.Option(help="ppo or proportional.")] = "ppo",
+    out: OutDir = Path("out/eval/suite"),
+    max_sim_s: Annotated[Optional[float], typer.Option(help="Stop a run after this much simulated time (it counts as not completed).")] = None,
+    profile: ProfileOpt = "sim",
+    set_: SetOpt = None,
+) -> None:
+    """Following in generated layouts: metrics.json (completed_rate, in_range_median/p10, wall_contacts,
+    person distance, wrong person, stuck, recoveries, bearing, lateral share), table.md, thumbnails.png."""
+    from follower.eval.suite import eval_suite
+
+    m = eval_suite(scenarios, seed, controller, out, _profile(profile, set_), max_sim_s=max_sim_s)
+    _print_metrics(m, ("scenarios", "completed_rate", "in_range_median", "in_range_p10", "error_median_m", "wall_contacts",
+                       "min_person_distance_m", "person_distance_violations", "wrong_person_ticks", "stuck_episodes", "recoveries",
+                       "mean_abs_base_bearing_deg", "lateral_fraction"), out)
+
+
 # ---------------------------------------------------------------- calibrate
 @calibrate_app.command("homography")
 def calibrate_homography_cmd(

@@ -34,7 +34,10 @@ def eval_follow(
     profile: Profile,
     max_sim_s: float = MAX_SIM_S,
     progress: bool = True,
+    hooks: list[Any] | None = None,
 ) -> dict[str, Any]:
+    """``hooks``: more callables(app) run after every tick (``eval suite``'s logs); one with a
+    ``summary()`` adds its figures to the result."""
     if controller not in ("ppo", "proportional"):
         raise ConfigError(f"--controller must be ppo or proportional, got '{controller}'")
     out = Path(out)
@@ -57,6 +60,7 @@ def eval_follow(
         traj.append((world.t, x, y, target.state.x, target.state.y, bool(walker.returning)))
 
     app.on_tick.append(log)
+    app.on_tick.extend(hooks or [])
     bar = None
     if progress:
         from rich.progress import Progress
@@ -96,6 +100,9 @@ def eval_follow(
         "wall_time_s": metrics["wall_time_s"],
         "status_counts": metrics["status_counts"],
     }
+    for h in hooks or []:
+        if hasattr(h, "summary"):
+            result.update(h.summary())
     (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
     plot_trajectory(np.asarray(traj, dtype=np.float64), segments, out / "trajectory.png", f"scenario {scenario} — {controller}")
     return result

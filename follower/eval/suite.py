@@ -1,0 +1,226 @@
+"""Following in the space of layouts: ``follower eval suite``.
+
+``N`` layouts are generated from seeds ``S, S+1, ...`` (:mod:`follower.sim.generate`), each is
+run like ``eval follow`` (the same function, the full loop: cameras, perception, tree,
+controller, safety layer) with a :class:`SuiteLog` hook that adds, per run:
+
+* ``wall_contacts``: simulator steps in which the base touched a wall or furniture (pybullet
+  contact of its collision cylinder, counted by the world),
+* ``min_person_distance_m``: closest approach to anybody (front surface), and
+  ``person_distance_violations``: ticks closer than ``distances.min_m`` to someone while the base
+  was moving toward them (faster than 2 cm/s along the line to them),
+* ``stuck_episodes``: stretches of more than 10 s with the base still (under 2 cm/s and
+  0.05 rad/s) while the target was seen and out of range,
+* ``recoveries``: times the tree entered the recovery branch (a recovery leaf was ticked after a
+  tick without one),
+* ``mean_abs_base_bearing_deg``: the target's bearing in the base frame, while seen;
+  ``lateral_fraction``: sum of |vy| over sum of (|vx| + |vy|) of the measured base velocity.
+
+``metrics.json`` has the suite's aggregates (``completed_rate``, ``in_range_median``,
+``in_range_p10``, sums and worst cases of the above, ``wrong_person_ticks`` from the run
+metrics' identity-by-truth log) and a per-scenario table (also ``table.md``); ``thumbnails.png``
+is a sheet of each run's map and trajectories.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from follower.config import Profile
+from follower.errors import ConfigError
+
+STUCK_S = 10.0
+RECOVERY_LEAVES = ("RotateSearch", "Speak", "WaitForHeadTouch", "Retarget", "GoToLastSeen", "Search")
+
+
+class SuiteLog:
+    """Per-tick observations of one run (an ``eval follow`` hook); ``summary()`` has the figures."""
+
+    def __init__(self, profile: Profile) -> None:
+        self.profile = profile
+        self.dt = profile.dt
+        self.segments: np.ndarray | None = None
+        self.traj: list[tuple[float, float, float, float]] = []  # robot x, y, target x, y
+        self.min_person = math.inf
+        self.violations = 0
+        self.wall_contacts = 0
+        self.bearings: list[float] = []
+        self.lat = 0.0
+        self.speed_sum = 0.0
+        self.still_s = 0.0
+        self.stuck_episodes = 0
+        self.recoveries = 0
+        self._in_recovery = False
+        self._counted_stuck = False
+
+    def __call__(self, app) -> None:
+        from follower.behaviors import keys
+
+        w = app.world
+        if self.segments is None:
+            self.segments = w.segments.copy()
+        st = w.robot_state()
+        x, y, th = w.robot_pose()
+        tgt = w.person(w.target_id)
+        self.traj.append((x, y, tgt.state.x, tgt.state.y))
+        vw = np.array([st.vx * math.cos(th) - st.vy * math.sin(th), st.vx * math.sin(th) + st.vy * math.cos(th)])
+        lim = self.profile.distances
+        for person in w.people:
+            if not person.present:
+                continue
+            gap = w.distance_to(person.person_id)
+            self.min_person = min(self.min_person, gap)
+            to = person.xy - np.array([x, y])
+            toward = float(vw @ to / max(np.linalg.norm(to), 1e-9))
+            if gap < lim.min_m and toward > 0.02:
+                self.violations += 1
+        self.wall_contacts = int(getattr(w, "contact_steps", 0))
+        self.lat += abs(st.vy)
+        self.speed_sum += abs(st.vx) + abs(st.vy)
+        seen = app.blackboard(keys.TARGET) is not None
+        if seen and tgt.present:
+            bx, by = w.to_base(tgt.xy)
+            self.bearings.append(abs(math.degrees(math.atan2(by, bx))))
+        d = w.distance_to(w.target_id) if tgt.present else math.nan
+        out_of_range = seen and math.isfinite(d) and not (lim.min_m <= d <= lim.max_m)
+        still = math.hypot(st.vx, st.vy) < 0.02 and abs(st.vtheta) < 0.05
+        if out_of_range and still:
+            self.still_s += self.dt
+            if self.still_s > STUCK_S and not self._counted_stuck:
+                self.stuck_episodes += 1
+                self._counted_stuck = True
+        else:
+            self.still_s = 0.0
+            self._counted_stuck = False
+        ticked = app.leaf_statuses()
+        rec = any(any(k in name for k in RECOVERY_LEAVES) for name in ticked)
+        if rec and not self._in_recovery:
+            self.recoveries += 1
+        self._in_recovery = rec
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "wall_contacts": self.wall_contacts,
+            "min_person_distance_m": round(self.min_person, 4) if math.isfinite(self.min_person) else None,
+            "person_distance_violations": self.violations,
+            "stuck_episodes": self.stuck_episodes,
+            "recoveries": self.recoveries,
+            "mean_abs_base_bearing_deg": round(float(np.mean(self.bearings)), 2) if self.bearings else None,
+            "lateral_fraction": round(self.lat / self.speed_sum, 4) if self.speed_sum > 1e-9 else 0.0,
+        }
+
+
+def _agg(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    def vals(k: str) -> np.ndarray:
+        return np.asarray([r[k] for r in rows if r.get(k) is not None], dtype=np.float64)
+
+    inr = vals("in_range_fraction")
+    err = vals("mean_abs_distance_error_m")
+    wrong = [r.get("wrong_person_ticks") for r in rows]
+    out: dict[str, Any] = {
+        "scenarios": len(rows),
+        "completed_rate": round(float(np.mean([bool(r["completed"]) for r in rows])), 4) if rows else None,
+        "in_range_median": round(float(np.median(inr)), 4) if len(inr) else None,
+        "in_range_p10": round(float(np.percentile(inr, 10)), 4) if len(inr) else None,
+        "error_median_m": round(float(np.median(err)), 4) if len(err) else None,
+        "wall_contacts": int(sum(r["wall_contacts"] for r in rows)),
+        "min_person_distance_m": round(float(vals("min_person_distance_m").min()), 4) if len(vals("min_person_distance_m")) else None,
+        "person_distance_violations": int(sum(r["person_distance_violations"] for r in rows)),
+        # identity by truth (follower.eval.identity, in the run metrics); null where a run has none
+        "wrong_person_ticks": int(sum(wrong)) if rows and all(w is not None for w in wrong) else None,
+        "stuck_episodes": int(sum(r["stuck_episodes"] for r in rows)),
+        "recoveries": int(sum(r["recoveries"] for r in rows)),
+        "mean_abs_base_bearing_deg": round(float(np.mean(vals("mean_abs_base_bearing_deg"))), 2) if len(vals("mean_abs_base_bearing_deg")) else None,
+        "lateral_fraction": round(float(np.mean(vals("lateral_fraction"))), 4) if len(vals("lateral_fraction")) else None,
+    }
+    return out
+
+
+TABLE_KEYS = ("layout_seed", "kind", "completed", "in_range_fraction", "mean_abs_distance_error_m", "wall_contacts", "min_person_distance_m",
+              "person_distance_violations", "wrong_person_ticks", "stuck_episodes", "recoveries", "mean_abs_base_bearing_deg", "lateral_fraction",
+              "sim_time_s")
+
+
+def eval_suite(
+    scenarios: int,
+    seed: int,
+    controller: str,
+    out: Path,
+    profile: Profile,
+    max_sim_s: float | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    from follower.eval.follow import MAX_SIM_S, eval_follow
+    from follower.sim.generate import write
+
+    if scenarios < 1:
+        raise ConfigError(f"--scenarios must be at least 1, got {scenarios}")
+    if controller not in ("ppo", "proportional"):
+        raise ConfigError(f"--controller must be ppo or proportional, got '{controller}'")
+    out = Path(out)
+    (out / "layouts").mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    logs: list[SuiteLog] = []
+    for i in range(scenarios):
+        s = seed + i
+        layout = out / "layouts" / f"layout_{s}.yaml"
+        gen = write(s, layout, max_target_speed=profile.limits.max_vx)["generator"]
+        log = SuiteLog(profile)
+        r = eval_follow(str(layout), controller, s, out / "runs" / f"layout_{s}", profile, max_sim_s=max_sim_s or MAX_SIM_S,
+                        progress=progress, hooks=[log])
+        r = {"layout_seed": s, "kind": gen["kind"], **r}
+        rows.append(r)
+        logs.append(log)
+    result = {"controller": controller, "perception": profile.perception, "seed": seed, **_agg(rows),
+              "per_scenario": [{k: r.get(k) for k in TABLE_KEYS} for r in rows]}
+    if result["wrong_person_ticks"] is None:
+        result["wrong_person_ticks_note"] = "the run metrics carry no identity log (no simulator truth)"
+    (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "table.md").write_text(_table(result["per_scenario"]))
+    plot_thumbnails(logs, rows, out / "thumbnails.png", f"eval suite: {controller}, seeds {seed}..{seed + scenarios - 1}")
+    return result
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    def f(v: Any) -> str:
+        return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+    lines = ["| " + " | ".join(TABLE_KEYS) + " |", "|" + "---|" * len(TABLE_KEYS)]
+    lines += ["| " + " | ".join(f(r.get(k)) for k in TABLE_KEYS) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def plot_thumbnails(logs: list[SuiteLog], rows: list[dict[str, Any]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(logs)
+    cols = min(5, n)
+    rws = int(math.ceil(n / cols))
+    fig, axes = plt.subplots(rws, cols, figsize=(3.2 * cols, 3.0 * rws), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    for ax, log, r in zip(axes.ravel(), logs, rows):
+        if log.segments is not None:
+            for x1, y1, x2, y2 in log.segments:
+                ax.plot([x1, x2], [y1, y2], color="0.25", lw=1.2)
+        if log.traj:
+            t = np.asarray(log.traj)
+            ax.plot(t[:, 2], t[:, 3], color="tab:blue", lw=1.2)
+            ax.plot(t[:, 0], t[:, 1], color="tab:red", lw=1.0, ls="--")
+            ax.plot(t[0, 0], t[0, 1], "ks", ms=3)
+        ok = "ok" if r.get("completed") else "not completed"
+        ax.set_title(f"{r['layout_seed']} {r['kind']}: in range {r.get('in_range_fraction', 0):.2f}, {ok}", fontsize=7)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=5)
+    fig.suptitle(f"{title} (person blue, robot red dashed)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
