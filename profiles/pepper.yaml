@@ -11,8 +11,8 @@ robot:
 
 distances: {desired_m: 1.0, min_m: 0.5, max_m: 2.0}
 
-limits:                       # ALMotion's default limits; hardware allows 0.55 m/s
-  max_vx: 0.35
+limits:                       # above ALMotion's default 0.35 m/s: sent as move config MaxVelXY (hardware 0.55)
+  max_vx: 0.5
   max_vy: 0.3
   max_vtheta: 1.0
   max_acc: 0.8

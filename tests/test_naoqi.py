@@ -202,8 +202,14 @@ def test_plain_qi_client_sees_naoqi_conventions(pepper):
         assert isinstance(img[6], bytearray) and len(img[6]) == 320 * 240 * 3 and img[7] == 0
         assert img[8] > 0 > img[10] and img[9] > 0 > img[11]  # left/top positive, right/bottom negative
         assert video.unsubscribe(h) is True
-        motion.moveToward(1.0, 0.0, -0.5)
-        assert vp.base_command() == pytest.approx((profile.limits.max_vx, 0.0, -0.5 * profile.limits.max_vtheta))
+        motion.moveToward(1.0, 0.0, -0.5)  # fractions of ALMotion's default limits (0.35 m/s, 1 rad/s)
+        assert vp.base_command() == pytest.approx((0.35, 0.0, -0.5))
+        motion.move(0.5, 0.0, 0.0)  # #19.16: clipped to the default MaxVelXY...
+        assert vp.base_command() == pytest.approx((0.35, 0.0, 0.0))
+        motion.move(0.4, 0.3, 0.0)  # ...on the norm of (x, y)
+        assert vp.base_command() == pytest.approx((0.28, 0.21, 0.0))
+        motion.move(0.5, 0.0, 0.0, [["MaxVelXY", 0.5]])  # ...unless the move config raises it
+        assert vp.base_command() == pytest.approx((0.5, 0.0, 0.0))
         motion.stopMove()
         assert vp.base_command() == (0.0, 0.0, 0.0)
         assert motion.getAngles("Head", True) == pytest.approx(motion.getAngles(["HeadYaw", "HeadPitch"], True))

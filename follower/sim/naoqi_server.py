@@ -607,27 +607,53 @@ class _Service:
         return self._vp
 
 
+# ALMotion's move config (Pepper): the default and the hardware limit of each velocity bound
+MOVE_CONFIG = {"MaxVelXY": (0.35, 0.55), "MaxVelTheta": (1.0, 2.0)}
+
+
+def _move_limits(args: tuple) -> tuple[float, float]:
+    """(MaxVelXY, MaxVelTheta) of a move call: Pepper's defaults unless its moveConfig
+    (``[[name, value], ...]``) raises them, never beyond the hardware's."""
+    out = {k: d for k, (d, _) in MOVE_CONFIG.items()}
+    if len(args) > 3:
+        try:
+            pairs = [(str(k), float(v)) for k, v in args[3]]
+        except (TypeError, ValueError):
+            raise RuntimeError("ALMotion: moveConfig must be a list of [name, value] pairs") from None
+        for k, v in pairs:
+            if k in MOVE_CONFIG and math.isfinite(v):
+                out[k] = float(np.clip(v, 0.0, MOVE_CONFIG[k][1]))
+    return out["MaxVelXY"], out["MaxVelTheta"]
+
+
 @_slow_replies
 class _ALMotion(_Service):
     @_typed(params="m")
     def move(self, *args):
-        """move(x, y, theta[, moveConfig]): velocities in m/s and rad/s, robot frame."""
+        """move(x, y, theta[, moveConfig]): velocities in m/s and rad/s, robot frame, clipped to
+        the move config's MaxVelXY (0.35 m/s unless raised, 0.55 at most) and MaxVelTheta."""
         vp = self._enter("move")
         if len(args) < 3:
             raise RuntimeError("ALMotion.move expects x, y, theta")
-        lim = vp.profile.limits
-        vp.set_velocity(np.clip(args[0], -lim.max_vx, lim.max_vx), np.clip(args[1], -lim.max_vy, lim.max_vy),
-                        np.clip(args[2], -lim.max_vtheta, lim.max_vtheta))
+        vxy, vth = _move_limits(args)
+        lim = vp.profile.limits  # the simulated base's own limits
+        x, y = float(np.clip(args[0], -lim.max_vx, lim.max_vx)), float(np.clip(args[1], -lim.max_vy, lim.max_vy))
+        norm = math.hypot(x, y)
+        if norm > vxy:
+            x, y = x * vxy / norm, y * vxy / norm
+        vth = min(vth, lim.max_vtheta)
+        vp.set_velocity(x, y, np.clip(args[2], -vth, vth))
 
     @_typed(params="m")
     def moveToward(self, *args):
-        """moveToward(x, y, theta[, moveConfig]): fractions -1..1 of the maximum velocity."""
+        """moveToward(x, y, theta[, moveConfig]): fractions -1..1 of the move config's maxima."""
         vp = self._enter("moveToward")
         if len(args) < 3:
             raise RuntimeError("ALMotion.moveToward expects x, y, theta")
+        vxy, vth = _move_limits(args)
         lim = vp.profile.limits
         fx, fy, ft = (float(np.clip(a, -1.0, 1.0)) for a in args[:3])
-        vp.set_velocity(fx * lim.max_vx, fy * lim.max_vy, ft * lim.max_vtheta)
+        vp.set_velocity(fx * min(vxy, lim.max_vx), fy * min(vxy, lim.max_vy), ft * min(vth, lim.max_vtheta))
 
     def stopMove(self):
         self._enter("stopMove").set_velocity(0.0, 0.0, 0.0)

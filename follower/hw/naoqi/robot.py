@@ -56,6 +56,20 @@ log = logging.getLogger(__name__)
 TACTILE_EVENTS = ("FrontTactilTouched", "MiddleTactilTouched", "RearTactilTouched")
 HEAD_JOINTS = ["HeadYaw", "HeadPitch"]
 HEAD_MAX_SPEED = 7.0  # rad/s behind fractionMaxSpeed = 1 (Pepper's head joints)
+DEFAULT_MAX_VEL_XY, DEFAULT_MAX_VEL_THETA = 0.35, 1.0  # ALMotion's move config defaults (Pepper)
+
+
+def move_config_for(limits: Any) -> tuple:
+    """``move``'s optional moveConfig argument: ALMotion clips to MaxVelXY 0.35 m/s and
+    MaxVelTheta 1.0 rad/s unless told otherwise, so a profile allowing more says so (the
+    profile model caps them at the hardware's 0.55 m/s and 2 rad/s). Empty when not needed."""
+    cfg = []
+    vxy = max(limits.max_vx, limits.max_vy)
+    if vxy > DEFAULT_MAX_VEL_XY:
+        cfg.append(["MaxVelXY", float(vxy)])
+    if limits.max_vtheta > DEFAULT_MAX_VEL_THETA:
+        cfg.append(["MaxVelTheta", float(limits.max_vtheta)])
+    return (cfg,) if cfg else ()
 
 
 class _QiSpeech(SpeechHandle):
@@ -564,6 +578,7 @@ class NaoqiRobot(Robot):
 
     def _send_loop(self) -> None:
         frac = float(np.clip(self.limits.head_speed / HEAD_MAX_SPEED, 0.05, 1.0))
+        move_config = move_config_for(self.limits)
         stopped = False
         last_head: tuple[float, float] | None = None
         head_sent = 0.0
@@ -585,7 +600,7 @@ class NaoqiRobot(Robot):
                             stopped = True
                         continue
                     if cmd.moving or not stopped:
-                        self._call("ALMotion", "move", cmd.vx, cmd.vy, cmd.vtheta)
+                        self._call("ALMotion", "move", cmd.vx, cmd.vy, cmd.vtheta, *move_config)
                         stopped = not cmd.moving
                     head = (cmd.head_yaw, cmd.head_pitch)
                     if head != last_head or time.monotonic() - head_sent > 0.5:
