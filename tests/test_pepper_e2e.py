@@ -103,15 +103,12 @@ def server():
     stop_server(proc)
 
 
-# Scenario 1's person walks at 0.4 m/s, faster than the pepper profile's 0.35 m/s (Pepper's default
-# ALMotion limit): no controller keeps 1 m to them for long. This corridor is the same at 0.3 m/s.
-PEPPER_PACE = str(ROOT / "tests" / "data" / "corridor_pepper_pace.yaml")
-
-
 @pytest.mark.slow  # two processes for 30 s of wall time; `make test-slow`
 def test_pepper_profile_follows_the_virtual_pepper(tmp_path):
+    """#19.16: the default scenario (1: its person walks at 0.4 m/s, faster than ALMotion's default
+    0.35 m/s) is followed, because the pepper profile raises MaxVelXY through the move config."""
     port = free_port()
-    proc = start_server(port, scenario=PEPPER_PACE)
+    proc = start_server(port)
     m = tmp_path / "m.json"
     try:
         p = follower(port, "--duration", "30", "--metrics-out", str(m))
