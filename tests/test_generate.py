@@ -98,3 +98,23 @@ def test_cli_writes_the_file(tmp_path):
     r = subprocess.run([sys.executable, "-m", "follower.cli", "sim", "generate", "--seed", "5", "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert out.read_text() == to_yaml(generate(5))
+
+
+@pytest.mark.slow
+def test_eval_suite_writes_its_metrics_and_sheet(tmp_path):
+    import json
+
+    from follower.config import load_profile
+    from follower.eval.suite import eval_suite
+
+    prof = load_profile("sim", ["perception=oracle"])
+    m = eval_suite(1, 3, "proportional", tmp_path, prof, max_sim_s=15.0, progress=False)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    for k in ("completed_rate", "in_range_median", "in_range_p10", "wall_contacts", "min_person_distance_m", "person_distance_violations",
+              "wrong_person_ticks", "stuck_episodes", "recoveries", "mean_abs_base_bearing_deg", "lateral_fraction"):
+        assert k in saved, k
+    assert saved["completed_rate"] == 0.0  # stopped at 15 s, before the walk's end
+    assert saved["wall_contacts"] == 0 and len(saved["per_scenario"]) == 1
+    assert 0.0 <= saved["lateral_fraction"] <= 1.0 and saved["min_person_distance_m"] > 0.0
+    assert (tmp_path / "thumbnails.png").stat().st_size > 1000 and (tmp_path / "table.md").exists()
+    assert m["per_scenario"][0]["layout_seed"] == 3

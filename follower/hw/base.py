@@ -58,7 +58,10 @@ class Robot(ABC):
         """Zero base velocity immediately (head stays where it is)."""
 
     @abstractmethod
-    def state(self) -> RobotState: ...
+    def state(self) -> RobotState:
+        """Velocities, head angles, odometry and, where the backend has them, the base's range
+        sensors (``obstacles``: lasers, sonars, bumpers; None otherwise, and the safety layer's
+        obstacle rule then has nothing to act on)."""
 
     @abstractmethod
     def say(self, text: str) -> SpeechHandle:
