@@ -12,6 +12,7 @@ import json
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -33,49 +34,65 @@ def closed_loop(profile, seconds: float, rerun_save: Path | None = None, mcap: P
         from follower.viz.hooks import attach_loggers
 
         loggers = attach_loggers(app, rerun_save=rerun_save, record_mcap=mcap)
+    cpu0 = time.process_time()  # every thread of the process: Rerun's batcher and file sink included
     try:
         m = app.run(seconds, fast=True).as_dict()
     finally:
         from follower.viz.hooks import close_all
 
         close_all(loggers)
-    return {"ticks": m["ticks"], "wall_time_s": m["wall_time_s"], "loop_hz": m["ticks"] / m["wall_time_s"]}
+    cpu = time.process_time() - cpu0
+    return {"ticks": m["ticks"], "wall_time_s": m["wall_time_s"], "loop_hz": m["ticks"] / m["wall_time_s"], "cpu_loop_hz": m["ticks"] / cpu}
 
 
 def overhead(profile, seconds: float = 10.0, repeats: int = 3, with_mcap: bool = True) -> dict:
     runs: dict[str, list[float]] = {"plain": [], "rerun_save": []}
+    cpu: dict[str, list[float]] = {"plain": [], "rerun_save": []}
     if with_mcap:
-        runs["record_mcap"] = []
+        runs["record_mcap"], cpu["record_mcap"] = [], []
     size = {}
     with tempfile.TemporaryDirectory() as d:
+        def one(key, **kw):
+            r = closed_loop(profile, seconds, **kw)
+            runs[key].append(r["loop_hz"])
+            cpu[key].append(r["cpu_loop_hz"])
+
         for k in range(repeats):
-            runs["plain"].append(closed_loop(profile, seconds)["loop_hz"])
+            one("plain")
             rrd = Path(d) / f"b{k}.rrd"
-            runs["rerun_save"].append(closed_loop(profile, seconds, rerun_save=rrd)["loop_hz"])
+            one("rerun_save", rerun_save=rrd)
             size["rrd_mb_per_robot_s"] = rrd.stat().st_size / 1e6 / seconds
             if with_mcap:
                 mc = Path(d) / f"b{k}.mcap"
-                runs["record_mcap"].append(closed_loop(profile, seconds, mcap=mc)["loop_hz"])
+                one("record_mcap", mcap=mc)
                 size["mcap_mb_per_robot_s"] = mc.stat().st_size / 1e6 / seconds
     best = {k: max(v) for k, v in runs.items()}
-    out = {"seconds": seconds, "repeats": repeats, "loop_hz": runs, "best_loop_hz": best, **size}
-    out["rerun_save_drop"] = 1.0 - best["rerun_save"] / best["plain"]
-    if with_mcap:
-        out["record_mcap_drop"] = 1.0 - best["record_mcap"] / best["plain"]
+    best_cpu = {k: max(v) for k, v in cpu.items()}
+    out = {"seconds": seconds, "repeats": repeats, "loop_hz": runs, "best_loop_hz": best, "cpu_loop_hz": cpu, "best_cpu_loop_hz": best_cpu, **size}
+    for k in best:
+        if k != "plain":
+            out[f"{k}_drop"] = 1.0 - best[k] / best["plain"]
+            out[f"{k}_cpu_drop"] = 1.0 - best_cpu[k] / best_cpu["plain"]
     return out
 
 
 def table(res: dict) -> Table:
     t = Table(title=f"closed loop (scenario 1, rendering included), {res['seconds']:g} s simulated per run, best of {res['repeats']}, {os.cpu_count()} CPU cores")
     t.add_column("run")
-    t.add_column("loop rate (ticks / wall s)", justify="right")
+    t.add_column("ticks / wall s", justify="right")
+    t.add_column("drop", justify="right")
+    t.add_column("ticks / CPU s", justify="right")
     t.add_column("drop", justify="right")
     t.add_column("file", justify="right")
-    b = res["best_loop_hz"]
-    t.add_row("plain", f"{b['plain']:.1f}", "", "")
-    t.add_row("--rerun-save FILE.rrd", f"{b['rerun_save']:.1f}", f"{100 * res['rerun_save_drop']:.1f} % (target <= 10 %)", f"{res['rrd_mb_per_robot_s']:.2f} MB / robot s")
-    if "record_mcap" in b:
-        t.add_row("--record-mcap FILE.mcap", f"{b['record_mcap']:.1f}", f"{100 * res['record_mcap_drop']:.1f} %", f"{res['mcap_mb_per_robot_s']:.2f} MB / robot s")
+    b, c = res["best_loop_hz"], res["best_cpu_loop_hz"]
+    t.add_row("plain", f"{b['plain']:.1f}", "", f"{c['plain']:.1f}", "", "")
+    for key, name, size in (("rerun_save", "--rerun-save FILE.rrd", "rrd"), ("record_mcap", "--record-mcap FILE.mcap", "mcap")):
+        if key in b:
+            t.add_row(
+                name, f"{b[key]:.1f}", f"{100 * res[key + '_drop']:.1f} %", f"{c[key]:.1f}", f"{100 * res[key + '_cpu_drop']:.1f} %",
+                f"{res[size + '_mb_per_robot_s']:.2f} MB / robot s",
+            )
+    t.caption = "target: --rerun-save drops the loop rate by <= 10 %; ticks / CPU s (all threads) is the figure a loaded machine cannot skew"
     return t
 
 
