@@ -47,7 +47,9 @@ TINY: dict[str, tuple[dict[str, str | None], bool]] = {
     "follower eval distance": ({"--records": "2"}, True),
     "follower eval follow": ({"--set": "sim.distractors=0"}, True),
     "follower eval recovery": ({"--trials": "1"}, True),
+    "follower replay": ({}, True),  # of a recording made first (see _run)
 }
+NEEDS_DISPLAY = ("--gui", "--rerun ")  # a window: skipped without one (--rerun-save is headless)
 
 
 def _rule(cmd: str) -> str:
@@ -56,7 +58,7 @@ def _rule(cmd: str) -> str:
         key = " ".join(words[:n])
         if key in TINY:
             return key
-    raise KeyError(cmd)
+    raise KeyError(f"README command without a tiny form in TINY: {cmd}")
 
 
 def tiny(cmd: str, tmp: Path) -> list[str]:
@@ -93,16 +95,24 @@ def test_every_readme_command_has_a_tiny_form():
 def _cases(slow: bool) -> list:
     out = []
     for c in readme_commands():
-        is_slow = TINY[_rule(c)][1]
+        try:
+            is_slow = TINY[_rule(c)][1]
+        except KeyError:
+            continue  # test_every_readme_command_has_a_tiny_form fails on it
         if is_slow == slow:
             out.append(pytest.param(c, id=c.replace(".venv/bin/", "")[:60]))
     return out
 
 
 def _run(cmd: str, tmp_path: Path, timeout: float) -> None:
-    if "--gui" in cmd and not os.environ.get("DISPLAY"):
-        pytest.skip("--gui needs a display")
+    if any(flag in cmd + " " for flag in NEEDS_DISPLAY) and not os.environ.get("DISPLAY"):
+        pytest.skip("needs a display")
     argv = tiny(cmd, tmp_path)
+    if argv[1] == "replay":  # the README's recording path, made by a tiny recorded run
+        rec = argv[2]
+        made = subprocess.run([FOLLOWER, "run", "--profile", "sim", "--fast", "--no-live", "--duration", "10", "--record", rec,
+                               "--record-frames", "5"], capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
+        assert made.returncode == 0, made.stderr[-2000:]
     r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
     assert r.returncode == 0, f"{shlex.join(argv)}\n{r.stderr[-2000:]}"
     assert "Traceback" not in r.stderr
