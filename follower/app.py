@@ -69,8 +69,10 @@ def make_components(profile: Profile, robot: Robot, controller: str | None = Non
         from follower.perception.detector import make_detector
         from follower.perception.pose import PoseEstimator
         from follower.perception.reid import make_embedder
+        from follower.perception.domain import check_detector_domain
         from follower.perception.tracker import Tracker
 
+        check_detector_domain(profile, robot)  # a simulator-only model is not run on a real robot
         detector = make_detector(profile.detector, profile.resolve)
         tracker = Tracker(profile.tracker, make_embedder(profile.tracker, profile.resolve), rgb_info)
         pose = PoseEstimator(profile.pose, profile.depth, rgb_info, depth_info)

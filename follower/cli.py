@@ -50,6 +50,8 @@ app.add_typer(train_app, name="train")
 app.add_typer(eval_app, name="eval")
 app.add_typer(calibrate_app, name="calibrate")
 app.add_typer(sim_app, name="sim")
+models_app = typer.Typer(help="Bring in real-image models (needs the optional extras).", no_args_is_help=True)
+app.add_typer(models_app, name="models")
 
 def print_error(message: object) -> None:
     """``error: message`` on one line of stderr: never wrapped (rich wraps at 80 columns off a terminal)."""
@@ -508,6 +510,31 @@ def sim_generate_cmd(
     Console(highlight=False).print(
         f"{gen['kind']} layout, target at {d['target']['speed']} m/s, {len(d['people'])} other people\nwritten to {out}"
     )
+
+
+@models_app.command("export-yolo")
+def models_export_yolo_cmd(
+    model: Annotated[Path, typer.Option("--model", help="A local Ultralytics .pt (YOLOv8 / YOLO11); never downloaded.")],
+    out: Annotated[Path, typer.Option("--out", help="The ONNX file to write (a .json with its metadata beside it).")] = Path("models/person_yolo.onnx"),
+    imgsz: Annotated[int, typer.Option("--imgsz", help="Network input size (square).", min=64, max=1280)] = 320,
+    nms: Annotated[bool, typer.Option("--nms/--no-nms", help="Put NMS in the graph (format ultralytics_nms).")] = False,
+    sample: Annotated[Optional[Path], typer.Option("--sample", help="Image to check the decode on (default: a real frame in tests/data/real).")] = None,
+) -> None:
+    """Export an Ultralytics model to ONNX, check the project's decode against the reference, print the profile lines."""
+    from follower.export_yolo import export_yolo
+
+    r = export_yolo(model, out, imgsz=imgsz, nms=nms, sample=sample)
+    c = r["check"]
+    console = Console(highlight=False)
+    console.print(f"wrote {r['out']} (layout {r['format']}); decode check on the sample: {c['ours']} person boxes, "
+                  f"reference {c['reference']}, min IoU {c['min_iou']}, max score diff {c['max_score_diff']} -> "
+                  f"{'match' if c['match'] else 'MISMATCH'}", markup=False)
+    if r["note"]:
+        console.print(f"note: {r['note']}", markup=False)
+    console.print("profile lines (or --set detector.kind=onnx --set detector.model=...):", markup=False)
+    console.print("\n".join(r["profile_lines"]), markup=False)
+    if not c["match"]:
+        raise typer.Exit(1)
 
 
 @app.command("check-profile")

@@ -368,6 +368,7 @@ def train_detector(
     n_params = count_params(net)
     export_onnx(net, out, {**meta, "epochs": str(epochs)})
     metrics: dict = {
+        "trained_on": "simulator",  # the domain guard (follower/perception/domain.py) reads it
         "seed": seed,
         "images": images,
         "epochs": epochs,
