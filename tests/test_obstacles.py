@@ -264,3 +264,21 @@ def test_adversarial_controllers_in_the_tree_never_touch_walls(scenario):
             app.shutdown()
         assert contacts == 0, (scenario, v, contacts)
         assert closest < 0.3, (scenario, v, closest)  # the adversary did reach a wall
+
+
+def test_a_wall_end_in_the_lasers_blind_gap_is_remembered(prof):
+    """Driving past a wall's end that slides out of the front laser's view into the 30-60 deg gap
+    before the left laser: the base still stops short of it (no contact)."""
+    sc = {"walls": [[2.0, 0.27, 2.0, 3.0], [-1, -2, 4, -2], [4, -2, 4, 3.2], [4, 3.2, -1, 3.2], [-1, 3.2, -1, -2]], "robot": {"x": 0.0, "y": 0.0, "theta": 0.0}}
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, sc, seed=0) as w:
+        _drive(w, filt, Command(10.0, 0.0, 0.0), 8.0, prof.dt)
+        assert w.contact_steps == 0
+        x, y, _ = w.robot_pose()
+        assert x > 2.0 and y < -0.02  # it slid round the wall's end, then stopped at the far wall
+    # without the memory the same drive hits the wall's end
+    blind = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    blind._remembered = lambda state, scan: np.zeros((0, 2))
+    with SimWorld(prof, sc, seed=0) as w:
+        _drive(w, blind, Command(10.0, 0.0, 0.0), 8.0, prof.dt)
+        assert w.contact_steps > 0

@@ -26,9 +26,11 @@ import numpy as np
 
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
 from follower.geometry import BASE_RADIUS
-from follower.types import BUMPERS, SONAR_CONE, SONARS, Command, ObstacleScan, RobotState, TargetPose
+from follower.types import BUMPERS, LASER_FOV, LASERS, SONAR_CONE, SONARS, Command, ObstacleScan, RobotState, TargetPose
 
 MARGIN_M = 0.05
+MEMORY_S = 3.0  # laser points are remembered this long (odometry frame) for the sensors' blind gaps
+MEMORY_RANGE_M = 1.5  # ... and only this close to the base
 SIDE_CLEARANCE_M = 0.03  # the gap kept to an obstacle abeam of the motion (see obstacle_clearances)
 _BUMPER_SECTORS = {"FrontLeft": (0.0, np.pi / 2), "FrontRight": (-np.pi / 2, 0.0), "Back": (np.pi / 2, 3 * np.pi / 2)}
 
@@ -61,6 +63,31 @@ class SafetyFilter:
         self.cfg = cfg
         self.distances = distances
         self.limits = limits
+        # laser points of the last MEMORY_S in the odometry frame: (scan time, (N, 2) points)
+        self._memory: list[tuple[float, np.ndarray]] = []
+
+    def _remembered(self, state: RobotState, scan: ObstacleScan) -> np.ndarray:
+        """Base-frame points seen by the lasers in the last ``MEMORY_S`` that are now in a gap
+        between their fields of view (Pepper's lasers leave 30 deg gaps front-left and
+        front-right, and only the sonar looks back): a door jamb that slid out of the front
+        laser's view as the base drove past is still there."""
+        c, s_ = np.cos(state.theta), np.sin(state.theta)
+        if not self._memory or scan.t > self._memory[-1][0] + 1e-9:
+            pts = scan.laser_points[np.all(np.isfinite(scan.laser_points), axis=1)]
+            pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < MEMORY_RANGE_M]
+            world = np.stack([state.x + c * pts[:, 0] - s_ * pts[:, 1], state.y + s_ * pts[:, 0] + c * pts[:, 1]], axis=1)
+            self._memory.append((scan.t, world))
+        self._memory = [(t, w) for t, w in self._memory if scan.t - MEMORY_S <= t <= scan.t + 1e-9]
+        if not self._memory:
+            return np.zeros((0, 2))
+        world = np.concatenate([w for _t, w in self._memory], axis=0)
+        dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
+        base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
+        ang = np.arctan2(base[:, 1], base[:, 0])
+        seen = np.zeros(len(base), dtype=bool)
+        for _ox, _oy, _z, yaw in LASERS.values():  # inside a laser's view now: its current reading stands
+            seen |= np.abs((ang - yaw + np.pi) % (2 * np.pi) - np.pi) < LASER_FOV / 2
+        return base[~seen & (np.hypot(base[:, 0], base[:, 1]) < MEMORY_RANGE_M)]
 
     def obstacle_speed(self, free: float) -> float:
         """Fastest speed from which the base stops within ``free`` metres: v*latency + v^2/(2a)."""
@@ -91,7 +118,8 @@ class SafetyFilter:
         r = np.maximum(np.hypot(points[:, 0], points[:, 1]), 1e-9)
         pu = points / r[:, None]
         room = r - BASE_RADIUS - self.obstacle_clearances(points, v / speed)
-        limit = np.array([self.obstacle_speed(float(x)) for x in room])
+        a, tau = self.limits.max_acc, self.cfg.obstacle_latency_s
+        limit = np.where(room > 0.0, a * (-tau + np.sqrt(tau * tau + 2.0 * np.maximum(room, 0.0) / a)), 0.0)
         out = v.copy()
         if slide:
             for _ in range(6):
@@ -135,7 +163,7 @@ class SafetyFilter:
         # within the base's limits first: the robot would clip axis by axis, turning the command
         v = np.clip(a[:2], [-self.limits.max_vx, -self.limits.max_vy], [self.limits.max_vx, self.limits.max_vy])
         scan = state.obstacles
-        points = obstacle_points(scan) if scan is not None else np.zeros((0, 2))
+        points = np.concatenate([obstacle_points(scan), self._remembered(state, scan)]) if scan is not None else np.zeros((0, 2))
         limited = self._obstacle_limit(v, points, slide=True)
         obstacle = limited is not v
         v = limited
