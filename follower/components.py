@@ -27,7 +27,13 @@ class TrackerLike(Protocol):
     def target_last_seen(self) -> Any: ...
     def ambiguity(self) -> Any:
         """An Ambiguity (candidates, since_t, reason) while the target is lost among look-alikes
-        the tracker cannot tell apart, else None; Track reads it with getattr (the oracle has none)."""
+        the tracker cannot tell apart, else None."""
+        ...
+    def looked_around(self) -> None:
+        """The search's gaze has swept the circle: choose among everyone seen during the loss."""
+        ...
+    def chosen_candidate(self) -> tuple[float, float] | None:
+        """Odometry-frame position of whoever the look around chose, for the search to turn to."""
         ...
 
 

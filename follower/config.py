@@ -102,7 +102,8 @@ class DetectorConfig(_Section):
 
 
 class TrackerConfig(_Section):
-    embedder: Literal["cnn", "histogram"] = "cnn"
+    embedder: Literal["cnn", "cnn+colour", "histogram"] = "cnn"
+    colour_weight: float = Field(0.5, ge=0.0, le=1.0)  # cnn+colour: share of the part colour histograms
     reid_model: str = "models/reid.onnx"
     max_age_frames: int = Field(45, ge=1, le=10000)
     n_init: int = Field(3, ge=1, le=100)
@@ -120,6 +121,10 @@ class TrackerConfig(_Section):
     negative_ratio: float = Field(0.8, gt=0.0, le=1.0)  # re-lock only if d_target <= ratio * d_negative
     candidate_ratio: float = Field(0.8, gt=0.0, le=1.0)  # ... and <= ratio * the second-best candidate's
     reacquire_frames: int = Field(3, ge=1, le=100)  # consecutive frames a re-lock must pass
+    # someone first seen later than this after the loss is only noted until the robot has looked
+    # around (the search), then the best of everyone noted is chosen or the robot asks for help
+    reacquire_continuity_s: float = Field(1.5, ge=0.0, le=60.0)
+    look_before_reacquire: bool = True
 
 
 class PoseConfig(_Section):

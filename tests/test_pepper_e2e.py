@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -205,9 +206,7 @@ def robot_state_seen_by(port: int) -> dict:
         s.close()
 
 
-def read_lines(stream, out: list) -> "threading.Thread":
-    import threading
-
+def read_lines(stream, out: list) -> threading.Thread:
     def run() -> None:
         for line in stream:
             out.append((time.monotonic(), line))

@@ -100,23 +100,27 @@ def _box_mask(b):
     return m
 
 
-def run(people, n, cam_yaws=None, wall=None, seed=0, compensate=True, tracker=None, on_frame=None, with_xy=False):
+def run(people, n, cam_yaws=None, wall=None, seed=0, compensate=True, tracker=None, on_frame=None, with_xy=False, looks=True, start=0):
     """Run the tracker; returns per-frame dict person -> track id (matched tracks only) and the tracker.
 
     ``with_xy``: detections carry the person's odometry-frame position (robot at the origin facing
-    +x, as the Track leaf computes it from depth) with 3 cm of noise.
+    +x, as the Track leaf computes it from depth) with 3 cm of noise. ``looks``: the fixed camera
+    sees the whole scene, so once the target is lost the tracker is told it has looked around (on
+    the robot the search says so when its gaze has swept the circle).
     """
     rng = np.random.default_rng(seed)
     cfg = TrackerConfig(embedder="histogram")
     trk = tracker or Tracker(cfg, HistogramEmbedder(), CAM)
     cam_yaws = cam_yaws if cam_yaws is not None else [0.0] * n
     history = []
-    for k in range(n):
-        img, dets, truth = render(people, k, cam_yaws[k], rng, wall)
+    for k in range(start, start + n):
+        img, dets, truth = render(people, k, cam_yaws[k - start], rng, wall)
         if with_xy:
             dets = [replace(d, xy=_odom_xy(people[truth[i]].path[k], rng)) for i, d in enumerate(dets)]
-        ego = EgoMotion(cam_yaws[k] - cam_yaws[k - 1], 0.0) if (compensate and k > 0) else None
+        ego = EgoMotion(cam_yaws[k - start] - cam_yaws[k - start - 1], 0.0) if (compensate and k > start) else None
         tracks = trk.update(dets, img, k / FPS, ego)
+        if looks and trk.target_id is not None and trk.target() is None:
+            trk.looked_around()
         ids = {}
         for tr in tracks:
             # match track to truth by IoU with the detections of this frame
@@ -441,3 +445,59 @@ def test_true_target_is_reacquired_after_a_loss_with_depth(seed):
     assert any(0 not in h for h in hist[20:42]), "the scene should lose the target"
     assert hist[-1].get(0) == tid and trk.target() is not None
     assert trk.ambiguity() is None
+
+
+def _late_twin_scene(second_twin: bool):
+    # the target stands in front and vanishes at frame 14 (it "moved rapidly" out of view); 2 s
+    # later (past reacquire_continuity_s) a person in exactly its clothes walks into view beside
+    # where it stood; optionally a second such person appears at the other side 1 s after that
+    tgt: list = [(0.0, 2.5)] * 14 + [None] * 66
+    a: list = [None] * 44 + linear(0.45, 0.2, 2.6, 2.6, 8) + [(0.2, 2.6)] * 28
+    b: list = ([None] * 60 + [(-0.2, 2.4)] * 20) if second_twin else [None] * 80
+    return [Person(RED, BLUE, tgt), Person(RED, BLUE, a), Person(RED, BLUE, b)], 80
+
+
+@needs_reid
+def test_a_late_newcomer_is_only_noted_until_the_robot_has_looked_around():
+    people, n = _late_twin_scene(second_twin=False)
+    hist, trk = run(people, n, tracker=_cnn_tracker(), with_xy=True, looks=False)
+    tid = hist[5][0]
+    assert all(h.get(1) != tid for h in hist), "taken on sight, without looking around first"
+    assert trk.chosen_candidate() is None
+    # the search reports a full sweep: the one person seen is chosen, and locked when seen again
+    trk.looked_around()
+    chosen = trk.chosen_candidate()
+    assert chosen is not None and abs(chosen[0] - 2.6 * np.cos(0.2)) < 0.2 and abs(chosen[1] - 2.6 * np.sin(0.2)) < 0.2
+    people[1].path += [(0.2, 2.6)] * 10
+    people[0].path += [None] * 10
+    hist2, _ = run(people[:2], 10, tracker=trk, with_xy=True, looks=False, start=n)
+    assert hist2[-1].get(1) == tid
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1])
+def test_two_late_look_alikes_after_a_look_around_are_an_ambiguity_not_a_choice(seed):
+    people, n = _late_twin_scene(second_twin=True)
+    hist, trk = run(people, n, seed=seed, tracker=_cnn_tracker(), with_xy=True, looks=False)
+    trk.looked_around()  # the search's sweep saw both
+    for p in people:
+        p.path += [p.path[-1]] * 15
+    hist += run(people, 15, seed=seed, tracker=trk, with_xy=True, start=n)[0]
+    tid = hist[5][0]
+    assert all(h.get(1) != tid and h.get(2) != tid for h in hist), "picked one of two late look-alikes"
+    a = trk.ambiguity()
+    assert a is not None and a.candidates == 2 and "cannot tell" in a.reason
+    assert trk.chosen_candidate() is None
+
+
+@needs_reid
+def test_someone_appearing_where_the_target_could_not_have_been_is_never_taken():
+    # the target vanishes at frame 14; one frame later a person in its clothes is seen 1.3 m from
+    # where it stood: a walker cannot cover that in 1/15 s, so it is someone else, even after the
+    # robot has looked around and nobody else is there
+    tgt: list = [(0.0, 2.5)] * 14 + [None] * 46
+    far: list = [None] * 15 + [(0.42, 2.9)] * 45
+    hist, trk = run([Person(RED, BLUE, tgt), Person(RED, BLUE, far)], 60, tracker=_cnn_tracker(), with_xy=True)
+    tid = hist[5][0]
+    assert all(h.get(1) != tid for h in hist)
+    assert trk.chosen_candidate() is None and trk.target() is None

@@ -273,6 +273,12 @@ class AmbiguousTracker:
             return None
         return Ambiguity(2, self.since, "2 candidates, cannot tell")
 
+    def looked_around(self):
+        self.inner.looked_around()
+
+    def chosen_candidate(self):
+        return self.inner.chosen_candidate()
+
 
 @pytest.mark.parametrize("ambiguous", [True, False])
 def test_ambiguity_holds_then_asks_without_searching(ambiguous):

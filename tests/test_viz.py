@@ -23,7 +23,7 @@ from follower.record import Recorder, load_recording  # noqa: E402
 from follower.view import LiveView, snapshot  # noqa: E402
 from follower.viz import mcap_log, rerun_log  # noqa: E402
 from follower.viz.mcap_log import McapLogger, read_mcap  # noqa: E402
-from follower.viz.rerun_log import RerunLogger, read_rrd  # noqa: E402
+from follower.viz.rerun_log import RerunLogger  # noqa: E402
 from follower.viz.tree_picture import picture_of_tick, render, to_dot  # noqa: E402
 
 README = Path(__file__).resolve().parent.parent / "README.md"

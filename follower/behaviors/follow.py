@@ -184,8 +184,7 @@ class Track(Leaf):
     def _note_ambiguity(self, t: float) -> Any:
         """The tracker's ambiguity (target lost among look-alikes), if it reports one."""
         assert self.c is not None
-        ask = getattr(self.c.tracker, "ambiguity", None)  # optional in TrackerLike's older trackers
-        amb = ask() if callable(ask) else None
+        amb = self.c.tracker.ambiguity()
         self.bb.set(keys.AMBIGUITY, amb)
         since = getattr(amb, "since_t", t)
         self.bb.set(keys.AMBIGUOUS_FOR_S, None if amb is None else max(0.0, t - float(since)))

@@ -115,7 +115,9 @@ class RotateSearch(Leaf):
     A thin adapter over :class:`follower.behaviors.search.SearchPlanner`: it hands the planner
     the blackboard's robot state, the last sighting and the bearings of the people in view, and
     sends the planner's command through the safety layer. Only the *same* person ends the search
-    (the tracker's target lock); this leaf never locks anyone. SUCCESS when the target is seen,
+    (the tracker's target lock); this leaf never locks anyone, but once its gaze has swept the
+    circle it tells the tracker (``looked_around``), which only then chooses among the people who
+    came into view late in the loss, and turns to the one chosen. SUCCESS when the target is seen,
     FAILURE after ``timeout_s`` or a full turn.
 
     [r] target, last_seen, sighting, robot_state, rgb_frame, detections, tracks, perception_age_s
@@ -143,6 +145,8 @@ class RotateSearch(Leaf):
         self.drive_to_last_seen = drive_to_last_seen
         self.planner: SearchPlanner | None = None
         self._moving = False
+        self._told = False
+        self._chosen: tuple[float, float] | None = None
 
     def setup(self, **kwargs) -> None:
         super().setup(**kwargs)
@@ -153,6 +157,7 @@ class RotateSearch(Leaf):
                 speed=self.speed, timeout_s=self.timeout_s, head_first=self.head_first,
                 drive_to_last_seen=self.drive_to_last_seen, desired_m=p.distances.desired_m,
                 max_vx=p.limits.max_vx, head_yaw_min=p.limits.head_yaw_min, head_yaw_max=p.limits.head_yaw_max,
+                hfov=math.radians(p.camera.rgb_hfov_deg),
             )
         )
 
@@ -171,6 +176,8 @@ class RotateSearch(Leaf):
             s = fallback_sighting(last, st, c.robot.rgb.info)  # the noted sighting is not this loss's
         self.planner.start(st, s, c.robot.now())
         self._moving = False
+        self._told = False
+        self._chosen = None
         self.bb.set(keys.SEARCH_PHASE, self.planner.phase)
 
     def update(self) -> Status:
@@ -181,6 +188,7 @@ class RotateSearch(Leaf):
             self.bb.set(keys.SEARCH_PHASE, "found")
             return Status.SUCCESS
         st = self._state()
+        self._after_looking_around(st)
         step = self.planner.step(st, c.robot.now(), self._people_bearings(st))
         self.bb.set(keys.SEARCH_PHASE, step.phase)
         self.feedback_message = step.text
@@ -189,6 +197,20 @@ class RotateSearch(Leaf):
             return Status.FAILURE
         self.bb.set(keys.COMMAND, self._send(step.command, st))
         return Status.RUNNING
+
+    def _after_looking_around(self, st: RobotState) -> None:
+        """Once the gaze has swept the circle, the tracker chooses among everyone it saw (or finds
+        them indistinguishable); the search then turns to whoever was chosen."""
+        if not self.planner.looked_around:  # type: ignore[union-attr]
+            return
+        tracker = self.c.tracker  # type: ignore[union-attr]
+        if not self._told:
+            tracker.looked_around()
+            self._told = True
+        chosen = tracker.chosen_candidate()
+        if chosen is not None and chosen != self._chosen:
+            self._chosen = chosen
+            self.planner.look_at(math.atan2(chosen[1] - st.y, chosen[0] - st.x))  # type: ignore[union-attr]
 
     def _people_bearings(self, st: RobotState) -> list[float]:
         """Odom-frame bearings of the boxes in the frame Track used (detections, then tracks)."""

@@ -8,7 +8,10 @@ Plan: (optionally drive toward the last known position), look at the predicted b
 bearing + its heading), sweep the head to that side's limit, then to the other side's, then turn
 the base with the head leading until a full turn is done. Any person who comes into view gets a
 short dwell, centred, so the tracker can recognise them. The planner never decides who the target
-is: re-acquisition is the tracker's target lock.
+is: re-acquisition is the tracker's target lock. It keeps count of where the camera has looked
+(:class:`GazeCoverage`); once the gaze has swept the whole circle the leaf tells the tracker, which
+then chooses among everyone it saw (or declares them indistinguishable), and the planner turns to
+look at whoever was chosen (:meth:`SearchPlanner.look_at`).
 
 Angles: "gaze" is the camera's viewing direction in the odometry frame (base theta + head yaw);
 a person's bearing in that frame stays valid while the base turns, so the search can aim at where
@@ -90,6 +93,29 @@ class BearingHistory:
         return sum((t - tm) * (b - bm) for t, b in zip(ts, bs)) / den if den > 1e-9 else fallback
 
 
+class GazeCoverage:
+    """Which directions (odometry frame, 5-degree bins) the camera has seen well: a bin counts once
+    its centre has been ``MARGIN`` inside the field of view (a person at the very edge of the image
+    is cut by the border and may not be detected)."""
+
+    BINS = 72
+    MARGIN = math.radians(8.0)
+
+    def __init__(self, hfov: float) -> None:
+        self.half = max(hfov / 2.0 - self.MARGIN, math.radians(2.5))
+        self.seen = [False] * self.BINS
+
+    def add(self, gaze: float) -> None:
+        w = 2.0 * math.pi / self.BINS
+        for k in range(self.BINS):
+            if not self.seen[k] and abs(float(wrap_angle(-math.pi + (k + 0.5) * w - gaze))) <= self.half:
+                self.seen[k] = True
+
+    @property
+    def fraction(self) -> float:
+        return sum(self.seen) / self.BINS
+
+
 @dataclass(frozen=True)
 class SearchLimits:
     """What the planner needs of the profile."""
@@ -102,6 +128,7 @@ class SearchLimits:
     max_vx: float
     head_yaw_min: float
     head_yaw_max: float
+    hfov: float = math.radians(56.3)  # the top camera's horizontal field of view, rad
 
 
 @dataclass(frozen=True)
@@ -134,6 +161,7 @@ class SearchPlanner:
         self._step_t0 = 0.0
         self._dwell: tuple[float, float] | None = None  # (odom bearing, until t)
         self._checked: list[float] = []
+        self.coverage = GazeCoverage(limits.hfov)
 
     @property
     def phase(self) -> str:
@@ -147,6 +175,7 @@ class SearchPlanner:
         self._dwell = None
         self._checked = []
         self.goal_xy = None
+        self.coverage = GazeCoverage(self.lim.hfov)
         gaze = state.theta + state.head_yaw
         steps: list[tuple[str, float]] = []
         if sighting is None:
@@ -172,8 +201,19 @@ class SearchPlanner:
         steps.append(("turn", d))
         self._steps = steps
 
+    @property
+    def looked_around(self) -> bool:
+        """The gaze has swept (almost) the whole circle since the search started."""
+        return self.coverage.fraction >= 1.0
+
+    def look_at(self, bearing: float) -> None:
+        """Turn to ``bearing`` (odometry frame) next and stay there: whom the tracker chose."""
+        self._dwell = None
+        self._steps = [("hold", float(bearing))]
+
     def step(self, state: RobotState, now: float, people: Sequence[float] = ()) -> SearchStep:
         """The next command; ``people``: odom-frame bearings of whoever is in view now."""
+        self.coverage.add(state.theta + state.head_yaw)
         self._turned += abs(float(wrap_angle(state.theta - self._last_theta)))
         self._last_theta = state.theta
         elapsed = now - self._t0
@@ -181,7 +221,7 @@ class SearchPlanner:
         if elapsed > self.lim.timeout_s or self._turned > 2 * math.pi:
             text = f"not found after {elapsed:.1f} s, {math.degrees(self._turned):.0f} deg turned"
             return SearchStep(Command(0.0, 0.0, 0.0, state.head_yaw, state.head_pitch), "failed", text, "failed")
-        found = self._dwell_command(now, state, people)
+        found = None if self.phase == "hold" else self._dwell_command(now, state, people)
         cmd, phase, what = found if found is not None else self._plan_command(now, state)
         return SearchStep(cmd, phase, f"searching ({side} first): {what}, {elapsed:.1f}/{self.lim.timeout_s:.0f} s")
 
@@ -223,6 +263,9 @@ class SearchPlanner:
             there = abs(rel - st.head_yaw) < self.AIM_TOL
             lingered = there and now - self._step_t0 > 0.3
             return Command(0.0, 0.0, vth, yaw, 0.0), lingered or now - self._step_t0 > 4.0, f"looking at {math.degrees(arg):+.0f} deg"
+        if kind == "hold":  # turn to the chosen person and stay until the tracker locks them
+            cmd, _, _ = self._step_command("look", arg, now, st)
+            return cmd, False, f"looking at the person chosen ({math.degrees(arg):+.0f} deg)"
         if kind == "head":
             yaw = self._clip_yaw(arg)
             done = abs(st.head_yaw - yaw) < self.AIM_TOL

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from follower.types import Detection, Track
+from follower.types import Track
 
 log = logging.getLogger(__name__)
 

@@ -77,6 +77,16 @@ class OracleTracker:
     def target_last_seen(self):
         return self._target_seen
 
+    # the truth never confuses anyone: no ambiguity, nothing to decide after a look around
+    def ambiguity(self) -> None:
+        return None
+
+    def looked_around(self) -> None:
+        pass
+
+    def chosen_candidate(self) -> None:
+        return None
+
 
 class OraclePose:
     """The target's true position in the base frame, measured to its front surface like a depth camera."""

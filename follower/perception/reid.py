@@ -228,4 +228,6 @@ def make_embedder(cfg: TrackerConfig, resolve: Callable[[str], Path]) -> Embedde
         return HistogramEmbedder()
     if cfg.embedder == "cnn":
         return OnnxEmbedder(resolve(cfg.reid_model))
-    raise ConfigError(f"tracker.embedder: unknown embedder '{cfg.embedder}' (use cnn or histogram)")
+    if cfg.embedder == "cnn+colour":
+        return PartColourEmbedder(OnnxEmbedder(resolve(cfg.reid_model)), cfg.colour_weight)
+    raise ConfigError(f"tracker.embedder: unknown embedder '{cfg.embedder}' (use cnn, cnn+colour or histogram)")

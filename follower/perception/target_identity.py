@@ -162,3 +162,109 @@ def ratio_ok(best: float, second: float, ratio: float, floor: float = RATIO_FLOO
     passing on noise; for distances well above it the test is the plain ratio.
     """
     return not np.isfinite(second) or best + floor <= ratio * (second + floor)
+
+
+@dataclass
+class CandidateNote:
+    """One person seen while the target was lost who passed every identity gate."""
+
+    uid: int  # the internal id of the track it was seen as
+    g: float  # lowest gallery distance seen (the best look it gave)
+    xy: tuple[float, float] | None  # last odometry-frame position
+    t: float  # when it was last seen
+    full_view: bool = True  # seen at least once whole (not cut by the image border)
+
+
+class LossEpisode:
+    """What the tracker saw of possible targets since the target was lost.
+
+    First come is not first served: a candidate first seen more than ``continuity_s`` after the
+    loss is only *noted* until the robot has looked around (:meth:`looked_around`, called by the
+    search once its gaze has swept the circle). Then the decision is comparative: the best-looking
+    person is chosen only if it passes the ratio test against every other person noted; if two
+    cannot be told apart, the episode is ambiguous and the robot asks instead of guessing. So is
+    it when someone was seen only in views too poor to judge (cut by the image border, e.g. a
+    person so close that only the torso shows): the best of the others is not clearly the target.
+    Notes of one person (two tracks at the same place, e.g. before and after a head sweep) are
+    merged by position: within ``same_m`` plus a slow walk between the two sightings, at most
+    ``2 * same_m`` (a chosen person who walked further is not taken back on position alone).
+    """
+
+    SLOW_WALK = 0.3  # m/s: how far one person plausibly moved between two notes
+
+    def __init__(self, t_lost: float, same_m: float, ratio: float) -> None:
+        self.t_lost = t_lost
+        self.same_m = same_m
+        self.ratio = ratio
+        self.notes: dict[int, CandidateNote] = {}
+        self.looked = False
+        self.chosen: CandidateNote | None = None
+        self.alike = 0  # people that could not be told apart at the last decision (0: decided)
+        self.unjudged: dict[int, CandidateNote] = {}  # seen only in views too poor to judge
+
+    def note(self, uid: int, g: float, xy: tuple[float, float] | None, t: float, full_view: bool = True) -> None:
+        n = self.notes.get(uid)
+        if n is None:
+            self.notes[uid] = CandidateNote(uid, g, xy, t, full_view)
+        else:
+            n.g, n.t = min(n.g, g), t
+            n.xy = xy if xy is not None else n.xy
+            n.full_view = n.full_view or full_view
+        self.unjudged.pop(uid, None)
+        if self.looked:
+            self.decide()
+
+    def note_unjudged(self, uid: int, xy: tuple[float, float] | None, t: float) -> None:
+        """Someone seen in a poor view (cut by the border) who did not match: not ruled out."""
+        if uid not in self.notes:
+            self.unjudged[uid] = CandidateNote(uid, float("inf"), xy, t)
+            if self.looked:
+                self.decide()
+
+    def judged(self, uid: int) -> None:
+        """Seen in a full view and not the target: ruled out."""
+        if self.unjudged.pop(uid, None) is not None and self.looked:
+            self.decide()
+
+    def _same(self, a: CandidateNote, b: CandidateNote) -> bool:
+        if a.xy is None or b.xy is None:
+            return False  # without depth, two tracks are two people (the safe side)
+        slack = min(self.SLOW_WALK * abs(a.t - b.t), self.same_m)
+        return float(np.hypot(a.xy[0] - b.xy[0], a.xy[1] - b.xy[1])) <= self.same_m + slack
+
+    def people(self) -> list[CandidateNote]:
+        """The notes merged into people, best-looking first (each person keeps its best note)."""
+        out: list[CandidateNote] = []
+        for n in sorted(self.notes.values(), key=lambda n: n.g):
+            same = next((p for p in out if self._same(n, p)), None)
+            if same is None:
+                out.append(CandidateNote(n.uid, n.g, n.xy, n.t, n.full_view))
+            else:
+                same.full_view = same.full_view or n.full_view
+        return out
+
+    def looked_around(self) -> None:
+        self.looked = True
+        self.decide()
+
+    def decide(self) -> None:
+        people = self.people()
+        self.chosen, self.alike = None, 0
+        if not people:
+            return
+        best = people[0]
+        # a view cut by the border is no fair comparison: whoever was only seen so is not ruled out
+        alike = [p for p in people[1:] if not p.full_view or not ratio_ok(best.g, p.g, self.ratio)]
+        alike += [u for u in self.unjudged.values() if not self._same(u, best)]
+        if alike or not best.full_view:
+            self.alike = len(alike) + 1  # (1: only one person, seen too poorly to be sure)
+            return
+        self.chosen = best
+
+    def is_chosen(self, uid: int, xy: tuple[float, float] | None, t: float) -> bool:
+        """Whether a track (``uid`` at ``xy`` now) is the chosen person: the same track, or at
+        the chosen one's place."""
+        c = self.chosen
+        if c is None:
+            return False
+        return uid == c.uid or self._same(c, CandidateNote(uid, c.g, xy, t))

@@ -68,7 +68,7 @@ from scipy.optimize import linear_sum_assignment
 from follower.config import TrackerConfig
 from follower.perception.boxes import covered_fraction, iou_matrix
 from follower.perception.reid import Embedder
-from follower.perception.target_identity import Ambiguity, Galleries, PlanarMotion, ratio_ok
+from follower.perception.target_identity import Ambiguity, Galleries, LossEpisode, PlanarMotion, ratio_ok
 from follower.types import CameraInfo, Detection, Track
 
 __all__ = ["Ambiguity", "EgoMotion", "Tracker", "covered_fraction", "iou_matrix"]
@@ -135,6 +135,7 @@ class _Track:
         self.feature_frame = -(10**9)
         self.recent_features: deque[np.ndarray] = deque(maxlen=10)
         self.first_frame = frame
+        self.first_t = t
         self.last_t = t
         self.coexisted_with_target = False
         self.gallery_distances: deque[float] = deque(maxlen=5)
@@ -142,7 +143,13 @@ class _Track:
         self.negative_frame = -(10**9)  # last frame a feature went into the negatives
         self.det_box: np.ndarray | None = None
         self.det_xy: tuple[float, float] | None = None
+        self.first_fix: tuple[float, tuple[float, float]] | None = None  # (t, xy) of its first depth fix
         self.motion = PlanarMotion(max_speed=max_speed)
+
+    def add_fix(self, t: float, xy: tuple[float, float]) -> None:
+        if self.first_fix is None:
+            self.first_fix = (t, xy)
+        self.motion.add(t, xy)
 
     @property
     def z(self) -> np.ndarray:
@@ -244,6 +251,7 @@ class Tracker:
         self._target_motion = PlanarMotion(max_speed=cfg.max_human_speed_mps)
         self._ambiguity: Ambiguity | None = None
         self._ambiguity_last_t = -float("inf")
+        self._episode: LossEpisode | None = None  # while the target is lost: who was seen
         self._frame_dt = 0.0  # time between the last two updates
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
 
@@ -295,8 +303,26 @@ class Tracker:
         them, or while the only such candidate looks as much like someone seen beside the target
         (a negative) as like the target; ``since_t`` is the frame time it started (kept across a
         gap of up to ``AMBIGUITY_HOLD_S``). Cleared when the target is matched, locked or released.
+        After a look around (:meth:`looked_around`), two people noted during the loss who cannot
+        be told apart make the whole episode ambiguous until then.
         """
+        ep = self._episode
+        if ep is not None and ep.alike:
+            since = self._ambiguity.since_t if self._ambiguity is not None else ep.t_lost
+            return Ambiguity(candidates=ep.alike, since_t=since, reason=f"{ep.alike} candidates, cannot tell")
         return self._ambiguity
+
+    def looked_around(self) -> None:
+        """The robot's gaze has swept the circle since the target was lost: decide among everyone
+        noted (the best-looking if clearly best, else ambiguity). Called by the search."""
+        if self._episode is not None:
+            self._episode.looked_around()
+
+    def chosen_candidate(self) -> tuple[float, float] | None:
+        """Odometry-frame position of the person chosen after the look around, if any and known:
+        the search turns there so that the tracker can lock them."""
+        ep = self._episode
+        return ep.chosen.xy if ep is not None and ep.chosen is not None else None
 
     def target_region(self, t: float) -> tuple[tuple[float, float], float] | None:
         """``((x, y), radius)``: where the target can be at ``t`` (odometry frame, m), from its
@@ -321,6 +347,7 @@ class Tracker:
         self._gallery_added_frame = self._frame
         self._target_motion.copy_from(tr.motion)
         self._clear_ambiguity()
+        self._episode = None
         seen = tr.time_since_update == 0
         for other in self._tracks:  # whoever is in view beside the new target is someone else
             other.coexisted_with_target = other is not tr and other.time_since_update == 0 and seen
@@ -354,6 +381,7 @@ class Tracker:
         self._target_seen = None
         self._target_motion.clear()
         self._clear_ambiguity()
+        self._episode = None
 
     def target_lost_for(self, t: float) -> float:
         """Seconds since the target was last matched (``inf`` if never)."""
@@ -573,7 +601,7 @@ class Tracker:
             tr.det_box = fr.boxes[i].copy()
             tr.det_xy = fr.det_xy(i)
             if tr.det_xy is not None:
-                tr.motion.add(fr.t, tr.det_xy)
+                tr.add_fix(fr.t, tr.det_xy)
             tr.time_since_update = 0
             tr.hits += 1
             tr.score = fr.scores[i]
@@ -605,7 +633,7 @@ class Tracker:
             tr.det_box = fr.boxes[i].copy()
             tr.det_xy = fr.det_xy(i)
             if tr.det_xy is not None:
-                tr.motion.add(fr.t, tr.det_xy)
+                tr.add_fix(fr.t, tr.det_xy)
             self._next_id += 1
             if fr.feats[i] is not None:
                 tr.add_feature(fr.feats[i], self.cfg.ema_alpha, fr.frame)
@@ -624,6 +652,8 @@ class Tracker:
         if target is not None and target.time_since_update == 0:
             self._target_matched(fr, target, seen_now)
             return
+        if self._episode is None and self._target_seen is not None:
+            self._episode = LossEpisode(self._target_seen[0], self.cfg.xy_gate_m, self.cfg.candidate_ratio)
         best = self._reacquisition_candidate(fr, seen_now)
         if best is None:
             return
@@ -635,12 +665,14 @@ class Tracker:
         self._target_motion.copy_from(best.motion)
         self._target_seen = (fr.t, best.to_track().box, best.to_track().velocity)
         self._clear_ambiguity()
+        self._episode = None
         for other in seen_now:
             if other is not best:
                 other.coexisted_with_target = True
 
     def _target_matched(self, fr: _Frame, target: _Track, seen_now: list[_Track]) -> None:
         self._target_seen = (fr.t, target.to_track().box, target.to_track().velocity)
+        self._episode = None
         self._target_motion.copy_from(target.motion)
         self._clear_ambiguity()
         for tr in seen_now:
@@ -659,7 +691,13 @@ class Tracker:
             self._gallery_added_frame = fr.frame
 
     def _reacquisition_candidate(self, fr: _Frame, seen_now: list[_Track]) -> _Track | None:
-        """The track that passes every test for ``reacquire_frames`` frames in a row, if any."""
+        """The track that passes every test for ``reacquire_frames`` frames in a row, if any.
+
+        Someone first seen within ``reacquire_continuity_s`` of the loss (the target stepping out
+        of an occlusion or back into the image) is judged at once; anyone first seen later is
+        noted in the loss episode and locked only once the look around has chosen them.
+        """
+        ep = self._episode
         cands: list[tuple[float, float, _Track]] = []
         for tr in seen_now:
             if tr.coexisted_with_target or tr.track_id == self.target_id:
@@ -669,12 +707,25 @@ class Tracker:
                 tr.reacquire_streak = 0
                 tr.gallery_distances.clear()
                 continue
+            if not self._could_have_been_target(tr):
+                tr.coexisted_with_target = True  # where the target could not have been: someone else
+                continue
             elsewhere = {o.uid for o in seen_now if o is not tr}
             g_k, neg = self._galleries.negative_margin(f, elsewhere)
             cands.append((self._galleries.target_distance(f), neg if ratio_ok(g_k, neg, self.cfg.negative_ratio) else -1.0, tr))
         if not cands:
             return None
         cands.sort(key=lambda c: c[0])
+        if ep is not None:
+            for g_c, neg_c, other in cands:
+                if other.state != CONFIRMED:
+                    continue
+                if g_c <= self.cfg.reacquire_distance and neg_c >= 0.0:
+                    ep.note(other.uid, g_c, other.det_xy, fr.t, not self._cut_by_border(other))
+                elif self._cut_by_border(other):
+                    ep.note_unjudged(other.uid, other.det_xy, fr.t)
+                else:
+                    ep.judged(other.uid)
         g, neg, tr = cands[0]
         for _, _, other in cands[1:]:
             other.reacquire_streak = 0
@@ -695,6 +746,9 @@ class Tracker:
             tr.reacquire_streak = 0
             tr.gallery_distances.clear()
             return None
+        if self._late(tr) and not (ep is not None and ep.is_chosen(tr.uid, tr.det_xy, fr.t)):
+            tr.reacquire_streak = 0  # noted; the look around decides
+            return None
         tr.reacquire_streak += 1
         tr.gallery_distances.append(g)
         if tr.state != CONFIRMED or tr.reacquire_streak < self.cfg.reacquire_frames:
@@ -702,6 +756,33 @@ class Tracker:
         if float(np.mean(tr.gallery_distances)) > self.cfg.reacquire_distance:
             return None
         return tr
+
+    def _cut_by_border(self, tr: _Track, margin: float = 2.0) -> bool:
+        """Whether the track's box touches the image's side (a partial body, too poor to judge).
+
+        Top and bottom do not count: at the following distance the top camera sees a person from
+        the thighs to the shoulders, and the gallery is made of such views."""
+        b = tr.det_box if tr.det_box is not None else tr.box()
+        return bool(b[0] <= margin or b[2] >= self._image_wh[0] - margin)
+
+    def _late(self, tr: _Track) -> bool:
+        """Whether ``tr`` was first seen too long after the loss to be taken without a look around."""
+        ep = self._episode
+        if not self.cfg.look_before_reacquire or ep is None:
+            return False
+        t_first = tr.first_fix[0] if tr.first_fix is not None else tr.first_t
+        return t_first - ep.t_lost > self.cfg.reacquire_continuity_s
+
+    def _could_have_been_target(self, tr: _Track) -> bool:
+        """Whether the target could have been where ``tr`` was first seen, when it was first seen
+        (a person appearing 1 m from where the target vanished one frame earlier is someone else)."""
+        ep = self._episode
+        if tr.first_fix is None or ep is None:
+            return True
+        t_first, xy = tr.first_fix
+        if t_first <= ep.t_lost:
+            return True
+        return self._in_target_region(xy, t_first)
 
     # ------------------------------------------------------------------ identity tests
 
@@ -720,6 +801,10 @@ class Tracker:
             return None
         if not self._galleries:
             return 0.0
+        ep = self._episode
+        if fr.target_lost and ep is not None and self.cfg.look_before_reacquire and fr.t - ep.t_lost > self.cfg.reacquire_continuity_s:
+            if not ep.is_chosen(self._tracks[j].uid, fr.det_xy(i), fr.t):
+                return None  # lost too long to be taken back on sight: the look around decides
         g = self._galleries.target_distance(feature)
         if fr.det_xy(i) is not None:
             claimed = [
