@@ -186,6 +186,26 @@ def test_onnx_embedder_missing_file_names_the_command(tmp_path):
     assert isinstance(make_embedder(TrackerConfig(embedder="histogram"), lambda p: tmp_path / p), HistogramEmbedder)
 
 
+def test_cnn_plus_colour_embedder_weighs_the_part_colours():
+    from follower.perception.reid import PartColourEmbedder
+
+    model = Path(__file__).resolve().parent.parent / "models" / "reid.onnx"
+    emb = make_embedder(TrackerConfig(embedder="cnn+colour", reid_model=str(model), colour_weight=0.5), lambda p: Path(p))
+    assert isinstance(emb, PartColourEmbedder)
+    img = np.zeros((240, 320, 3), np.uint8)
+    img[40:140, 60:100] = (200, 30, 30)  # red shirt
+    img[140:220, 60:100] = (30, 40, 190)  # blue trousers
+    img[40:140, 200:240] = (200, 30, 30)  # red shirt
+    img[140:220, 200:240] = (25, 25, 25)  # black trousers
+    a, b = emb.embed(img, [(60, 40, 100, 220), (200, 40, 240, 220)])
+    assert a.shape == (emb.dim,) and abs(float(np.linalg.norm(a)) - 1.0) < 1e-4
+    # same shirt, other trousers: the colour half must see the difference the CNN alone may miss
+    h = emb.hist.embed(img, [(60, 40, 100, 220), (200, 40, 240, 220)])
+    d_colour = 1.0 - float(h[0] @ h[1])
+    assert d_colour > 0.2
+    assert 1.0 - float(a @ b) >= 0.5 * d_colour - 1e-6
+
+
 def test_identities_survive_a_crossing():
     n = 45
     a = Person(RED, BLUE, linear(0.35, -0.35, 2.0, 2.0, n))  # near, walks left -> right in image
