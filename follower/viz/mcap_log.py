@@ -33,10 +33,17 @@ import math
 from pathlib import Path
 from typing import Any
 
+from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from follower.errors import FollowerError
-from follower.viz.scene import CMD_NAMES, LiveSource, RecordingSource, StaticScene, TickScene
+from follower.viz.scene import (
+    CMD_NAMES,
+    SceneLogger,
+    StaticScene,
+    TickScene,
+    write_recording,
+)
 
 TOPICS = {
     "/camera/top/image": "foxglove.CompressedImage",
@@ -326,53 +333,22 @@ class McapWriter:
             self._f.close()
 
 
-class McapLogger:
+class McapLogger(SceneLogger):
     """``FollowerApp.on_tick`` callback: writes every tick of a live run to an MCAP file."""
 
     def __init__(self, path: Path, image_every: int = 1, depth_every: int = 1) -> None:
-        self.writer = McapWriter(path)
-        self.image_every, self.depth_every = image_every, depth_every
-        self.source: LiveSource | None = None
-        self._app: Any = None
-
-    def attach(self, app: Any) -> McapLogger:
-        self._app = app
-        self.source = LiveSource.shared(app, self.image_every, self.depth_every)
-        self.writer.log_static(self.source.static)
-        if self not in app.on_tick:
-            app.on_tick.append(self)
-        return self
-
-    def __call__(self, app: Any) -> None:
-        if self.source is None or self._app is not app:
-            self.attach(app)
-        assert self.source is not None
-        self.writer.log(self.source.scene(app))
-
-    def close(self) -> None:
-        self.writer.close()
+        super().__init__(McapWriter(path), image_every, depth_every)
 
 
 def convert_recording(directory: Path, out: Path) -> tuple[Path, int, int]:
     """A flight recording as an MCAP file; returns (path, ticks, images)."""
-    from follower.record import load_recording
-
-    rec = load_recording(directory)
-    src = RecordingSource(rec)
     w = McapWriter(out)
-    try:
-        w.log_static(src.static)
-        for sc in src.scenes():
-            w.log(sc)
-    finally:
-        w.close()
+    write_recording(directory, w)
     return Path(out), w.ticks, w.counts["/camera/top/image"]
 
 
 def read_mcap(path: Path | str):
     """Every message of an MCAP file, read back with the ``mcap`` reader: list of (topic, schema name, log_time ns, decoded JSON)."""
-    from mcap.reader import make_reader
-
     out = []
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):

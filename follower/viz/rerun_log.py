@@ -36,9 +36,16 @@ from typing import Any
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
 from follower.errors import FollowerError
-from follower.viz.scene import CMD_NAMES, LiveSource, RecordingSource, StaticScene, TickScene
+from follower.viz.scene import (
+    CMD_NAMES,
+    SceneLogger,
+    StaticScene,
+    TickScene,
+    write_recording,
+)
 
 APP_ID = "follower"
 TIMELINE = "robot_time"
@@ -249,54 +256,22 @@ class RerunWriter:
         self.rec.disconnect()
 
 
-class RerunLogger:
+class RerunLogger(SceneLogger):
     """``FollowerApp.on_tick`` callback: logs every tick of a live run to Rerun."""
 
     def __init__(self, save: Path | None = None, spawn: bool = False, connect: str | None = None, image_every: int = 1, depth_every: int = 1) -> None:
-        self.writer = RerunWriter(save=save, spawn=spawn, connect=connect)
-        self.image_every, self.depth_every = image_every, depth_every
-        self.source: LiveSource | None = None
-        self._app: Any = None
-
-    def attach(self, app: Any) -> RerunLogger:
-        """Log ``app`` from its next tick (after ``setup()``: the stage timers wrap its detector and tracker)."""
-        self._app = app
-        self.source = LiveSource.shared(app, self.image_every, self.depth_every)
-        self.writer.log_static(self.source.static)
-        if self not in app.on_tick:
-            app.on_tick.append(self)
-        return self
-
-    def __call__(self, app: Any) -> None:
-        if self.source is None or self._app is not app:
-            self.attach(app)
-        assert self.source is not None
-        self.writer.log(self.source.scene(app))
-
-    def close(self) -> None:
-        self.writer.close()
+        super().__init__(RerunWriter(save=save, spawn=spawn, connect=connect), image_every, depth_every)
 
 
 def convert_recording(directory: Path, out: Path) -> tuple[Path, int, int]:
     """A flight recording as an ``.rrd``; returns (path, ticks, images)."""
-    from follower.record import load_recording
-
-    rec = load_recording(directory)
-    src = RecordingSource(rec)
     w = RerunWriter(save=out)
-    try:
-        w.log_static(src.static)
-        for sc in src.scenes():
-            w.log(sc)
-    finally:
-        w.close()
+    write_recording(directory, w)
     return Path(out), w.ticks, w.images
 
 
 def read_rrd(path: Path | str, index: str = TIMELINE):
     """An ``.rrd`` read back with Rerun's own reader, as a pyarrow Table (one row per index value)."""
-    from rerun.chunk import RrdReader
-
     store = RrdReader(str(path)).stream().collect()
     return store, store.reader(index).to_arrow_table()
 

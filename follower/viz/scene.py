@@ -18,7 +18,15 @@ import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
+import py_trees
+
+from follower.behaviors import keys
+from follower.record import load_recording
+from follower.sim.scenario import load_scenario
+from follower.tree import build_tree
+from follower.view import Snapshotter, apply_snapshot, snapshot
 
 NOT_TICKED = "INVALID"  # the status of a node this tick did not reach
 _ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
@@ -77,10 +85,6 @@ CMD_NAMES = ("vx", "vy", "vtheta", "head_yaw", "head_pitch")
 
 def tree_text(tree: Any, s: dict[str, Any]) -> str:
     """The tree as the live view draws it for snapshot ``s`` (plain text, no colours)."""
-    import py_trees
-
-    from follower.view import apply_snapshot
-
     apply_snapshot(tree, s)
     return _ANSI.sub("", py_trees.display.unicode_tree(tree.root, show_status=True)).rstrip("\n")
 
@@ -102,8 +106,6 @@ def node_rows(tree: Any, s: dict[str, Any]) -> list[tuple[str, str, str]]:
 
 
 def _jpeg(img: np.ndarray, quality: int = 85) -> bytes:
-    import cv2
-
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
     return buf.tobytes() if ok else b""
 
@@ -226,9 +228,6 @@ class LiveSource:
     """
 
     def __init__(self, app: Any, image_every: int = 1, depth_every: int = 1, jpeg_quality: int = 85) -> None:
-        from follower.tree import build_tree
-        from follower.view import Snapshotter
-
         Snapshotter.of(app)
         self.tree = build_tree(app.profile)  # display copy
         self.times = _StageTimes.of(app.components) if app.components is not None else None
@@ -266,9 +265,6 @@ class LiveSource:
         return sc
 
     def _build(self, app: Any) -> TickScene:
-        from follower.behaviors import keys
-        from follower.view import snapshot
-
         s = snapshot(app)
         sc = base_scene(s, self.tree)
         if self.times is not None:
@@ -307,8 +303,6 @@ class RecordingSource:
     """Scenes of a flight recording (``follower.record.load_recording``), one per recorded tick."""
 
     def __init__(self, rec: Any) -> None:
-        from follower.tree import build_tree
-
         self.rec = rec
         self.tree = build_tree(rec.profile)
         cam = rec.meta.get("camera") or [320, 240]
@@ -317,8 +311,6 @@ class RecordingSource:
         scen = rec.meta.get("scenario")
         if rec.meta.get("backend", "sim") == "sim" and scen is not None:
             try:
-                from follower.sim.scenario import load_scenario
-
                 self.static = static_from_scenario(load_scenario(scen))
             except Exception:  # a scenario file moved or changed since: no walls then
                 self.static = None
@@ -344,4 +336,44 @@ class RecordingSource:
             yield sc
 
 
-__all__ = ["LiveSource", "RecordingSource", "StaticScene", "TickScene", "base_scene", "node_rows", "tree_text"]
+class SceneLogger:
+    """``FollowerApp.on_tick`` callback: hands every tick of a live run to ``writer``
+    (anything with ``log_static``, ``log`` and ``close``), through the app's shared :class:`LiveSource`."""
+
+    def __init__(self, writer: Any, image_every: int = 1, depth_every: int = 1) -> None:
+        self.writer = writer
+        self.image_every, self.depth_every = image_every, depth_every
+        self.source: LiveSource | None = None
+        self._app: Any = None
+
+    def attach(self, app: Any) -> SceneLogger:
+        """Log ``app`` from its next tick (after ``setup()``: the stage timers wrap its detector and tracker)."""
+        self._app = app
+        self.source = LiveSource.shared(app, self.image_every, self.depth_every)
+        self.writer.log_static(self.source.static)
+        if self not in app.on_tick:
+            app.on_tick.append(self)
+        return self
+
+    def __call__(self, app: Any) -> None:
+        if self.source is None or self._app is not app:
+            self.attach(app)
+        assert self.source is not None
+        self.writer.log(self.source.scene(app))
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def write_recording(directory: Any, writer: Any) -> None:
+    """Every tick of the flight recording in ``directory`` into ``writer``, which is closed after."""
+    src = RecordingSource(load_recording(directory))
+    try:
+        writer.log_static(src.static)
+        for sc in src.scenes():
+            writer.log(sc)
+    finally:
+        writer.close()
+
+
+__all__ = ["LiveSource", "RecordingSource", "SceneLogger", "StaticScene", "TickScene", "base_scene", "node_rows", "tree_text", "write_recording"]
