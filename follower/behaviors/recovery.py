@@ -35,6 +35,13 @@ def ambiguity_note(ambiguity: Any, what: str) -> str:
     return f"{getattr(ambiguity, 'candidates', '2+')} candidates, cannot tell: {what}"
 
 
+def _prefix_ambiguity(leaf: Leaf, what: str) -> None:
+    """Put the tracker's ambiguity, if any, in front of ``leaf``'s feedback."""
+    amb = leaf.get(keys.AMBIGUITY)
+    if amb is not None:
+        leaf.feedback_message = f"{ambiguity_note(amb, what)}; {leaf.feedback_message}"
+
+
 class NoteSighting(Leaf):
     """Remember where the target is while it is seen, for the hold and the search after a loss.
 
@@ -91,9 +98,7 @@ class LookWhereLastSeen(StopBase):
 
     def update(self) -> Status:
         status = super().update()
-        amb = self.get(keys.AMBIGUITY)
-        if amb is not None:
-            self.feedback_message = f"{ambiguity_note(amb, 'holding')}; {self.feedback_message}"
+        _prefix_ambiguity(self, "holding")
         return status
 
     def head_yaw(self, state: RobotState) -> tuple[float, str]:
@@ -274,9 +279,7 @@ class Speak(Leaf):
         self.bb.set(keys.COMMAND, _hold_still(self.c.robot))
         self.c.robot.say(self.text)  # returns a handle at once; nobody waits on it
         self.feedback_message = f'said "{self.text}"'
-        amb = self.get(keys.AMBIGUITY)
-        if amb is not None:
-            self.feedback_message = f"{ambiguity_note(amb, 'asking')}; {self.feedback_message}"
+        _prefix_ambiguity(self, "asking")
         return Status.SUCCESS
 
 
@@ -315,9 +318,7 @@ class WaitForHeadTouch(Leaf):
             return Status.FAILURE
         what = "touched, waiting for a person in view" if self._touched else "waiting for a head touch"
         self.feedback_message = f"{what} ({waited:.0f}/{self.timeout_s:.0f} s)"
-        amb = self.get(keys.AMBIGUITY)
-        if amb is not None:
-            self.feedback_message = f"{ambiguity_note(amb, 'asking')}; {self.feedback_message}"
+        _prefix_ambiguity(self, "asking")
         return Status.RUNNING
 
 

@@ -61,6 +61,16 @@ def _colours(rng: np.random.Generator) -> tuple[list[float], list[float]]:
 
 
 # ----------------------------------------------------------------------------- families
+def _random_leg(rng: np.random.Generator, pts: list[np.ndarray], min_len: float) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A random leg of the polyline ``pts``: (start, unit direction, length); None if shorter than ``min_len``."""
+    i = int(rng.integers(0, len(pts) - 1))
+    a, b = pts[i], pts[i + 1]
+    L = float(np.linalg.norm(b - a))
+    if L < min_len:
+        return None
+    return a, (b - a) / L, L
+
+
 def _corridor(rng: np.random.Generator) -> dict[str, Any]:
     width = float(rng.uniform(1.2, 3.0))
     for _ in range(100):
@@ -99,12 +109,10 @@ def _corridor(rng: np.random.Generator) -> dict[str, Any]:
     # benches along the walls where there is room beside the walker's line
     if width >= 2.3:
         for _ in range(int(rng.integers(1, 3))):
-            i = int(rng.integers(0, len(pts) - 1))
-            a, b = pts[i], pts[i + 1]
-            L = float(np.linalg.norm(b - a))
-            if L < 3.0:
+            leg = _random_leg(rng, pts, 3.0)
+            if leg is None:
                 continue
-            d = (b - a) / L
+            a, d, L = leg
             n = np.array([-d[1], d[0]]) * float(rng.choice([-1.0, 1.0]))
             depth = float(rng.uniform(0.3, min(0.6, width / 2 - 0.75)))
             length = float(rng.uniform(0.8, 1.6))
@@ -345,12 +353,10 @@ def _people(rng, g: Grid, layout: dict, path: list[np.ndarray], target_colours) 
         if kind == "lookalike":
             shirt, pants = list(target_colours[0]), list(target_colours[1])
         if kind in ("crosser", "lookalike") and len(path) >= 2:
-            k = int(rng.integers(0, len(path) - 1))
-            a, b = path[k], path[k + 1]
-            L = float(np.linalg.norm(b - a))
-            if L < 1.0:
+            leg = _random_leg(rng, path, 1.0)
+            if leg is None:
                 continue
-            u = (b - a) / L
+            a, u, L = leg
             n = np.array([-u[1], u[0]])
             c = a + u * float(rng.uniform(0.3, 0.7)) * L
             # walk across as far as the walls allow, a person's width short of them

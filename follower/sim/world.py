@@ -534,20 +534,15 @@ class SimWorld:
         rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
         origins, dirs, zs, lens = [], [], [], []
         seg = laser_segment_angles()
-        for ox, oy, oz, yaw in LASERS.values():
-            for a in seg:
-                origins.append((ox, oy))
-                dirs.append((np.cos(yaw + a), np.sin(yaw + a)))
-                zs.append(oz)
-                lens.append(LASER_RANGE_M[1])
-        n_laser = len(origins)
         sonar_rays = np.linspace(-SONAR_CONE / 2, SONAR_CONE / 2, 9)
-        for ox, oy, oz, yaw in SONARS.values():
-            for a in sonar_rays:
-                origins.append((ox, oy))
-                dirs.append((np.cos(yaw + a), np.sin(yaw + a)))
-                zs.append(oz)
-                lens.append(SONAR_RANGE_M[1])
+        for mounts, rays, reach in ((LASERS, seg, LASER_RANGE_M[1]), (SONARS, sonar_rays, SONAR_RANGE_M[1])):
+            for ox, oy, oz, yaw in mounts.values():
+                for a in rays:
+                    origins.append((ox, oy))
+                    dirs.append((np.cos(yaw + a), np.sin(yaw + a)))
+                    zs.append(oz)
+                    lens.append(reach)
+        n_laser = len(LASERS) * len(seg)  # the lasers' rays first, then the sonars'
         o_b = np.asarray(origins)
         d_b = np.asarray(dirs)
         L = np.asarray(lens)[:, None]

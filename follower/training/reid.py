@@ -157,12 +157,8 @@ def _low_freq(rng: np.random.Generator, shape: tuple[int, int], cells: int) -> n
     return cv2.resize(g, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
-def _augment_heavy(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndarray | None = None) -> np.ndarray:
-    """Heavy appearance randomisation, so that the features hold on cameras and clothes the
-    simulator does not render: box jitter (as a detector's), scale, flip; colour (white balance,
-    gamma, saturation, a small hue shift), uneven light (gradient and shading), cloth texture
-    (stripes, low-frequency blotches, pixel noise), blur / resolution loss, and partial
-    occlusion (a patch of another crop — someone in front — a border cut, or a flat patch)."""
+def _jitter_crop(crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Box jitter (as a detector's) and scale: the person's inner box, moved and resized at random, at the input size."""
     H, W = crop.shape[:2]
     inner_h, inner_w = H / (1 + 2 * CONTEXT), W / (1 + 2 * CONTEXT)
     cy, cx = H / 2 + rng.normal(0, 0.04) * inner_h, W / 2 + rng.normal(0, 0.06) * inner_w
@@ -170,7 +166,16 @@ def _augment_heavy(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndar
     sw = inner_w * rng.uniform(0.85, 1.2)
     y1, y2 = int(max(0, cy - sh / 2)), int(min(H, cy + sh / 2))
     x1, x2 = int(max(0, cx - sw / 2)), int(min(W, cx + sw / 2))
-    c = cv2.resize(crop[y1:y2, x1:x2], (IN_W, IN_H), interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(crop[y1:y2, x1:x2], (IN_W, IN_H), interpolation=cv2.INTER_LINEAR)
+
+
+def _augment_heavy(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndarray | None = None) -> np.ndarray:
+    """Heavy appearance randomisation, so that the features hold on cameras and clothes the
+    simulator does not render: box jitter (as a detector's), scale, flip; colour (white balance,
+    gamma, saturation, a small hue shift), uneven light (gradient and shading), cloth texture
+    (stripes, low-frequency blotches, pixel noise), blur / resolution loss, and partial
+    occlusion (a patch of another crop — someone in front — a border cut, or a flat patch)."""
+    c = _jitter_crop(crop, rng)
     if rng.random() < 0.5:
         c = c[:, ::-1]
     if rng.random() < 0.5:  # hue shift and saturation change (another camera's colours)
@@ -223,14 +228,7 @@ def _augment_heavy(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndar
 
 def _augment_standard(crop: np.ndarray, rng: np.random.Generator, occluder: np.ndarray | None = None) -> np.ndarray:
     """Random box jitter (as a detector's), scale, flip, brightness/colour gain, blur, erasing."""
-    H, W = crop.shape[:2]
-    inner_h, inner_w = H / (1 + 2 * CONTEXT), W / (1 + 2 * CONTEXT)
-    cy, cx = H / 2 + rng.normal(0, 0.04) * inner_h, W / 2 + rng.normal(0, 0.06) * inner_w
-    sh = inner_h * rng.uniform(0.9, 1.12)
-    sw = inner_w * rng.uniform(0.85, 1.2)
-    y1, y2 = int(max(0, cy - sh / 2)), int(min(H, cy + sh / 2))
-    x1, x2 = int(max(0, cx - sw / 2)), int(min(W, cx + sw / 2))
-    c = cv2.resize(crop[y1:y2, x1:x2], (IN_W, IN_H), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    c = _jitter_crop(crop, rng).astype(np.float32)
     if rng.random() < 0.5:
         c = c[:, ::-1]
     c = c * rng.uniform(0.7, 1.3) * rng.uniform(0.92, 1.08, 3) + rng.normal(0, 4, c.shape)
