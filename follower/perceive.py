@@ -26,14 +26,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from follower.config import Profile
 from follower.errors import FollowerError
+from follower.perception.detector import make_detector
+from follower.perception.pose import PoseEstimator
+from follower.perception.reid import make_embedder
+from follower.perception.tracker import Tracker
+from follower.progress import ProgressBar
+from follower.record import load_recording
+from follower.replay import GREEN, RED, WHITE, YELLOW, _open_writer, draw_boxes
+from follower.types import CameraInfo
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
 VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
-GREEN, YELLOW, GREY, WHITE, RED, ORANGE = (0, 220, 0), (0, 220, 255), (160, 160, 160), (255, 255, 255), (0, 0, 255), (0, 140, 255)
+ORANGE = (0, 140, 255)  # BGR, beside replay's colours
 
 
 class PerceiveError(FollowerError):
@@ -62,8 +71,6 @@ class Source:
 
 
 def _read_depth(stem_path: Path) -> np.ndarray | None:
-    import cv2
-
     npy = stem_path.with_name(stem_path.stem + "_depth.npy")
     png = stem_path.with_name(stem_path.stem + "_depth.png")
     if npy.is_file():
@@ -76,16 +83,12 @@ def _read_depth(stem_path: Path) -> np.ndarray | None:
 
 
 def _read_rgb(path: Path) -> np.ndarray | None:
-    import cv2
-
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def open_source(path: Path | str, fps: float = 15.0, every: int = 1, max_frames: int | None = None) -> Source:
     """The frames of ``path`` (video, image folder or recording), every ``every``-th, at most ``max_frames``."""
-    import cv2
-
     p = Path(path)
     every = max(1, int(every))
     if not p.exists():
@@ -98,8 +101,6 @@ def open_source(path: Path | str, fps: float = 15.0, every: int = 1, max_frames:
         return n if max_frames is None else min(n, max_frames)
 
     if p.is_dir() and (p / "ticks.jsonl").is_file() and (p / "meta.json").is_file():
-        from follower.record import load_recording
-
         rec = load_recording(p)
         ticks = [s for s in rec.ticks if s.get("frame")][::every]
         if not ticks:
@@ -164,8 +165,6 @@ def open_source(path: Path | str, fps: float = 15.0, every: int = 1, max_frames:
 
 def draw(rgb: np.ndarray, rec: dict[str, Any], out_width: int | None = None) -> np.ndarray:
     """One annotated frame (BGR) for the frame record ``rec`` (see :func:`perceive`)."""
-    import cv2
-
     img = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     h0, w0 = img.shape[:2]
     k = 1.0 if not out_width else out_width / w0
@@ -176,17 +175,7 @@ def draw(rgb: np.ndarray, rec: dict[str, Any], out_width: int | None = None) -> 
         return int(round(x * k)), int(round(y * k))
 
     fs = max(0.4, min(0.8, img.shape[1] / 900.0))
-    for d in rec["detections"]:
-        cv2.rectangle(img, pt(d[0], d[1]), pt(d[2], d[3]), GREY, 1)
-    tid = rec["target_id"] if rec["target_seen"] else None
-    for t in rec["tracks"]:
-        is_target = tid is not None and t[0] == tid
-        color = GREEN if is_target else YELLOW
-        p1, p2 = pt(t[1], t[2]), pt(t[3], t[4])
-        cv2.rectangle(img, p1, p2, color, 3 if is_target else 1)
-        label = f"TARGET {t[0]}" if is_target else f"id {t[0]}"
-        ly = p1[1] - 4 if p1[1] >= 16 else p1[1] + 14
-        cv2.putText(img, label, (p1[0] + 3, ly), cv2.FONT_HERSHEY_SIMPLEX, fs, color, 1, cv2.LINE_AA)
+    draw_boxes(img, rec["detections"], rec["tracks"], rec["target_id"] if rec["target_seen"] else None, pt, fs)
     state = rec["state"]
     scol = {"Follow": GREEN, "HoldOn": YELLOW, "abstain": ORANGE}.get(state, RED)
     dist = rec.get("distance_m")
@@ -308,15 +297,6 @@ def perceive(
     gives); ``write_frames``: ``auto`` (video for a video source, PNGs otherwise), ``video``,
     ``png`` or ``none``. ``detector`` replaces the profile's (tests, benchmarks).
     """
-    import cv2
-
-    from follower.perception.detector import make_detector
-    from follower.perception.pose import PoseEstimator
-    from follower.perception.reid import make_embedder
-    from follower.perception.tracker import Tracker
-    from follower.progress import ProgressBar
-    from follower.types import CameraInfo
-
     src = open_source(source, fps=fps, every=every, max_frames=max_frames)
     out = Path(out)
     try:
@@ -397,8 +377,6 @@ def perceive(
                         cv2.imwrite(str(frames_dir / f"{fr.index:06d}.png"), img)
                     else:
                         if writer is None:
-                            from follower.replay import _open_writer
-
                             writer, video_path, note = _open_writer(out / "perception.mp4", max(1.0, src.fps), (img.shape[1], img.shape[0]))
                         writer.write(img)
                 bar.advance(1, info=f"{len(dets)} boxes, target {rec['target_id']}")

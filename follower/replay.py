@@ -8,17 +8,18 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from rich.console import Console
 
 from follower.errors import warn
 from follower.record import Recording, RecordingError, load_recording
 from follower.tree import build_tree
-from follower.view import LiveView, LogView
-
+from follower.view import LiveView, LogView, render_text
 
 MAX_GAP_S = 2.0  # a longer gap in the recorded robot clock is played as this long (and said)
 
@@ -212,8 +213,6 @@ GREEN, YELLOW, GREY, WHITE, RED = (0, 220, 0), (0, 220, 255), (160, 160, 160), (
 
 def _open_writer(out: Path, fps: float, size: tuple[int, int]):
     """An mp4v writer for .mp4, else (or when mp4v is missing) MJPG in an .avi next to it."""
-    import cv2
-
     if out.suffix.lower() == ".mp4":
         w = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
         if w.isOpened():
@@ -229,14 +228,27 @@ def _open_writer(out: Path, fps: float, size: tuple[int, int]):
     return w, avi, note
 
 
+def draw_boxes(img: np.ndarray, detections: Any, tracks: Any, target_id: Any, pt: Callable[[float, float], tuple[int, int]], font_scale: float) -> None:
+    """Draw, in place on BGR ``img``, the detector's boxes (grey) and the tracks (``[id, x1, y1, x2, y2, ...]``):
+    the target's thick green and labelled TARGET, the others yellow; ``pt`` maps camera pixels to ``img``'s."""
+    for d in detections:
+        cv2.rectangle(img, pt(d[0], d[1]), pt(d[2], d[3]), GREY, 1)
+    for t in tracks:
+        is_target = target_id is not None and t[0] == target_id
+        color = GREEN if is_target else YELLOW
+        p1, p2 = pt(t[1], t[2]), pt(t[3], t[4])
+        cv2.rectangle(img, p1, p2, color, 3 if is_target else 1)
+        label = f"TARGET {t[0]}" if is_target else f"id {t[0]}"
+        ly = p1[1] - 4 if p1[1] >= 16 else p1[1] + 14
+        cv2.putText(img, label, (p1[0] + 3, ly), cv2.FONT_HERSHEY_SIMPLEX, font_scale, color, 1, cv2.LINE_AA)
+
+
 def _num(v: Any, spec: str) -> str:
     return "-" if v is None else f"{v:{spec}}"
 
 
 def draw_overlay(img_rgb: np.ndarray, s: dict[str, Any], cam_size: tuple[int, int], out_width: int = 480) -> np.ndarray:
     """One video frame (BGR): the recorded image with boxes, track ids, the target, the tree's state."""
-    import cv2
-
     h0, w0 = img_rgb.shape[:2]
     k = max(1.0, out_width / w0)
     img = cv2.cvtColor(img_rgb, cv2.COLOR_RGB2BGR)
@@ -248,17 +260,8 @@ def draw_overlay(img_rgb: np.ndarray, s: dict[str, Any], cam_size: tuple[int, in
     def pt(x, y):
         return int(round(x * sx)), int(round(y * sy))
 
-    for d in s.get("detections") or []:
-        cv2.rectangle(img, pt(d[0], d[1]), pt(d[2], d[3]), GREY, 1)
     tid = s.get("target_id")
-    for t in s.get("tracks") or []:
-        is_target = tid is not None and t[0] == tid
-        color = GREEN if is_target else YELLOW
-        p1, p2 = pt(t[1], t[2]), pt(t[3], t[4])
-        cv2.rectangle(img, p1, p2, color, 3 if is_target else 1)
-        label = f"TARGET {t[0]}" if is_target else f"id {t[0]}"
-        ly = p1[1] - 4 if p1[1] >= 16 else p1[1] + 14
-        cv2.putText(img, label, (p1[0] + 3, ly), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1, cv2.LINE_AA)
+    draw_boxes(img, s.get("detections") or [], s.get("tracks") or [], tid, pt, 0.45)
     leaf = s.get("leaf") or "-"
     fb = (s.get("feedback") or {}).get(leaf, "")
     state = (s.get("status") or {}).get(leaf, "")
@@ -321,8 +324,6 @@ def tree_for(rec: Recording):
 
 def render_tick(rec: Recording, index: int, width: int = 100) -> str:
     """Plain text of the live panel for tick ``index`` (its ``i``) of ``rec``."""
-    from follower.view import render_text
-
     for s in rec.ticks:
         if s.get("i") == index:
             return render_text(s, tree_for(rec), width)
