@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import socket
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -18,6 +19,17 @@ from follower.hw.naoqi import NaoqiRobot, decode_image, redact_url, resolve_cred
 from follower.hw.naoqi.lease import LEASE_KEY  # noqa: E402
 from follower.sim.naoqi_server import VirtualPepper, depth_to_mm  # noqa: E402
 from follower.types import Command  # noqa: E402
+
+
+@contextmanager
+def _connected(profile: Profile):
+    """A connected NaoqiRobot, disconnected after the block."""
+    r = NaoqiRobot(profile)
+    r.connect()
+    try:
+        yield r
+    finally:
+        r.disconnect()
 
 
 def free_port() -> int:
@@ -117,10 +129,8 @@ def pepper():
 @pytest.fixture
 def robot(pepper):
     profile, _, _ = pepper
-    r = NaoqiRobot(profile)
-    r.connect()
-    yield r
-    r.disconnect()
+    with _connected(profile) as r:
+        yield r
 
 
 def test_commands_move_base_and_head(pepper, robot):
@@ -298,9 +308,7 @@ def test_disconnect_sends_stop_and_restores(pepper):
 
 def test_dropped_connection_stops_base_and_raises_naming_url(pepper):
     profile, _, vp = pepper
-    r = NaoqiRobot(profile)
-    r.connect()
-    try:
+    with _connected(profile) as r:
         r.send(Command(0.25, 0.0, 0.0, 0.0, 0.0))
         assert wait_for(lambda: vp.base_command()[0] == pytest.approx(0.25), 1.0)
         vp.drop_connection(0.0)  # a blip: the robot listens again at once
@@ -320,22 +328,16 @@ def test_dropped_connection_stops_base_and_raises_naming_url(pepper):
         assert vp.base_command() == (0.0, 0.0, 0.0)  # the stop went out before the error surfaced
         with pytest.raises(RobotConnectionError):
             r.send(Command())
-    finally:
-        r.disconnect()
 
 
 def test_robot_that_vanishes_still_raises(pepper):
     profile, _, vp = pepper
-    r = NaoqiRobot(profile)
-    r.connect()
-    try:
+    with _connected(profile) as r:
         vp.drop_connection(-1.0)  # gone for good
         err = wait_for(lambda: r.lost, 2.0)
         assert err == "connection lost"
         with pytest.raises(RobotConnectionError, match="could not be sent"):
             r.state()
-    finally:
-        r.disconnect()
         vp._listen()  # bring the virtual Pepper back for any later test
         # as after a restart: the vanished client could restore nothing, and its lease would expire in 3 s
         vp._memory.pop(LEASE_KEY, None)
@@ -408,19 +410,17 @@ def test_serve_naoqi_subprocess_sigterm_and_scheduled_drop(tmp_path):
 
 def test_slow_responses_age_frames_but_keep_the_robot(pepper):
     profile, _, vp = pepper
-    r = NaoqiRobot(profile)
-    r.connect()
-    try:
-        vp.faults.slow_s = 0.4
-        time.sleep(1.5)
-        assert r.lost is None
-        assert r.rgb.read_latest(max_age_s=0.3) is None  # every frame is now older than 0.4 s
-        assert r.rgb.read_latest(max_age_s=2.0) is not None
-        r.send(Command(0.1, 0.0, 0.0, 0.0, 0.0))
-        assert wait_for(lambda: vp.base_command()[0] == pytest.approx(0.1), 3.0)
-    finally:
-        vp.faults.slow_s = 0.0
-        r.disconnect()
+    with _connected(profile) as r:
+        try:
+            vp.faults.slow_s = 0.4
+            time.sleep(1.5)
+            assert r.lost is None
+            assert r.rgb.read_latest(max_age_s=0.3) is None  # every frame is now older than 0.4 s
+            assert r.rgb.read_latest(max_age_s=2.0) is not None
+            r.send(Command(0.1, 0.0, 0.0, 0.0, 0.0))
+            assert wait_for(lambda: vp.base_command()[0] == pytest.approx(0.1), 3.0)
+        finally:
+            vp.faults.slow_s = 0.0
 
 
 # ----------------------------------------------------------------------------- leaving the robot as found (#19)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -48,14 +49,20 @@ def test_segments_are_inclusive_runs():
         {"id": 3, "start": 1, "end": 2}, {"id": 3, "start": 4, "end": 4}, {"id": 5, "start": 5, "end": 6}]
 
 
-def test_image_folder_writes_pngs_and_summary(tmp_path, profile):
+def _image_folder(tmp_path: Path, n: int, depth_m: float | None = None) -> Path:
+    """``n`` copies of a real frame as PNGs in a new folder; with ``depth_m``, a 16-bit depth PNG beside each (mm)."""
     folder = tmp_path / "imgs"
     folder.mkdir()
-    import cv2
-
     img = cv2.imread(str(REAL / "vtest_000.jpg"))
-    for k in range(8):
+    for k in range(n):
         cv2.imwrite(str(folder / f"{k:03d}.png"), img)
+        if depth_m is not None:
+            cv2.imwrite(str(folder / f"{k:03d}_depth.png"), np.full((240, 320), round(depth_m * 1000), np.uint16))
+    return folder
+
+
+def test_image_folder_writes_pngs_and_summary(tmp_path, profile):
+    folder = _image_folder(tmp_path, 8)
     s = perceive(profile, folder, tmp_path / "out", progress=False, detector=WalkerDetector())
     for k in KEYS:
         assert k in s
@@ -72,14 +79,7 @@ def test_image_folder_writes_pngs_and_summary(tmp_path, profile):
 
 
 def test_depth_beside_images_gives_the_pose(tmp_path, profile):
-    import cv2
-
-    folder = tmp_path / "imgs"
-    folder.mkdir()
-    img = cv2.imread(str(REAL / "vtest_000.jpg"))
-    for k in range(6):
-        cv2.imwrite(str(folder / f"{k:03d}.png"), img)
-        cv2.imwrite(str(folder / f"{k:03d}_depth.png"), np.full((240, 320), 2000, np.uint16))  # 2 m everywhere
+    folder = _image_folder(tmp_path, 6, depth_m=2.0)
     s = perceive(profile, folder, tmp_path / "out", progress=False, detector=WalkerDetector(), write_frames="none")
     assert s["frames"] == 6 and s["pose_frames"] == 6
     assert s["pose_valid_frames"] >= 1
@@ -87,8 +87,6 @@ def test_depth_beside_images_gives_the_pose(tmp_path, profile):
 
 
 def test_video_source_writes_a_video(tmp_path, profile):
-    import cv2
-
     video = tmp_path / "clip.avi"
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (320, 240))
     for f in sorted(REAL.glob("*.jpg")):
@@ -106,8 +104,6 @@ def test_video_source_writes_a_video(tmp_path, profile):
 
 
 def test_recording_source(tmp_path, profile):
-    import cv2
-
     rec = tmp_path / "rec"
     (rec / "frames").mkdir(parents=True)
     (rec / "meta.json").write_text(json.dumps({"format": 1, "profile": profile.model_dump(mode="json")}))

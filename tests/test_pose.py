@@ -204,6 +204,19 @@ def world():
     w.close()
 
 
+@pytest.fixture(scope="module")
+def person(world):
+    """One person in the pose-test world, moved about by each test."""
+    return world.spawn_person(3.0, 0.0, np.pi)
+
+
+def _estimator(world) -> PoseEstimator:
+    """A pose estimator for the world's profile and cameras."""
+    prof = world.profile
+    rgb_info, depth_info = camera_infos(prof)
+    return PoseEstimator(prof.pose, prof.depth, rgb_info, depth_info)
+
+
 def _show(world, pid, x, y, yaw_head, pitch_head):
     from follower.eval.distance import _settle_head
 
@@ -217,15 +230,10 @@ def _show(world, pid, x, y, yaw_head, pitch_head):
 
 
 @pytest.mark.parametrize("head_yaw,head_pitch,bearing,dist", [(0.5, 0.1, 0.55, 1.6), (-0.6, -0.05, -0.5, 2.4), (0.0, 0.0, 0.1, 0.9)])
-def test_base_frame_position_matches_sim_truth_with_head_turned(world, head_yaw, head_pitch, bearing, dist):
+def test_base_frame_position_matches_sim_truth_with_head_turned(world, person, head_yaw, head_pitch, bearing, dist):
     from follower.eval.distance import front_surface_distance
 
-    prof = world.profile
-    rgb_info, depth_info = camera_infos(prof)
-    est = PoseEstimator(prof.pose, prof.depth, rgb_info, depth_info)
-    if not hasattr(world, "_pose_test_pid"):
-        world._pose_test_pid = world.spawn_person(3.0, 0.0, np.pi)
-    pid = world._pose_test_pid
+    est, pid = _estimator(world), person
     x, y = dist * np.cos(bearing), dist * np.sin(bearing)
     box, depth, st = _show(world, pid, x, y, head_yaw, head_pitch)
     assert abs(st.head_yaw - head_yaw) < 1e-3 and abs(st.head_pitch - head_pitch) < 1e-3
@@ -239,13 +247,8 @@ def test_base_frame_position_matches_sim_truth_with_head_turned(world, head_yaw,
     assert dist - 0.16 < tp.distance < dist - 0.02
 
 
-def test_person_closer_than_sensor_range_is_invalid_in_sim(world):
-    prof = world.profile
-    rgb_info, depth_info = camera_infos(prof)
-    est = PoseEstimator(prof.pose, prof.depth, rgb_info, depth_info)
-    if not hasattr(world, "_pose_test_pid"):
-        world._pose_test_pid = world.spawn_person(3.0, 0.0, np.pi)
-    pid = world._pose_test_pid
+def test_person_closer_than_sensor_range_is_invalid_in_sim(world, person):
+    est, pid = _estimator(world), person
     box, depth, st = _show(world, pid, 0.42, 0.0, 0.0, 0.0)  # body surface ~0.3 m from the sensor
     assert box is not None
     tp = est.estimate(box, depth, st.head_yaw, st.head_pitch)
