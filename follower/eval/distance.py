@@ -36,6 +36,8 @@ import numpy as np
 
 from follower.config import Profile
 from follower.errors import ConfigError, ModelFileError
+from follower.geometry import BODY_HALF_DEPTH
+from follower.perception.boxes import iou_matrix
 from follower.perception.pose import PoseEstimator
 from follower.types import Command
 
@@ -74,18 +76,10 @@ class DistanceRecord:
     reason: str = ""
 
 
-def _iou(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
-
-
 def _make_box_source(profile: Profile) -> tuple[Any, str]:
     """The project detector if it can be built, else None and why (then the truth box is used)."""
     try:
-        from follower.perception.detector import make_detector
+        from follower.perception.detector import make_detector  # lazy: guarded
     except ImportError as e:
         return None, f"truth (segmentation box; detector module unavailable: {e})"
     try:
@@ -126,8 +120,7 @@ def run_records(
     profile: Profile, records: int, seed: int, world: Any = None, use_detector: bool = True
 ) -> tuple[list[DistanceRecord], str]:
     """Run the experiment; returns the records and the box source used."""
-    from follower.geometry import BODY_HALF_DEPTH
-    from follower.sim.world import SimWorld
+    from follower.sim.world import SimWorld  # lazy: pybullet
 
     rng = np.random.default_rng(seed)
     own = world is None
@@ -174,8 +167,11 @@ def run_records(
             box = truth_box
             if detector is not None:
                 dets = detector.detect(rgb)
-                best = max(dets, key=lambda d: _iou(d.box, truth_box), default=None) if truth_box else None
-                box = best.box if best is not None and _iou(best.box, truth_box) >= MIN_IOU else None
+                box = None
+                if truth_box and dets:
+                    ious = iou_matrix([d.box for d in dets], [truth_box])[:, 0]
+                    k = int(np.argmax(ious))
+                    box = dets[k].box if ious[k] >= MIN_IOU else None
             truth = front_surface_distance(world, pid)
             if not np.isfinite(truth):
                 truth = world.distance_to(pid)
@@ -241,10 +237,10 @@ def summarize(recs: list[DistanceRecord]) -> dict[str, Any]:
 
 def boxplot(recs: list[DistanceRecord], path: Path, title: str) -> None:
     """A box plot of the estimation error like the paper's Fig. 11 (plus one box per distance band)."""
-    import matplotlib
+    import matplotlib  # lazy: heavy, only for the plot
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use("Agg")
 
     err = [r.error_cm for r in recs if r.valid]
     d = np.array([r.true_distance for r in recs if r.valid])

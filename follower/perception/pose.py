@@ -6,8 +6,7 @@ the error stays small over 0.5–3 m), shrunk to its central part (the paper tri
 and height) so that background and limb pixels drop out, and the median of the valid depth
 pixels inside is the depth of the person's front surface. By default it is the median of the
 *nearest* surface holding a good share of the window (:func:`nearest_cluster_median`), so a wall
-seen through a gap in the body cannot pull it away (the simulated humanoid has see-through gaps
-between its torso spheres; with the plain median 2 % of 500 records were off by 5–7 m);
+seen past the body's outline or between the arms and the torso cannot pull it away;
 ``statistic: median`` is the paper's plain median. The window centre is back-projected with that
 depth (depth = Z along the optical axis, as Pepper's sensor and pybullet give) and moved into the
 base frame with the head's angles (take those recorded with the depth frame: ``estimate_frame``).
