@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import math
 import os
+import types
+import typing
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import (
     BaseModel,
@@ -23,7 +26,7 @@ from pydantic import (
     model_validator,
 )
 
-from follower.errors import ConfigError
+from follower.errors import ConfigError, warn
 from follower.urls import check_robot_url, redact_url
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -377,9 +380,6 @@ def _field_annotation(model: type[BaseModel], parts: list[str]) -> Any:
 
 def _wants_text(ann: Any) -> bool:
     """A ``str`` field (or ``str | None``): an override's value is taken as the text given."""
-    import types
-    import typing
-
     if ann is str:
         return True
     if typing.get_origin(ann) in (typing.Union, types.UnionType):
@@ -397,10 +397,6 @@ def _coerce_override(key: str, raw: str, value: Any) -> Any:
 
 def _warn_homography(profile: Profile, source: str) -> None:
     """A homography that sends the whole RGB image outside the depth image fails every tick: say so."""
-    import numpy as np
-
-    from follower.errors import warn
-
     H = np.asarray(profile.pose.homography, dtype=np.float64)
     w, h = profile.camera.width, profile.camera.height
     xs, ys = np.meshgrid(np.linspace(0, w, 9), np.linspace(0, h, 9))
@@ -418,8 +414,6 @@ def _warn_homography(profile: Profile, source: str) -> None:
 
 def load_profile(name_or_path: str, overrides: list[str] | None = None) -> Profile:
     """Load, override and validate a profile; every failure is a one-line ``ConfigError``."""
-    from follower.errors import warn
-
     path = find_profile(name_or_path)
     try:
         text = path.read_text(encoding="utf-8")

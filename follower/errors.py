@@ -4,6 +4,9 @@ Every error a *user* can cause (bad profile, missing model, unreachable robot) i
 ``FollowerError``; the CLI prints its message on one line and exits non-zero, never a traceback.
 """
 
+import sys
+import time
+
 
 class FollowerError(Exception):
     """Base class: a problem the user can fix, described in one line."""
@@ -55,9 +58,6 @@ def warn(message: str, key: str | None = None, every_s: float = 0.0) -> bool:
     With ``key`` and ``every_s`` the same warning is printed at most once per ``every_s`` seconds
     (wall clock); returns True when printed.
     """
-    import sys
-    import time
-
     if key is not None and every_s > 0:
         now = time.monotonic()
         last = _last_warned.get(key)

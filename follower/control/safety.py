@@ -20,13 +20,25 @@ Each rule that fires is reported by name so the tree's view and the recorder can
 
 from __future__ import annotations
 
+import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
 from follower.geometry import BASE_RADIUS
-from follower.types import BUMPERS, LASER_FOV, LASERS, SONAR_CONE, SONARS, Command, ObstacleScan, RobotState, TargetPose
+from follower.types import (
+    BUMPERS,
+    LASER_FOV,
+    LASERS,
+    SONAR_CONE,
+    SONARS,
+    Command,
+    ObstacleScan,
+    RobotState,
+    TargetPose,
+)
 
 MARGIN_M = 0.05
 MEMORY_S = 3.0  # laser points are remembered this long (odometry frame) for the sensors' blind gaps
@@ -219,9 +231,6 @@ class Watchdog:
     """
 
     def __init__(self, stop, timeout_s: float) -> None:
-        import threading
-        import time
-
         self._stop_fn = stop
         self.timeout_s = timeout_s
         self._time = time.monotonic

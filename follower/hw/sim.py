@@ -57,7 +57,7 @@ class SimRobot(Robot):
 
     def connect(self) -> None:
         if self.world is None:
-            # lazy, and the one import from the runtime back up into follower.sim: this backend *is*
+            # lazy: the one import from the runtime back up into follower.sim: this backend *is*
             # the simulator seen through the HAL (pybullet loads only when simulating)
             from follower.sim.world import SimWorld
 

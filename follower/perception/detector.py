@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import ast
 import logging
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from follower.config import DetectorConfig
@@ -83,8 +85,6 @@ def letterbox(
     image: np.ndarray, size_hw: tuple[int, int], center: bool = True, pad_value: int = 114
 ) -> tuple[np.ndarray, Letterbox]:
     """Resize keeping the aspect ratio to fit ``size_hw`` and pad (centred: Ultralytics; bottom-right: YOLO-NAS)."""
-    import cv2
-
     h, w = image.shape[:2]
     th, tw = size_hw
     scale = min(th / h, tw / w)
@@ -191,8 +191,6 @@ class CenterNetOnnxDetector(Detector):
         self.stride = int(meta.get("stride", 4))
 
     def raw(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
-        import cv2
-
         image = check_image(image)
         h, w = image.shape[:2]
         x = image if (h, w) == (self.net_h, self.net_w) else cv2.resize(image, (self.net_w, self.net_h))
@@ -465,8 +463,6 @@ def model_num_classes(sess: Any) -> int | None:
     try:
         names = sess.get_modelmeta().custom_metadata_map.get("names")
         if names:
-            import ast
-
             parsed = ast.literal_eval(names)
             nc = len(parsed) if isinstance(parsed, (dict, list, tuple)) and parsed else None
     except Exception:  # no or unreadable metadata: every row after the box is a class score
@@ -544,8 +540,6 @@ class HogDetector(Detector):
     name = "hog"
 
     def __init__(self, score_threshold: float = 0.4, nms_iou: float = 0.5, upscale: float = 2.0) -> None:
-        import cv2
-
         self.hog = cv2.HOGDescriptor()
         self.hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
         self.score_threshold = float(score_threshold)
@@ -553,8 +547,6 @@ class HogDetector(Detector):
         self.upscale = float(upscale)
 
     def detect(self, image: np.ndarray) -> list[Detection]:
-        import cv2
-
         image = check_image(image)
         h, w = image.shape[:2]
         s = self.upscale

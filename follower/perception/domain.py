@@ -37,7 +37,7 @@ def trained_on(model: Path) -> str | None:
         except (OSError, ValueError, AttributeError):
             pass
     try:
-        import onnx
+        import onnx  # lazy: heavy; only when no sidecar says
 
         m = onnx.load(str(model), load_external_data=False)
         for p in m.metadata_props:

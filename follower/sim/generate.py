@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from scipy.ndimage import distance_transform_edt, label
 
 from follower.geometry import BASE_RADIUS
 from follower.sim.scenario import Scenario, scenario_from_dict
@@ -246,8 +247,6 @@ class Grid:
     """A raster of the layout: clearance (m) from every cell centre to the nearest wall or box."""
 
     def __init__(self, sc: Scenario, res: float = GRID_M) -> None:
-        from scipy.ndimage import distance_transform_edt
-
         segs = sc.segments()
         walls = np.asarray(sc.walls, dtype=np.float64).reshape(-1, 4)
         pts = segs.reshape(-1, 2)
@@ -280,8 +279,6 @@ class Grid:
 
     def reachable(self, start, radius: float) -> np.ndarray:
         """Cells a disc of ``radius`` can reach from ``start`` (4-connected free space)."""
-        from scipy.ndimage import label
-
         free = self.clear > radius
         lab, _ = label(free)
         s = lab[self.cell(start)]

@@ -29,6 +29,8 @@ What we learned serving with ``qi`` 3.1.5 (libqi-python) on loopback:
 
 from __future__ import annotations
 
+import functools
+import gc
 import math
 import signal
 import threading
@@ -39,6 +41,8 @@ from typing import Any
 import numpy as np
 
 from follower.config import Profile
+from follower.errors import RobotConnectionError
+from follower.sim.world import SimWorld
 from follower.types import Command
 
 # ALVideoDevice constants (real NAOqi values)
@@ -94,7 +98,7 @@ class _Sub:
 
 
 def _qi():
-    import qi
+    import qi  # lazy: optional at import time
 
     return qi
 
@@ -243,8 +247,6 @@ class VirtualPepper:
     def close(self) -> None:
         """Stop the thread, close the session and drop every qi object while libqi still runs
         (qi objects destroyed during interpreter shutdown can abort the process)."""
-        import gc
-
         self._stop.set()
         for t in [self._thread, *self._helpers]:
             if t is not None and t is not threading.current_thread():
@@ -575,8 +577,6 @@ def _slow_replies(cls):
     """Class decorator: every public method's reply waits out the slow-responses fault
     (the answer is made first, so an image served late is also old). qi reads the wrapped
     signature through ``functools.wraps``."""
-    import functools
-
     def wrap(f):
         @functools.wraps(f)
         def method(self, *args):
@@ -870,9 +870,6 @@ def serve_naoqi(profile: Profile, scenario: str, port: int, host: str = "127.0.0
 
     Only loopback is exposed unless ``host`` says otherwise. Prints the URL it listens on.
     """
-    from follower.errors import RobotConnectionError
-    from follower.sim.world import SimWorld
-
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: the virtual Pepper is exposed on {host}; anyone who can reach it can drive it", flush=True)
     world = SimWorld(profile, scenario=scenario, seed=seed)

@@ -39,7 +39,9 @@ from pydantic import (
     model_validator,
 )
 
+from follower.config import format_validation_error, load_yaml
 from follower.errors import ConfigError
+from follower.geometry import BASE_RADIUS
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 BUILTIN = {"1": "corridor", "2": "zigzag", "3": "home"}
@@ -241,8 +243,6 @@ def _point_segment_distance(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
 def _check_layout(sc: Scenario, m: ScenarioModel) -> None:
     """Refuse layouts the simulator would run silently and wrongly: a person inside a wall or a
     piece of furniture, on top of the robot, or the robot inside a wall; a target with nowhere to walk."""
-    from follower.geometry import BASE_RADIUS
-
     walls = np.asarray(sc.walls, dtype=np.float64).reshape(-1, 4)
     robot = np.array(sc.robot[:2])
     if len(walls) and float(_point_segment_distance(robot, walls).min()) < BASE_RADIUS:
@@ -279,8 +279,6 @@ def scenario_from_dict(d: Any, source: str = "<dict>", check_layout: bool = True
 
     ``check_layout=False`` skips the placement checks (people clear of walls, furniture and the
     robot), for scenes the program generates itself (training renders, evaluation set-ups)."""
-    from follower.config import format_validation_error
-
     if not isinstance(d, dict):
         got = "nothing (an empty file)" if d is None else type(d).__name__
         raise ConfigError(f"invalid scenario {source}: the top level must be a mapping of fields (name, corridors, walls, boxes, robot, target, people), got {got}")
@@ -347,8 +345,6 @@ def load_scenario(name_or_path: str | Path | dict) -> Scenario:
         raise ConfigError(
             f"unknown scenario '{key}': use 1, 2, 3 ({', '.join(BUILTIN.values())}) or a path to a scenario YAML file"
         )
-    from follower.config import load_yaml
-
     if path.is_dir():
         raise ConfigError(f"scenario {path} is a directory, not a scenario YAML file")
     try:

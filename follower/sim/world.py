@@ -9,6 +9,7 @@ pybullet_data's humanoid posed with a walking gait.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import os
 import shutil
@@ -90,8 +91,6 @@ def quiet_stdout():
 
 def _libc_fflush() -> None:
     try:
-        import ctypes
-
         ctypes.CDLL(None).fflush(None)
     except (OSError, AttributeError):
         pass
@@ -131,7 +130,7 @@ class SimWorld:
     ) -> None:
         with quiet_stdout():  # pybullet prints its build time on import
             import pybullet as p  # lazy: only the sim backend needs pybullet
-            import pybullet_data
+            import pybullet_data  # lazy: with pybullet, only the sim backend
 
         self.p = p
         self.profile = profile

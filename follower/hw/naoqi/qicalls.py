@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 # libqi messages of calls that died with the connection (the signal may come a moment later)
@@ -40,8 +41,6 @@ def close_quietly(session: Any) -> None:
 def close_bounded(session: Any, timeout_s: float) -> bool:
     """Close ``session`` from a daemon thread, waiting at most ``timeout_s`` (a frozen peer can
     hold ``close()``; the process must still be able to exit). True if it closed in time."""
-    import threading
-
     t = threading.Thread(target=close_quietly, args=(session,), name="naoqi-close", daemon=True)
     t.start()
     t.join(timeout_s)
