@@ -15,24 +15,34 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
+from follower import jsonsafe
 from follower.behaviors import keys
 from follower.components import Components, NoDetector
 from follower.config import Profile
 from follower.control.base import Controller
+from follower.control.ppo import PPOController
+from follower.control.proportional import ProportionalController
 from follower.control.safety import SafetyFilter, Watchdog
-from follower.errors import ConfigError, FollowerError, RobotConnectionError
+from follower.errors import ConfigError, FollowerError, RobotConnectionError, warn
 from follower.eval.identity import RULE as IDENTITY_RULE
 from follower.eval.identity import IdentityLog
 from follower.hw.base import Robot
+from follower.hw.sim import SimRobot
+from follower.perception.async_detector import wrap_async
+from follower.perception.detector import make_detector
+from follower.perception.domain import check_detector_domain
+from follower.perception.oracle import OraclePose, OracleTracker
+from follower.perception.pose import PoseEstimator
+from follower.perception.reid import make_embedder
+from follower.perception.tracker import Tracker
 from follower.tree import build_tree, leaves
+from follower.types import CameraInfo
 
 log = logging.getLogger(__name__)
 
 
 def make_robot(profile: Profile, scenario: str | None = None, seed: int = 0, gui: bool = False) -> Robot:
     if profile.robot.backend == "sim":
-        from follower.hw.sim import SimRobot
-
         return SimRobot(profile, scenario or profile.sim.scenario, seed=seed, gui=gui or profile.sim.gui)
     from follower.hw.naoqi import NaoqiRobot  # lazy: qi only for the real robot
 
@@ -42,14 +52,9 @@ def make_robot(profile: Profile, scenario: str | None = None, seed: int = 0, gui
 def make_controller(profile: Profile, kind: str | None = None) -> Controller:
     kind = kind or profile.controller.kind
     if kind == "proportional":
-        from follower.control.proportional import ProportionalController
-        from follower.types import CameraInfo
-
         cam = profile.camera
         info = CameraInfo("top", cam.width, cam.height, cam.rgb_hfov_deg, cam.rgb_vfov_deg)
         return ProportionalController(profile.controller, profile.distances, profile.limits, info)
-    from follower.control.ppo import PPOController
-
     return PPOController.from_profile(profile)
 
 
@@ -60,25 +65,15 @@ def make_components(profile: Profile, robot: Robot, controller: str | None = Non
         truth = getattr(robot, "truth", None)
         if truth is None:
             raise ConfigError("perception: oracle needs the simulator (robot.backend: sim); use perception: camera")
-        from follower.perception.oracle import OraclePose, OracleTracker
-
         tracker: Any = OracleTracker(truth, rgb_info.width)
         pose: Any = OraclePose(tracker)
         detector: Any = NoDetector()
     else:
-        from follower.perception.detector import make_detector
-        from follower.perception.pose import PoseEstimator
-        from follower.perception.reid import make_embedder
-        from follower.perception.domain import check_detector_domain
-        from follower.perception.tracker import Tracker
-
         check_detector_domain(profile, robot)  # a simulator-only model is not run on a real robot
         detector = make_detector(profile.detector, profile.resolve)
         tracker = Tracker(profile.tracker, make_embedder(profile.tracker, profile.resolve), rgb_info)
         pose = PoseEstimator(profile.pose, profile.depth, rgb_info, depth_info)
         if profile.detector.async_:  # detection in a worker thread, the tracker predicting between results
-            from follower.perception.async_detector import wrap_async
-
             # a detect() may wait up to 3/4 of a tick for its own frame: a fast detector then gives this
             # frame's boxes, a slow one the newest finished while the loop keeps its rate
             detector, tracker = wrap_async(detector, tracker, hold_s=profile.safety.max_perception_age_s,
@@ -305,8 +300,6 @@ class FollowerApp:
         if self._stale_since is None:
             self._stale_since = t
         if t - self._stale_since >= 2.0:
-            from follower.errors import warn
-
             limit = self.profile.camera.max_frame_age_s
             warn(
                 f"not moving: no camera frame newer than camera.max_frame_age_s={limit:g} s for {t - self._stale_since:.0f} s "
@@ -334,8 +327,6 @@ class FollowerApp:
 def write_metrics(metrics: dict, path: Path | None) -> None:
     if path is None:
         return
-    from follower import jsonsafe
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(jsonsafe.dumps(metrics, indent=2) + "\n", encoding="utf-8")  # NaN -> null: valid JSON

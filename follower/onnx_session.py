@@ -17,7 +17,7 @@ def load_session(path: Path, what: str, command: str, threads: int = 1) -> Any:
     path = Path(path)
     if not path.is_file():
         raise ModelFileError(f"{what} model file not found: {path} (make it with `{command}`)")
-    import onnxruntime as ort
+    import onnxruntime as ort  # lazy: heavy; only when a model loads
 
     so = ort.SessionOptions()
     so.intra_op_num_threads = max(1, int(threads))

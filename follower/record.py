@@ -22,10 +22,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
+from follower import __version__
+from follower.behaviors import keys
 from follower.config import Profile
 from follower.errors import FollowerError
+from follower.view import Snapshotter, snapshot
 
 TICKS = "ticks.jsonl"
 META = "meta.json"
@@ -127,8 +131,6 @@ class Recorder:
 
     def attach(self, app: Any) -> Recorder:
         """Record ``app`` from its next tick: hooks the snapshot in before the first tick, joins on_tick."""
-        from follower.view import Snapshotter
-
         Snapshotter.of(app)
         self._note_app(app)
         if self not in app.on_tick:
@@ -147,8 +149,6 @@ class Recorder:
         self._write_meta()
 
     def __call__(self, app: Any) -> None:
-        from follower.view import snapshot
-
         if self._fd is None:
             return
         try:
@@ -183,13 +183,9 @@ class Recorder:
             os.fsync(self._fd)
 
     def _save_frame(self, app: Any, i: int) -> str | None:
-        from follower.behaviors import keys
-
         frame = app.blackboard(keys.RGB_FRAME)
         if frame is None:
             return None
-        import cv2  # lazy: only when frames are recorded
-
         img = np.ascontiguousarray(frame.image)
         if self.frame_scale != 1.0:
             h, w = img.shape[:2]
@@ -233,12 +229,7 @@ class Recorder:
 
 
 def _version() -> str:
-    try:
-        from follower import __version__
-
-        return __version__
-    except ImportError:  # pragma: no cover
-        return "unknown"
+    return __version__
 
 
 # the fixed-length vectors, expanded into named columns by to_dataframe()
@@ -277,8 +268,6 @@ class Recording:
         name = tick.get("frame")
         if not name:
             return None
-        import cv2
-
         img = cv2.imread(str(self.path / name), cv2.IMREAD_COLOR)
         return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 

@@ -24,6 +24,7 @@ from rich.table import Table
 from rich.text import Text
 
 from follower.behaviors import keys
+from follower.tree import build_tree
 
 DIGITS = 5  # decimals kept for floats in snapshots (and recordings)
 
@@ -336,8 +337,6 @@ class LiveView:
             return False
         self._last_draw = now
         if self.tree is None:
-            from follower.tree import build_tree
-
             self.tree = build_tree(profile)
         self.live.update(render_panel(s, self.tree))
         if self.keep_text:

@@ -3,17 +3,16 @@ mcap only here, only when asked, and turns a missing extra into one line with th
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 from typing import Any
 
-from follower.errors import ConfigError
+from follower.errors import ConfigError, warn
 
 INSTALL = "install the viz extra: pip install -e '.[viz]' (rerun-sdk, mcap)"
 
 
 def _need(module: str) -> None:
-    import importlib.util
-
     if importlib.util.find_spec(module) is None:
         raise ConfigError(f"{module} is not installed; {INSTALL}")
 
@@ -34,11 +33,13 @@ def attach_loggers(app: Any, rerun: bool = False, rerun_save: Path | None = None
         _need("rerun")
         if rerun_save is not None:
             rerun_save = _check_suffix(rerun_save, ".rrd", "--rerun-save")
+        # lazy: rerun is optional (viz extra)
         from follower.viz.rerun_log import RerunLogger
 
         out.append(RerunLogger(save=rerun_save, spawn=rerun).attach(app))
     if record_mcap is not None:
         _need("mcap")
+        # lazy: mcap is optional (viz extra)
         from follower.viz.mcap_log import McapLogger
 
         out.append(McapLogger(_check_suffix(record_mcap, ".mcap", "--record-mcap")).attach(app))
@@ -50,8 +51,6 @@ def close_all(loggers: list[Any]) -> None:
         try:
             lg.close()
         except Exception as e:  # one writer failing must not lose the other's file
-            from follower.errors import warn
-
             warn(f"closing {type(lg).__name__}: {e}", key=f"viz-close-{id(lg)}")
 
 
@@ -60,12 +59,13 @@ def convert(directory: Path, rerun_save: Path | None = None, mcap: Path | None =
     lines = []
     if rerun_save is not None:
         _need("rerun")
-        from follower.viz.rerun_log import convert_recording
+        from follower.viz.rerun_log import convert_recording  # lazy: rerun is optional
 
         p, n, k = convert_recording(directory, _check_suffix(rerun_save, ".rrd", "--rerun-save"))
         lines.append(f"wrote {p} ({n} ticks, {k} images)")
     if mcap is not None:
         _need("mcap")
+        # lazy: mcap is optional
         from follower.viz.mcap_log import convert_recording as to_mcap
 
         p, n, k = to_mcap(directory, _check_suffix(mcap, ".mcap", "--mcap"))
