@@ -139,16 +139,18 @@ def _policy_step_observation(world, prof: Profile, last_cmd: Command) -> np.ndar
     ctrl = _Recorder()
     comps = Components(prof, _Robot(), NoDetector(), tracker, OraclePose(tracker), ctrl, SafetyFilter(prof.safety, prof.distances, prof.limits))  # type: ignore[arg-type]
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
-    for k in (keys.TARGET, keys.TARGET_POSE, keys.TRACKS, keys.ROBOT_STATE, keys.PERCEPTION_AGE_S, keys.COMMAND):
+    for k in (keys.TARGET, keys.TARGET_POSE, keys.TRACKS, keys.ROBOT_STATE, keys.PERCEPTION_AGE_S, keys.TICK):
         bb.register_key(key=k, access=py_trees.common.Access.WRITE)
     bb.set(keys.TARGET, target)
     bb.set(keys.TARGET_POSE, pose)
     bb.set(keys.TRACKS, tracks)
     bb.set(keys.ROBOT_STATE, world.robot_state())
     bb.set(keys.PERCEPTION_AGE_S, 0.0)
-    bb.set(keys.COMMAND, last_cmd)  # the command of the previous tick (its velocities are in the state)
+    bb.set(keys.TICK, 1)
     leaf = PolicyStep()
     leaf.setup(components=comps)
+    # mid-follow: the leaf sent last_cmd on the previous tick (its velocities are the observation's)
+    leaf._followed_at, leaf._last_sent = 0, last_cmd  # noqa: SLF001
     leaf.tick_once()
     assert ctrl.obs is not None, leaf.feedback_message
     return ctrl.obs

@@ -232,10 +232,12 @@ class PolicyStep(Leaf):
     every tick: py_trees re-initialises a behaviour that returned SUCCESS on each tick, so
     ``initialise`` cannot tell a new start from the next step.
 
-    The observation's velocities are the last command sent (by whichever leaf sent it), as in
-    training; the measured ones before anything was sent.
+    The observation's velocities are the last command this leaf sent while following, as in
+    training (the kinematic env feeds back its own last command); when following starts, the
+    measured ones. (Reading the blackboard's ``command`` instead, which a stop or a search may
+    have written, lost the person in scenario 1: in range 0.72 against 1.00.)
 
-    [r] tick, target, target_pose, others, robot_state, perception_age_s, command
+    [r] tick, target, target_pose, others, robot_state, perception_age_s
     [w] observation, action, command, safety_rules
     """
 
@@ -245,6 +247,7 @@ class PolicyStep(Leaf):
     def __init__(self, name: str = "PolicyStep") -> None:
         super().__init__(name)
         self._followed_at: int | None = None  # the tick this leaf last sent a command
+        self._last_sent: Command | None = None
 
     def update(self) -> Status:
         c = self.c
@@ -258,9 +261,10 @@ class PolicyStep(Leaf):
         tick = self.get(keys.TICK)
         if self._followed_at is None or tick != self._followed_at + 1:  # following starts (again)
             c.controller.reset()
+            self._last_sent = None
         cam = c.profile.camera
         cx, cy = normalised_center(target.box, cam.width, cam.height)
-        last = self.get(keys.COMMAND) or Command(state.vx, state.vy, state.vtheta, state.head_yaw, state.head_pitch)
+        last = self._last_sent or Command(state.vx, state.vy, state.vtheta, state.head_yaw, state.head_pitch)
         obs = build_observation(cx, cy, pose.distance, np.array([last.vx, last.vy, last.vtheta]), np.array([state.head_yaw, state.head_pitch]))
         action = np.asarray(c.controller.act(obs), dtype=np.float64)
         cmd = Command.from_array(action) if action.shape[-1] >= 5 else Command()
@@ -268,6 +272,7 @@ class PolicyStep(Leaf):
         safe = c.safety.filter(cmd, state, pose, self.get(keys.PERCEPTION_AGE_S, math.inf), others)
         sent = c.robot.send(safe.command)
         self._followed_at = tick
+        self._last_sent = sent
         self.bb.set(keys.OBSERVATION, obs)
         self.bb.set(keys.ACTION, action)
         self.bb.set(keys.COMMAND, sent)
