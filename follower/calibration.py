@@ -35,11 +35,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from follower.config import Profile
 from follower.errors import ConfigError, FollowerError
 from follower.geometry import camera_pose
+from follower.perception.pose import apply_homography
 from follower.types import CameraInfo
 
 DEFAULT_DISTANCES = (0.5, 0.7, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0)
@@ -87,8 +90,6 @@ def camera_infos(profile: Profile) -> tuple[CameraInfo, CameraInfo]:
 
 def reprojection_errors(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """Per-point distance in pixels between ``H(src)`` and ``dst``."""
-    from follower.perception.pose import apply_homography
-
     return np.linalg.norm(apply_homography(H, src) - dst, axis=1)
 
 
@@ -99,8 +100,6 @@ def rmse(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> float:
 
 def fit_homography(src: np.ndarray, dst: np.ndarray, ransac_px: float | None = None) -> tuple[np.ndarray, float]:
     """Least-squares (or RANSAC) homography ``src -> dst`` and its RMSE in pixels."""
-    import cv2
-
     src = np.asarray(src, dtype=np.float64).reshape(-1, 2)
     dst = np.asarray(dst, dtype=np.float64).reshape(-1, 2)
     if len(src) < 4:
@@ -192,7 +191,7 @@ def projection_matrix(info: CameraInfo, near: float = 0.05, far: float = 20.0) -
 
 def view_matrix(camera: str, head_yaw: float, head_pitch: float, robot_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[float]:
     """pybullet view matrix of ``camera`` with the robot at ``robot_pose`` (world x, y, theta)."""
-    import pybullet as p
+    import pybullet as p  # lazy: pybullet, only in the simulator
 
     R, t = camera_pose(camera, head_yaw, head_pitch)
     x, y, th = robot_pose
@@ -204,7 +203,7 @@ def view_matrix(camera: str, head_yaw: float, head_pitch: float, robot_pose: tup
 
 
 def render_rgb(client: int, info: CameraInfo, view: Sequence[float], proj: Sequence[float]) -> np.ndarray:
-    import pybullet as p
+    import pybullet as p  # lazy: pybullet, only in the simulator
 
     _, _, px, _, _ = p.getCameraImage(
         info.width, info.height, view, proj, renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client
@@ -214,7 +213,7 @@ def render_rgb(client: int, info: CameraInfo, view: Sequence[float], proj: Seque
 
 def _make_board(client: int, distance: float, pos: tuple[float, float], depth: CameraInfo, pattern: tuple[int, int]) -> list[int]:
     """A white board with black squares (one body each), fronto-parallel to the depth camera."""
-    import pybullet as p
+    import pybullet as p  # lazy: pybullet, only in the simulator
 
     sq, (nx, ny) = board_layout(distance, depth, pattern)
     centre, R = board_pose(distance, pos, depth)
@@ -240,15 +239,11 @@ def _make_board(client: int, distance: float, pos: tuple[float, float], depth: C
 
 
 def _quat_from_matrix(R: np.ndarray) -> list[float]:
-    from scipy.spatial.transform import Rotation
-
     return [float(v) for v in Rotation.from_matrix(R).as_quat()]  # x, y, z, w like pybullet
 
 
 def find_corners(image: np.ndarray, pattern: tuple[int, int] = PATTERN) -> np.ndarray | None:
     """Sub-pixel inner corners (continuous pixel coordinates), ordered from the top-left, or None."""
-    import cv2
-
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     if gray.dtype != np.uint8:
         g = gray.astype(np.float64)
@@ -279,7 +274,9 @@ def _canonical_order(c: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
 def _calibration_world(profile: Profile) -> Any:
     """The project's simulator with an empty room (so the cameras render exactly as in a run)."""
     try:
-        from follower.sim.world import SimWorld
+        from follower.sim.world import (
+            SimWorld,  # lazy: guarded, None without the simulator
+        )
     except ImportError:
         return None
     world = SimWorld(profile, scenario={"name": "calibration"}, seed=0, distractors=0)
@@ -301,7 +298,7 @@ def rendered_correspondences(
     sees; without the simulator a bare DIRECT client with :func:`view_matrix` and
     :func:`projection_matrix` stands in.
     """
-    import pybullet as p
+    import pybullet as p  # lazy: pybullet, only in the simulator
 
     rgb_info, depth_info = camera_infos(profile)
     world = _calibration_world(profile)
@@ -341,8 +338,6 @@ def rendered_correspondences(
 
 
 def _save_pair(folder: Path, stem: str, a: np.ndarray, b: np.ndarray) -> None:
-    import cv2
-
     folder.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(folder / f"{stem}_rgb.png"), cv2.cvtColor(a, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(folder / f"{stem}_depthcam.png"), cv2.cvtColor(b, cv2.COLOR_RGB2BGR))
@@ -350,8 +345,6 @@ def _save_pair(folder: Path, stem: str, a: np.ndarray, b: np.ndarray) -> None:
 
 def image_correspondences(pairs: Sequence[tuple[Path, Path]], pattern: tuple[int, int] = PATTERN) -> Correspondences:
     """Real robot: ``(top camera image, depth camera IR/grey image)`` pairs of the same board pose."""
-    import cv2
-
     parts, failed = [], []
     for a_path, b_path in pairs:
         imgs = []

@@ -17,9 +17,11 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from follower.errors import FollowerError
+from follower.perception.detector import OnnxDetector
 
 SAMPLE = Path(__file__).resolve().parent.parent / "tests" / "data" / "real" / "vtest_000.jpg"
 CONF, IOU = 0.25, 0.7  # Ultralytics' predict defaults
@@ -58,8 +60,8 @@ def export_yolo(model: Path, out: Path, imgsz: int = 320, nms: bool = False, sam
                 person_class: int = 0) -> dict[str, Any]:
     """Export ``model`` to ``out``, check the decode on ``sample``; the summary (and the profile lines)."""
     try:
-        import ultralytics
-        from ultralytics import YOLO
+        import ultralytics  # lazy: optional (the yolo extra)
+        from ultralytics import YOLO  # lazy: optional (the yolo extra)
     except ImportError:
         raise ExportError("export-yolo needs Ultralytics: pip install -e '.[yolo]' (in a separate venv if you like; "
                           "it pulls its own OpenCV)") from None
@@ -67,10 +69,6 @@ def export_yolo(model: Path, out: Path, imgsz: int = 320, nms: bool = False, sam
     if not model.is_file():
         raise ExportError(f"no model file {model}: this command never downloads; fetch the .pt yourself "
                           "(e.g. yolo11n.pt from the Ultralytics releases) or train one")
-    import cv2
-
-    from follower.perception.detector import OnnxDetector
-
     y = YOLO(str(model))
     names = dict(getattr(y, "names", {}) or {})
     if names and names.get(person_class, "") != "person":

@@ -15,15 +15,17 @@ import json
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from follower.config import REPO_ROOT, DetectorConfig
+from follower.perception.detector import CenterNetOnnxDetector
+from follower.training.detector_data import generate
 from follower.training.detector_metrics import evaluate
 
 
 def save_grid(ds, preds: list, path: Path, threshold: float, n: int = 24, cols: int = 6) -> None:
     """A PNG of predictions (green: score ≥ threshold) over ground truth (blue; ignore: grey)."""
-    import cv2
-
     idx = np.linspace(0, len(ds) - 1, min(n, len(ds))).astype(int)
     tiles = []
     for i in idx:
@@ -56,10 +58,6 @@ def eval_detector(
     progress: bool = True,
 ) -> dict:
     """Render ``images`` held-out images, evaluate ``model``, write ``out/metrics.json`` + ``out/predictions.png``."""
-    from follower.config import REPO_ROOT, DetectorConfig
-    from follower.perception.detector import CenterNetOnnxDetector
-    from follower.training.detector_data import generate
-
     out = Path(out)
     model = Path(model) if Path(model).is_absolute() else REPO_ROOT / model
     thr = DetectorConfig().score_threshold if threshold is None else float(threshold)

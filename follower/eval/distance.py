@@ -240,7 +240,7 @@ def boxplot(recs: list[DistanceRecord], path: Path, title: str) -> None:
     import matplotlib  # lazy: heavy, only for the plot
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # lazy: after matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use
 
     err = [r.error_cm for r in recs if r.valid]
     d = np.array([r.true_distance for r in recs if r.valid])

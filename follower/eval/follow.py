@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rich.progress import Progress
 
 from follower.app import FollowerApp
 from follower.config import Profile
@@ -63,8 +64,6 @@ def eval_follow(
     app.on_tick.extend(hooks or [])
     bar = None
     if progress:
-        from rich.progress import Progress
-
         bar = Progress(transient=True)
         task = bar.add_task(f"scenario {scenario}, {controller}", total=None)
         app.on_tick.append(lambda a: bar.update(task, description=f"scenario {scenario}, {controller}: t={a.robot.now():.0f} s"))
@@ -109,10 +108,10 @@ def eval_follow(
 
 
 def plot_trajectory(traj: np.ndarray, segments: np.ndarray, path: Path, title: str) -> None:
-    import matplotlib
+    import matplotlib  # lazy: heavy, only for the plot
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use
 
     fig, ax = plt.subplots(figsize=(7, 6))
     for x1, y1, x2, y2 in segments:

@@ -35,7 +35,15 @@ from typing import Any
 
 import numpy as np
 from py_trees.common import Status
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeRemainingColumn,
+)
 
+from follower.app import FollowerApp
 from follower.behaviors import keys
 from follower.config import Profile
 from follower.errors import ConfigError
@@ -184,10 +192,6 @@ def run_trial(
     bystander_motion: str = "standing",
 ) -> TrialRecord:
     """One trial on a fresh world; ``profile`` already carries the perception to use."""
-    from follower.app import (
-        FollowerApp,  # the app pulls in the whole stack; keep imports light
-    )
-
     rng = np.random.default_rng([seed, index])
     app = FollowerApp(profile, scenario=ROOM, seed=int(rng.integers(1 << 30)))
     app.setup()
@@ -339,10 +343,10 @@ def summarise(records: list[TrialRecord], perception: str) -> dict[str, Any]:
 
 
 def plot(records: list[TrialRecord], path: Path, title: str = "") -> None:
-    import matplotlib
+    import matplotlib  # lazy: heavy, only for the plot
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use
 
     valid = [r for r in records if r.locked_at_start]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.6))
@@ -419,14 +423,6 @@ def eval_recovery(
         return r
 
     if progress:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeRemainingColumn,
-        )
-
         with Progress(TextColumn("recovery"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeRemainingColumn()) as bar:
             task = bar.add_task("trials", total=trials, info="")

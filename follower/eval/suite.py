@@ -31,8 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from follower.behaviors import keys
 from follower.config import Profile
 from follower.errors import ConfigError
+from follower.eval.follow import MAX_SIM_S, eval_follow
+from follower.sim.generate import write
 
 STUCK_S = 10.0
 RECOVERY_LEAVES = ("RotateSearch", "Speak", "WaitForHeadTouch", "Retarget", "GoToLastSeen", "Search")
@@ -59,8 +62,6 @@ class SuiteLog:
         self._counted_stuck = False
 
     def __call__(self, app) -> None:
-        from follower.behaviors import keys
-
         w = app.world
         if self.segments is None:
             self.segments = w.segments.copy()
@@ -155,9 +156,6 @@ def eval_suite(
     max_sim_s: float | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    from follower.eval.follow import MAX_SIM_S, eval_follow
-    from follower.sim.generate import write
-
     if scenarios < 1:
         raise ConfigError(f"--scenarios must be at least 1, got {scenarios}")
     if controller not in ("ppo", "proportional"):
@@ -196,10 +194,10 @@ def _table(rows: list[dict[str, Any]]) -> str:
 
 
 def plot_thumbnails(logs: list[SuiteLog], rows: list[dict[str, Any]], path: Path, title: str) -> None:
-    import matplotlib
+    import matplotlib  # lazy: heavy, only for the plot
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use
 
     n = len(logs)
     cols = min(5, n)

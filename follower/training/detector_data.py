@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import multiprocessing as mp
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,10 @@ from typing import Any
 import numpy as np
 
 from follower.config import REPO_ROOT, Profile
+from follower.geometry import BODY_HALF_DEPTH
 from follower.progress import ProgressBar
+from follower.sim.people import PersonState, seg_distance
+from follower.sim.world import SimWorld, quiet_stdout
 
 log = logging.getLogger(__name__)
 
@@ -160,8 +164,6 @@ class _Scene:
     """One SimWorld with a layout and a pool of people, re-posed per image."""
 
     def __init__(self, profile: Profile, rng: np.random.Generator, n_people: int) -> None:
-        from follower.sim.world import SimWorld
-
         self.rng = rng
         self.layout = random_layout(rng)
         self.world = SimWorld(profile, scenario=self.layout, seed=int(rng.integers(1 << 30)), distractors=0)
@@ -177,7 +179,7 @@ class _Scene:
 
     def _add_props(self) -> None:
         """pybullet_data objects as non-person distractors (a robot, a teddy, tables, balls)."""
-        import pybullet as p
+        import pybullet as p  # lazy: pybullet, only when rendering
 
         cid = self.world.client
         self.props = []
@@ -188,8 +190,6 @@ class _Scene:
                      "sphere2.urdf": 0.5, "cube.urdf": 0.6}[name]
             scale *= float(self.rng.uniform(0.7, 1.4))
             try:
-                from follower.sim.world import quiet_stdout
-
                 with quiet_stdout():
                     body = p.loadURDF(name, [x, y, 0.5 * scale], p.getQuaternionFromEuler([0, 0, float(self.rng.uniform(-3, 3))]),
                                       globalScaling=scale, useFixedBase=True, physicsClientId=cid)
@@ -200,8 +200,6 @@ class _Scene:
             self.props.append(body)
 
     def _free_xy(self, clearance: float) -> tuple[float, float]:
-        from follower.sim.people import seg_distance
-
         for _ in range(100):
             q = np.array([self.rng.uniform(0.3, self.w - 0.3), self.rng.uniform(0.3, self.d - 0.3)])
             dd, _ = seg_distance(q, self.segs)
@@ -210,8 +208,6 @@ class _Scene:
         return self.w / 2, self.d / 2
 
     def _pose(self, pid: int, x: float, y: float, yaw: float, speed: float, phase: float) -> None:
-        from follower.sim.people import PersonState
-
         world = self.world
         person = world.person(pid)
         person.state = PersonState(float(x), float(y), float(yaw), float(speed), float(phase))
@@ -220,9 +216,6 @@ class _Scene:
 
     def sample(self) -> tuple[np.ndarray, list[dict]]:
         """Re-pose the scene and render; per-person annotations from the segmentation."""
-        from follower.geometry import BODY_HALF_DEPTH
-        from follower.sim.people import seg_distance
-
         rng, world = self.rng, self.world
         rx, ry = self._free_xy(0.45)
         rth = float(rng.uniform(-np.pi, np.pi))
@@ -283,7 +276,7 @@ class _Scene:
 
     def _render(self) -> tuple[np.ndarray, np.ndarray]:
         """The top camera with randomised light (direction, colour, ambient/diffuse/specular)."""
-        import pybullet as p
+        import pybullet as p  # lazy: pybullet, only when rendering
 
         world, rng = self.world, self.rng
         info = world.rgb_info
@@ -382,8 +375,6 @@ def generate(
     bar = ProgressBar(progress, f"rendering {split} images", images)
     try:
         if workers > 1 and len(jobs) > 1:
-            import multiprocessing as mp
-
             with mp.get_context("fork").Pool(workers) as pool:
                 results = pool.imap(_render_layout, jobs)
                 for (_, n, start), (rgbs, anns) in zip(jobs, results):

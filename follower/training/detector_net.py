@@ -10,17 +10,27 @@ sigmoid and 3×3 max-pool peak suppression, so only a threshold and a gather rem
 
 from __future__ import annotations
 
+import json
+import random
+import time
 import warnings
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from follower.config import REPO_ROOT, DetectorConfig
 from follower.errors import ModelFileError
+from follower.perception.detector import CenterNetOnnxDetector
 from follower.progress import ProgressBar
-from follower.training.detector_data import gaussian_targets  # noqa: F401 (numpy; re-exported)
+from follower.training.detector_data import (
+    gaussian_targets,  # noqa: F401 (numpy; re-exported)
+    generate,
+)
+from follower.training.detector_metrics import evaluate
 
 STRIDE = 4
 NET_H, NET_W = 240, 320
@@ -125,8 +135,8 @@ def load_onnx_weights(net: CenterNet, path: Path) -> list[nn.BatchNorm2d]:
     exact identity plus the folded bias and is returned, to be kept in eval mode (frozen
     statistics) while fine-tuning. A test checks the loaded net reproduces the ONNX outputs.
     """
-    import onnx
-    from onnx import numpy_helper
+    import onnx  # lazy: heavy, only for ONNX export/import
+    from onnx import numpy_helper  # lazy: with onnx
 
     try:
         model = onnx.load(str(path))
@@ -156,7 +166,7 @@ def load_onnx_weights(net: CenterNet, path: Path) -> list[nn.BatchNorm2d]:
 
 def _init_description(path: Path) -> str:
     """What a fine-tuned model started from: the recipe in the starting model's metadata."""
-    import onnx
+    import onnx  # lazy: heavy, only for ONNX export/import
 
     if not path.is_file():
         raise ModelFileError(f"detector model {path} to start from does not exist; produce it with `follower train detector`")
@@ -174,7 +184,7 @@ def count_params(net: nn.Module) -> int:
 
 def export_onnx(net: CenterNet, path: Path, meta: dict[str, str] | None = None) -> None:
     """One self-contained ONNX file (classic exporter: ``dynamo=False`` keeps weights inline)."""
-    import onnx
+    import onnx  # lazy: heavy, only for ONNX export/import
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -228,8 +238,6 @@ def augment(
     image: np.ndarray, boxes: np.ndarray, ignore: np.ndarray, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Flip, zoom-crop (more border cuts and close people), photometric jitter, blur, noise."""
-    import cv2
-
     H, W = image.shape[:2]
     img = image
     boxes = boxes.astype(np.float32).copy()
@@ -309,13 +317,6 @@ def train_detector(
     machine and thread count. ``init``: fine-tune an exported model (its BN statistics frozen)
     instead of starting from random weights; a different ``seed`` then means new images.
     """
-    import json
-    import random
-    import time
-
-    from follower.config import REPO_ROOT
-    from follower.training.detector_data import generate
-
     t_start = time.perf_counter()
     _resolve = lambda q: Path(q) if Path(q).is_absolute() else REPO_ROOT / q  # noqa: E731
     out = _resolve(out)
@@ -382,10 +383,6 @@ def train_detector(
         "train_ignore": int(ds.ignore.sum()),
     }
     if val is not None:
-        from follower.config import DetectorConfig
-        from follower.perception.detector import CenterNetOnnxDetector
-        from follower.training.detector_metrics import evaluate
-
         m = evaluate(CenterNetOnnxDetector(out, score_threshold=0.05), val, threshold=DetectorConfig().score_threshold)
         m.pop("_preds")
         metrics["validation"] = {k: m[k] for k in ("AP50", "AP50_visible30", "precision", "recall", "recall_border_close", "n_people", "n_border_close")}

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from follower.control.action import ACTION_SCALE
 from follower.control.observation import ACT_DIM, OBS_DIM
 from follower.progress import ProgressBar
 from follower.training.kinematic_env import BatchedFollowVecEnv, FollowEnvParams
@@ -63,8 +64,6 @@ def evaluate_controller(controller: Any, episodes: int = EVAL_EPISODES, seed: in
     The absolute command is turned back into the delta action that produces it (clipped to
     [-1, 1]), so limits apply exactly as they do to the policy.
     """
-    from follower.control.action import ACTION_SCALE
-
     def policy(obs: np.ndarray) -> np.ndarray:
         cmds = np.stack([np.asarray(controller.act(o), dtype=np.float64)[:5] for o in obs])
         return np.clip((cmds - obs[:, 3:8]) / ACTION_SCALE, -1.0, 1.0)
@@ -75,8 +74,8 @@ def evaluate_controller(controller: Any, episodes: int = EVAL_EPISODES, seed: in
 
 
 def _build_actor(hidden: tuple[int, ...] = HIDDEN):
-    import torch
-    from torch import nn
+    import torch  # lazy: torch, only to train
+    from torch import nn  # lazy: torch, only to train
 
     class Actor(nn.Module):
         """Deterministic actor: normalised obs -> mean action, clipped to [-1, 1] as SB3's predict does.
@@ -106,7 +105,7 @@ def _build_actor(hidden: tuple[int, ...] = HIDDEN):
 
 def actor_from_sb3(model: Any, vecnorm: Any = None):
     """Copy SB3's policy trunk + action head (and ``vecnorm``'s obs statistics) into one module."""
-    import torch
+    import torch  # lazy: torch, only to train
 
     actor = _build_actor()
     if vecnorm is not None and vecnorm.norm_obs:
@@ -127,7 +126,7 @@ def actor_from_sb3(model: Any, vecnorm: Any = None):
 
 def load_torch_actor(path: str | Path):
     """Rebuild the actor saved by :func:`train_policy` (``policy.pt``)."""
-    import torch
+    import torch  # lazy: torch, only to train
 
     blob = torch.load(Path(path), map_location="cpu", weights_only=True)
     actor = _build_actor(tuple(blob["hidden"]))
@@ -138,7 +137,7 @@ def load_torch_actor(path: str | Path):
 
 def export_actor(actor: Any, out: Path) -> tuple[Path, Path]:
     """Write ``out`` (ONNX, one file) and ``out.with_suffix('.pt')``."""
-    import torch
+    import torch  # lazy: torch, only to train
 
     out.parent.mkdir(parents=True, exist_ok=True)
     dummy = torch.zeros(1, OBS_DIM)
@@ -169,10 +168,10 @@ def plot_curve(
     window: int = 100,
 ) -> None:
     """Moving average of training episode returns (the paper's Fig. 12), over training steps."""
-    import matplotlib
+    import matplotlib  # lazy: heavy, only for the plot
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use
 
     r = np.asarray(returns, dtype=np.float64)
     x = np.asarray(ends, dtype=np.float64)
@@ -204,10 +203,10 @@ def train_policy(steps: int | None, seed: int, out: Path, progress: bool = True,
     the best checkpoint is kept (PPO here sometimes drops for a while late in training); the
     reported ``mean_return`` is that checkpoint's return on the evaluation seeds.
     """
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    import torch  # lazy: torch, only to train
+    from stable_baselines3 import PPO  # lazy: heavy, only to train
+    from stable_baselines3.common.callbacks import BaseCallback  # lazy: heavy
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize  # lazy: heavy
 
     torch.set_num_threads(1)
     steps = int(steps or DEFAULT_STEPS)

@@ -32,10 +32,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from follower import geometry
 from follower.config import Profile
 from follower.control.action import apply_action
 from follower.control.observation import build_observation, normalised_center
 from follower.geometry import MIN_VISIBLE_PIXELS
+from follower.sim.people import RandomWalker
+from follower.sim.world import SimWorld
 from follower.training.kinematic_env import FollowEnvParams, reward_and_termination
 from follower.types import Command
 
@@ -89,9 +92,6 @@ class PybulletFollowEnv(gym.Env):
 
     # ------------------------------------------------------------------ world
     def _new_world(self) -> None:
-        from follower.sim.people import RandomWalker
-        from follower.sim.world import SimWorld
-
         p, rng = self.params, self.np_random
         u = rng.random(6)
         if self.world is not None:
@@ -137,8 +137,6 @@ class PybulletFollowEnv(gym.Env):
 
     def _centre_in_image(self, truth, st) -> bool:
         """The kinematic env's test: the body centre (``centre_fraction`` of the height) projects into the image."""
-        from follower import geometry
-
         bx, by = truth.base_xy
         x, y, z = geometry.base_to_optical(np.array([bx, by, self.params.centre_fraction * truth.height]), "top", st.head_yaw, st.head_pitch)
         if z <= 1e-3:

@@ -27,6 +27,9 @@ import numpy as np
 
 from follower.config import Profile
 from follower.errors import ConfigError
+from follower.perception.reid import HistogramEmbedder, OnnxEmbedder
+from follower.sim.people import PersonState
+from follower.sim.world import SimWorld
 
 IN_H, IN_W = 64, 32
 STORE_H, STORE_W = 80, 40  # stored crops keep some context for crop/scale augmentation
@@ -92,9 +95,6 @@ def render_reid_data(
     n_ids: int, views: int, seed: int, per_world: int = 40, log: Callable[[str], None] = print
 ) -> ReidData:
     """Render ``views`` crops (at most) of each of ``n_ids`` simulated identities."""
-    from follower.sim.people import PersonState
-    from follower.sim.world import SimWorld
-
     profile = Profile.model_validate({"sim": {"render_depth": False}, "depth": {"enabled": False}})
     rng = np.random.default_rng(seed)
     crops, labels, lookalike = [], [], {}
@@ -249,8 +249,8 @@ def center_crops(crops: np.ndarray) -> np.ndarray:
 
 
 def build_model(dim: int = 64):
-    import torch
-    from torch import nn
+    import torch  # lazy: torch, only to train
+    from torch import nn  # lazy: torch, only to train
 
     class ReidNet(nn.Module):
         def __init__(self) -> None:
@@ -275,7 +275,7 @@ def build_model(dim: int = 64):
 
 
 def _batch_hard_triplet(f, y, margin: float):
-    import torch
+    import torch  # lazy: torch, only to train
 
     d = 1.0 - f @ f.t()
     same = y[:, None] == y[None, :]
@@ -330,7 +330,7 @@ def train_reid(
     aug = {"standard": _augment_standard, "heavy": _augment_heavy}.get(augment)
     if aug is None:
         raise ConfigError(f"train reid: augment must be standard or heavy, not {augment!r}")
-    import torch
+    import torch  # lazy: torch, only to train
 
     if n_ids < 16 or views < 2 or iterations < 1:
         raise ConfigError("train reid: need at least 16 identities, 2 views and 1 iteration")
@@ -378,8 +378,6 @@ def train_reid(
         dynamic_axes={"images": {0: "n"}, "features": {0: "n"}}, opset_version=17, dynamo=False,
     )
     # held-out identities through the exported model, against the histogram fallback
-    from follower.perception.reid import HistogramEmbedder, OnnxEmbedder
-
     emb = OnnxEmbedder(out)
     test_in = center_crops(te_crops)
     feats = np.concatenate([emb.embed(c, [(0, 0, IN_W, IN_H)]) for c in test_in])

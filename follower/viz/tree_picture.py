@@ -14,6 +14,9 @@ from typing import Any
 import py_trees
 
 from follower.errors import FollowerError
+from follower.record import RecordingError, load_recording
+from follower.tree import build_tree
+from follower.viz.scene import tree_text
 
 FORMATS = ("text", "dot", "png", "svg")
 FILL = {"SUCCESS": "#9be39b", "RUNNING": "#9cc3ff", "FAILURE": "#ff9c9c", "INVALID": "#eeeeee", None: "#ffffff"}
@@ -107,11 +110,11 @@ def _layout(tree: Any) -> dict[Any, tuple[float, int]]:
 
 def draw(tree: Any, out: Path, s: dict[str, Any] | None = None) -> Path:
     """Draw the tree to ``out`` (.png or .svg, by suffix) with matplotlib."""
-    import matplotlib
+    import matplotlib  # lazy: heavy, only for the picture
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import FancyBboxPatch
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use
+    from matplotlib.patches import FancyBboxPatch  # lazy: with matplotlib
 
     status = _status_of(s)
     pos = _layout(tree)
@@ -155,8 +158,6 @@ def render(tree: Any, fmt: str, out: Path | None = None, s: dict[str, Any] | Non
     if fmt in ("text", "dot"):
         if fmt == "text":
             if s is not None:
-                from follower.viz.scene import tree_text
-
                 txt = tree_text(tree, s) + "\n"
             else:
                 txt = py_trees.display.unicode_tree(tree.root, show_status=False)
@@ -177,9 +178,6 @@ def render(tree: Any, fmt: str, out: Path | None = None, s: dict[str, Any] | Non
 
 def picture_of_tick(directory: Path, tick: int, fmt: str, out: Path | None = None) -> str | Path:
     """The tree of a flight recording's tick ``tick`` (its ``i``), coloured by that tick's statuses."""
-    from follower.record import RecordingError, load_recording
-    from follower.tree import build_tree
-
     rec = load_recording(directory)
     for s in rec.ticks:
         if s.get("i") == tick:

@@ -48,6 +48,8 @@ from follower.eval.tracking.sequence import (
     save_sequence,
 )
 from follower.eval.tracking.timing import time_tracking
+from follower.perception.reid import make_embedder
+from follower.perception.tracker import Tracker
 
 SUMMARY_KEYS = ("HOTA", "MOTA", "IDF1", "id_switches", "target_kept_rate", "wrong_person_ticks", "wrong_person_s", "hijacks",
                 "target_id_switches", "ms_per_frame")
@@ -69,9 +71,6 @@ def eval_tracking(
     ``embedder`` overrides ``profile.tracker.embedder`` (``cnn`` or ``histogram``); ``detector`` (a
     project Detector) replaces the noisy truth boxes.
     """
-    from follower.perception.reid import make_embedder
-    from follower.perception.tracker import Tracker
-
     if not 0.0 <= lookalike_fraction <= 1.0:
         raise ConfigError(f"lookalike fraction must be in [0, 1], got {lookalike_fraction}")
     profile = profile or Profile()

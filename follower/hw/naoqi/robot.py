@@ -259,7 +259,7 @@ class NaoqiRobot(Robot):
             return session.service(name)
 
     def _open_session(self, timeout_s: float, creds: Credentials | None) -> Any:
-        import qi
+        import qi  # lazy: only this backend needs libqi
 
         s = qi.Session()
         if creds is not None:
