@@ -274,9 +274,8 @@ def _canonical_order(c: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
 def _calibration_world(profile: Profile) -> Any:
     """The project's simulator with an empty room (so the cameras render exactly as in a run)."""
     try:
-        from follower.sim.world import (
-            SimWorld,  # lazy: guarded, None without the simulator
-        )
+        # lazy: guarded, None without the simulator
+        from follower.sim.world import SimWorld
     except ImportError:
         return None
     world = SimWorld(profile, scenario={"name": "calibration"}, seed=0, distractors=0)

@@ -31,10 +31,15 @@ from pathlib import Path  # noqa: E402
 from typing import Annotated, Optional  # noqa: E402
 
 import typer  # noqa: E402
+import yaml  # noqa: E402
 from rich.console import Console  # noqa: E402
 
 from follower.config import Profile, load_profile  # noqa: E402
 from follower.errors import ConfigError, FollowerError, Interrupted, one_line  # noqa: E402
+
+# Each command imports its own modules inside its function ("# lazy: per command"): `follower --help`
+# and `check-profile` start without the whole stack, and `follower run` never loads the training
+# modules (torch, gymnasium at their top level).
 
 app = typer.Typer(
     help="Make a Pepper-type robot follow a person: simulate it, train its models, evaluate it, run it.",
@@ -112,8 +117,8 @@ def run(
 ) -> None:
     """Follow a person: in simulation (--profile sim) or on a real Pepper (--profile pepper)."""
     _PHASE[0] = "loading the run's modules"
-    from follower.app import FollowerApp, RunMetrics, write_metrics
-    from follower.view import LiveView, LogView
+    from follower.app import FollowerApp, RunMetrics, write_metrics  # lazy: per command
+    from follower.view import LiveView, LogView  # lazy: per command
 
     _setup_logging(verbose)
     _PHASE[0] = "loading the profile"
@@ -143,7 +148,7 @@ def run(
         fapp.setup()
         rec = None
         if record is not None:
-            from follower.record import Recorder
+            from follower.record import Recorder  # lazy: per command
 
             _PHASE[0] = "opening the recording"
             try:
@@ -153,7 +158,7 @@ def run(
                 raise
         viz: list = []
         if rerun or rerun_save is not None or record_mcap is not None:
-            from follower.viz.hooks import attach_loggers
+            from follower.viz.hooks import attach_loggers  # lazy: per command
 
             _PHASE[0] = "opening the Rerun / MCAP outputs"
             try:
@@ -187,7 +192,7 @@ def run(
         if rec is not None:
             rec.close()
         if viz:
-            from follower.viz.hooks import close_all
+            from follower.viz.hooks import close_all  # lazy: per command
 
             close_all(viz)
     result = write("ok")
@@ -216,12 +221,12 @@ def replay(
 ) -> None:
     """Play a flight recording back in the terminal view (or render it to a video)."""
     if rerun_save is not None or mcap is not None or tree_picture is not None:
-        from follower.viz.hooks import convert
+        from follower.viz.hooks import convert  # lazy: per command
 
         for line in convert(directory, rerun_save=rerun_save, mcap=mcap):
             print(line)
         if tree_picture is not None:
-            from follower.viz.tree_picture import picture_of_tick
+            from follower.viz.tree_picture import picture_of_tick  # lazy: per command
 
             fmt = {".txt": "text", ".dot": "dot", ".png": "png", ".svg": "svg"}.get(tree_picture.suffix.lower())
             if fmt is None:
@@ -229,7 +234,7 @@ def replay(
             picture_of_tick(directory, tick, fmt, tree_picture)
             print(f"wrote {tree_picture} (tick {tick})")
         return
-    from follower.replay import replay as do_replay
+    from follower.replay import replay as do_replay  # lazy: per command
 
     do_replay(directory, live=live, speed=speed, fast=fast, video=video)
 
@@ -248,7 +253,7 @@ def perceive(
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar.")] = True,
 ) -> None:
     """Run the detector, tracker (and pose, with depth) on footage; annotated frames + perception.json."""
-    from follower.perceive import perceive as do_perceive
+    from follower.perceive import perceive as do_perceive  # lazy: per command
 
     prof = _profile(profile, set_)
     s = do_perceive(prof, source, out, fps=fps, every=every, max_frames=max_frames, width=width, write_frames=frames, progress=progress)
@@ -264,13 +269,13 @@ def tree(
     out: Annotated[Optional[Path], typer.Option("--out", help="Write here (needed for png / svg; text and dot print without it).")] = None,
 ) -> None:
     """Print (or draw) the behaviour tree that `run` would tick, without starting anything."""
-    from follower.tree import build_tree, render
+    from follower.tree import build_tree, render  # lazy: per command
 
     prof = _profile(profile, set_)
     if format_ == "text" and out is None:
         print(render(build_tree(prof), status=False))
         return
-    from follower.viz.tree_picture import render as picture
+    from follower.viz.tree_picture import render as picture  # lazy: per command
 
     result = picture(build_tree(prof), format_, out)
     if isinstance(result, str) and out is None:
@@ -299,7 +304,7 @@ def train_detector_cmd(
     lr: Annotated[float, typer.Option(help="Peak learning rate (one-cycle schedule).", min=1e-6, max=1.0)] = 3e-3,
 ) -> None:
     """Render a data set in the simulator and train the project's CNN person detector."""
-    from follower.training.detector_net import train_detector
+    from follower.training.detector_net import train_detector  # lazy: per command
 
     m = train_detector(images=images, epochs=epochs, seed=seed, out=out, init=init, lr=lr)
     _print_metrics(m, tuple(k for k in m if isinstance(m[k], (int, float)))[:8], out)
@@ -313,7 +318,7 @@ def train_reid_cmd(
     iterations: Annotated[int, typer.Option(help="Optimiser iterations.")] = 1500,
 ) -> None:
     """Train the re-identification embedder on person crops rendered by the simulator."""
-    from follower.training.reid import train_reid
+    from follower.training.reid import train_reid  # lazy: per command
 
     m = train_reid(out=out, seed=seed, n_ids=identities, iterations=iterations)
     _print_metrics(m.get("cnn", m), ("rank1", "same_distance", "different_distance"), out)
@@ -326,7 +331,7 @@ def train_policy_cmd(
     out: Annotated[Path, typer.Option("--out", help="Where to write the ONNX policy (+ .pt, curve PNG, .json).")] = Path("models/policy.onnx"),
 ) -> None:
     """Train the PPO following policy on the batched kinematic simulation."""
-    from follower.training.policy import train_policy
+    from follower.training.policy import train_policy  # lazy: per command
 
     m = train_policy(steps, seed, out)
     _print_metrics(m, ("mean_return", "wall_time_s", "steps"), out)
@@ -341,7 +346,7 @@ def eval_detector_cmd(
     model: Annotated[Path, typer.Option(help="ONNX model to evaluate.")] = Path("models/detector.onnx"),
 ) -> None:
     """AP50, precision, recall and speed of the detector on held-out simulator renders."""
-    from follower.eval.detector import eval_detector
+    from follower.eval.detector import eval_detector  # lazy: per command
 
     m = eval_detector(images=images, seed=seed, out=out, model=model)
     _print_metrics(m, ("AP50", "precision", "recall", "recall_border_close", "ms_per_image"), out)
@@ -362,14 +367,14 @@ def eval_tracking_cmd(
     ] = 0.0,
 ) -> None:
     """HOTA, MOTA, IDF1, ID switches, target_kept_rate and identity by truth (hijacks) on scripted crossings and occlusions."""
-    from follower.eval.tracking import eval_tracking
+    from follower.eval.tracking import eval_tracking  # lazy: per command
 
     prof = _profile(profile, set_)
     if boxes not in ("detector", "noisy-truth"):
         raise ConfigError(f"--boxes must be 'detector' or 'noisy-truth', not {boxes!r}")
     detector = None
     if boxes == "detector":
-        from follower.perception.detector import make_detector
+        from follower.perception.detector import make_detector  # lazy: per command
 
         detector = make_detector(prof.detector, prof.resolve)
     m = eval_tracking(sequences=sequences, seed=seed, out=out, profile=prof, detector=detector, lookalike_fraction=lookalike_fraction)
@@ -385,7 +390,7 @@ def eval_distance_cmd(
     set_: SetOpt = None,
 ) -> None:
     """The paper's distance experiment: estimate from the detected box vs the true distance."""
-    from follower.eval.distance import eval_distance
+    from follower.eval.distance import eval_distance  # lazy: per command
 
     m = eval_distance(records, seed, out, _profile(profile, set_))
     _print_metrics(m, ("records", "mean_abs_error_cm", "std_error_cm", "max_abs_error_cm", "invalid_count"), out)
@@ -404,7 +409,7 @@ def eval_recovery_cmd(
     set_: SetOpt = None,
 ) -> None:
     """The paper's recovery protocol: the target jumps out of view; does the robot find them again, and only them?"""
-    from follower.eval.recovery import eval_recovery
+    from follower.eval.recovery import eval_recovery  # lazy: per command
 
     m = eval_recovery(trials, seed, out, _profile(profile, set_), distractors=distractors, bystanders=bystanders,
                       lookalike=lookalike, bystander_motion=bystander_motion)
@@ -422,7 +427,7 @@ def eval_follow_cmd(
     set_: SetOpt = None,
 ) -> None:
     """The paper's following experiment: the person walks the scenario out and back; the full loop runs."""
-    from follower.eval.follow import eval_follow
+    from follower.eval.follow import eval_follow  # lazy: per command
 
     m = eval_follow(scenario, controller, seed, out, _profile(profile, set_))
     _print_metrics(m, ("completed", "in_range_fraction", "mean_abs_distance_error_m", "min_distance_m", "max_distance_m", "lost_events",
@@ -441,7 +446,7 @@ def eval_suite_cmd(
 ) -> None:
     """Following in generated layouts: metrics.json (completed_rate, in_range_median/p10, wall_contacts,
     person distance, wrong person, stuck, recoveries, bearing, lateral share), table.md, thumbnails.png."""
-    from follower.eval.suite import eval_suite
+    from follower.eval.suite import eval_suite  # lazy: per command
 
     m = eval_suite(scenarios, seed, controller, out, _profile(profile, set_), max_sim_s=max_sim_s)
     _print_metrics(m, ("scenarios", "completed_rate", "in_range_median", "in_range_p10", "error_median_m", "wall_contacts",
@@ -459,7 +464,7 @@ def calibrate_homography_cmd(
     set_: SetOpt = None,
 ) -> None:
     """Estimate the RGB -> depth homography and report its reprojection RMSE in pixels."""
-    from follower.calibration import calibrate_homography
+    from follower.calibration import calibrate_homography  # lazy: per command
 
     m = calibrate_homography(_profile(profile, set_), out, source=source, images=images)
     _print_metrics(m, ("rmse_px", "pairs", "points"), out)
@@ -481,7 +486,7 @@ def serve_naoqi_cmd(
     set_: SetOpt = None,
 ) -> None:
     """A virtual Pepper: the simulator behind Pepper's NAOqi services, served with qi."""
-    from follower.sim.naoqi_server import NaoqiFaults, serve_naoqi
+    from follower.sim.naoqi_server import NaoqiFaults, serve_naoqi  # lazy: per command
 
     faults = NaoqiFaults(drop_at_s=drop_at, stall_at_s=stall_at, stall_for_s=stall_for, malformed_every=malformed_every, slow_s=slow)
     serve_naoqi(_profile(profile, set_), scenario, port, host=host, seed=seed, faults=faults)
@@ -502,7 +507,7 @@ def sim_generate_cmd(
 ) -> None:
     """A random layout (corridors with turns or rooms with doorways, furniture, a target path, other
     people), feasible for the robot and the same for the same seed; use it with --scenario."""
-    from follower.sim.generate import write
+    from follower.sim.generate import write  # lazy: per command
 
     limit = max_speed if max_speed is not None else _profile(profile, set_).limits.max_vx
     d = write(seed, out, max_target_speed=limit)
@@ -521,7 +526,7 @@ def models_export_yolo_cmd(
     sample: Annotated[Optional[Path], typer.Option("--sample", help="Image to check the decode on (default: a real frame in tests/data/real).")] = None,
 ) -> None:
     """Export an Ultralytics model to ONNX, check the project's decode against the reference, print the profile lines."""
-    from follower.export_yolo import export_yolo
+    from follower.export_yolo import export_yolo  # lazy: per command
 
     r = export_yolo(model, out, imgsz=imgsz, nms=nms, sample=sample)
     c = r["check"]
@@ -540,8 +545,6 @@ def models_export_yolo_cmd(
 @app.command("check-profile")
 def check_profile(profile: ProfileOpt = "sim", set_: SetOpt = None) -> None:
     """Validate a profile and print it with every default filled in."""
-    import yaml
-
     prof = _profile(profile, set_)
     print(yaml.safe_dump(prof.model_dump(mode="json"), sort_keys=False))
 
