@@ -64,8 +64,10 @@ pose:
     - [1.136382e-06, -3.823844e-06, 1.0]
 
 controller:
-  kind: ppo                  # ppo = the trained policy; proportional = the baseline (README, "Where it
-                             # stands": scenarios 1-3, camera pipeline, 0.085-0.105 m vs 0.23-0.26 m error)
+  kind: proportional         # ppo = the trained policy; proportional = the baseline. Since the safety
+                             # layer keeps the base off walls (safety.obstacle_*), PPO's sideways gait
+                             # loses the person in scenario 1 (README, "Where it stands"): proportional
+                             # is the default until a policy that faces the person beats it (issue #15)
   policy: models/policy.onnx
   k_distance: 1.2
   k_bearing: 1.8

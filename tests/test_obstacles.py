@@ -129,7 +129,10 @@ def test_full_speed_command_stops_at_the_clearance(prof, cmd, face):
         assert gap == pytest.approx(prof.safety.obstacle_clearance_m, abs=0.02), gap
         assert w.contact_steps == 0
         assert "obstacle" in rules[-1]
-        assert abs(w.robot_state().vx) + abs(w.robot_state().vy) < 0.01
+        st = w.robot_state()
+        toward = abs(st.vx) if face[0] is not None else abs(st.vy)  # the speed into the wall
+        along = abs(st.vy) if face[0] is not None else abs(st.vx)  # at most a slow slide along it
+        assert toward < 0.01 and along < 0.05, (st.vx, st.vy)
         # it had driven at full speed on the way
         assert any(not r for r in rules[:10])
 

@@ -50,12 +50,24 @@ _BUMPER_SECTORS = {"FrontLeft": (0.0, np.pi / 2), "FrontRight": (-np.pi / 2, 0.0
 def obstacle_points(scan: ObstacleScan) -> np.ndarray:
     """Base-frame points (N, 2) the base must not run into: laser hits, each sonar's range as an
     arc over its cone (a sonar does not say where in the cone), and a pressed bumper as points on
-    the base's rim across its sector."""
-    pts = [scan.laser_points[np.all(np.isfinite(scan.laser_points), axis=1)]]
+    the base's rim across its sector.
+
+    A sonar echo that a laser hit inside the same cone explains (a laser point no farther than the
+    echo + 10 cm) adds nothing: the lasers place that obstacle exactly, and the echo spread over
+    the 60-degree cone put a wall seen obliquely dead ahead and stopped the base in front of open
+    doorways (scenario 3, proportional controller: in range 0.61 against 1.00). An echo nothing
+    else explains (glass, a thin table leg, the lasers' blind gaps) still blocks its whole cone."""
+    lasers = scan.laser_points[np.all(np.isfinite(scan.laser_points), axis=1)]
+    pts = [lasers]
     for (ox, oy, _z, yaw), r in zip(SONARS.values(), (scan.sonar_front, scan.sonar_back)):
-        if np.isfinite(r):
-            a = yaw + np.linspace(-SONAR_CONE / 2, SONAR_CONE / 2, 7)
-            pts.append(np.stack([ox + r * np.cos(a), oy + r * np.sin(a)], axis=1))
+        if not np.isfinite(r):
+            continue
+        rel = lasers - np.array([ox, oy])
+        ang = np.abs(np.angle(np.exp(1j * (np.arctan2(rel[:, 1], rel[:, 0]) - yaw)))) if len(rel) else np.zeros(0)
+        if np.any((ang <= SONAR_CONE / 2) & (np.hypot(rel[:, 0], rel[:, 1]) <= r + 0.1)):
+            continue
+        a = yaw + np.linspace(-SONAR_CONE / 2, SONAR_CONE / 2, 7)
+        pts.append(np.stack([ox + r * np.cos(a), oy + r * np.sin(a)], axis=1))
     for name, pressed in zip(BUMPERS, scan.bumpers):
         if pressed:
             lo, hi = _BUMPER_SECTORS[name]

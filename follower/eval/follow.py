@@ -23,6 +23,7 @@ from rich.progress import Progress
 from follower.app import FollowerApp
 from follower.config import Profile
 from follower.errors import ConfigError
+from follower.eval.motion import SuiteLog
 
 MAX_SIM_S = 400.0
 
@@ -61,7 +62,10 @@ def eval_follow(
         traj.append((world.t, x, y, target.state.x, target.state.y, bool(walker.returning)))
 
     app.on_tick.append(log)
-    app.on_tick.extend(hooks or [])
+    hooks = list(hooks or [])
+    if not any(isinstance(h, SuiteLog) for h in hooks):
+        hooks.append(SuiteLog(profile))  # bearing, lateral share, walls, stuck spells: every run
+    app.on_tick.extend(hooks)
     bar = None
     if progress:
         bar = Progress(transient=True)
@@ -99,7 +103,7 @@ def eval_follow(
         "wall_time_s": metrics["wall_time_s"],
         "status_counts": metrics["status_counts"],
     }
-    for h in hooks or []:
+    for h in hooks:
         if hasattr(h, "summary"):
             result.update(h.summary())
     (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")

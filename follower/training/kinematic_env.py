@@ -69,6 +69,10 @@ class FollowEnvParams:
     dt: float = 1.0 / 15.0
     max_steps: int = 2500
     fail_reward: float = -2000.0
+    # reward per step loses this much per radian the person is off the base's heading: without it
+    # the policy kept the distance best by crab-walking (person at 40-80 deg, base sideways), which
+    # walls, Pepper's front-facing sensors and the people around do not forgive
+    facing_weight: float = 0.0
     # the person
     person_height: tuple[float, float] = (1.5, 1.9)
     centre_fraction: float = 0.52
@@ -156,15 +160,19 @@ def _lerp(rng: tuple[float, float], u: np.ndarray) -> np.ndarray:
 
 
 def reward_and_termination(
-    d: np.ndarray, in_view: np.ndarray, t: np.ndarray, p: FollowEnvParams
+    d: np.ndarray, in_view: np.ndarray, t: np.ndarray, p: FollowEnvParams, bearing: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(reward, terminated, truncated)`` from the true distance, visibility and step count.
+    """``(reward, terminated, truncated)`` from the true distance, visibility, step count and the
+    person's base-frame bearing (the paper's ``1 - |d - 1 m|``, less ``facing_weight * |bearing|``).
 
     Shared with :class:`follower.training.pybullet_env.PybulletFollowEnv`, so both envs are one MDP.
     """
     terminated = (d < p.distances.min_m) | (d > p.distances.max_m) | ~in_view
     truncated = (t >= p.max_steps) & ~terminated
-    reward = np.where(terminated, p.fail_reward, 1.0 - np.abs(d - p.distances.desired_m))
+    per_step = 1.0 - np.abs(d - p.distances.desired_m)
+    if bearing is not None and p.facing_weight:
+        per_step = per_step - p.facing_weight * np.abs(bearing)
+    reward = np.where(terminated, p.fail_reward, per_step)
     return reward, terminated, truncated
 
 
@@ -214,6 +222,7 @@ class KinematicFollowCore:
         self.true_d = z()
         self.true_c = np.zeros((n, 2))
         self.in_view = np.ones(n, dtype=bool)
+        self.true_bearing = z()
 
     def set_rng(self, i: int, rng: np.random.Generator) -> None:
         """Give env ``i`` a new generator (a new seed): its next draws come from it."""
@@ -248,6 +257,7 @@ class KinematicFollowCore:
             self.true_d = np.hypot(bx, by)
             self.true_c = np.stack([ncx, ncy], axis=-1)
         self.in_view = front & (np.abs(ncx) <= 1.0) & (np.abs(ncy) <= 1.0)
+        self.true_bearing = np.arctan2(by, bx)
 
     def _visible_box_centre(self, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
         """Centre of the body's box clipped to the image, normalised; ``(N, 2)``."""
@@ -397,7 +407,7 @@ class KinematicFollowCore:
         self._person_step(u[:, 4:9])
         self._perceive()
         self.t += 1
-        reward, terminated, truncated = reward_and_termination(self.true_d, self.in_view, self.t, p)
+        reward, terminated, truncated = reward_and_termination(self.true_d, self.in_view, self.t, p, self.true_bearing)
         # perception: latency (history), noise, dropouts (hold last shown value)
         m = self._measure(u[:, 0:4])
         self.hist = np.roll(self.hist, 1, axis=1)

@@ -165,7 +165,9 @@ class PybulletFollowEnv(gym.Env):
         self.t += 1
         obs, d, in_view, info = self._perceive()
         self._last_obs = obs
-        reward, terminated, truncated = reward_and_termination(np.array([d]), np.array([in_view]), np.array([self.t]), p)
+        tb = self.world.to_base(self.world.person(self.world.target_id).xy)
+        bearing = np.array([np.arctan2(tb[1], tb[0])])
+        reward, terminated, truncated = reward_and_termination(np.array([d]), np.array([in_view]), np.array([self.t]), p, bearing)
         return obs, float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def render(self) -> np.ndarray | None:
