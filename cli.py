@@ -10,7 +10,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from follower.cli import main  # noqa: E402  (after the path is set)
+from follower.cli import entry  # noqa: E402  (after the path is set)
 
 if __name__ == "__main__":
-    main()
+    entry()

@@ -28,7 +28,7 @@ if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") i
 import logging  # noqa: E402
 import math  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Annotated, Optional  # noqa: E402
+from typing import Annotated, NoReturn, Optional  # noqa: E402
 
 import typer  # noqa: E402
 import yaml  # noqa: E402
@@ -606,5 +606,24 @@ def main() -> None:
         sys.exit(rv)
 
 
+def entry() -> NoReturn:
+    """The installed ``follower`` command: :func:`main`, then, after a NAOqi session (``qi``
+    loaded), an exit that skips the interpreter's teardown, which libqi's threads can crash (status
+    -11 or -6 instead of the code, seen after a lost robot under load). Everything that matters
+    (the base stop, the restore, the metrics) is done by then. Tests call :func:`main` in-process."""
+    try:
+        main()
+        code: int = 0
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        if not isinstance(e.code, (int, type(None))):
+            print(e.code, file=sys.stderr)
+    if "qi" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    entry()
