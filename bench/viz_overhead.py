@@ -34,14 +34,14 @@ def closed_loop(profile, seconds: float, rerun_save: Path | None = None, mcap: P
         from follower.viz.hooks import attach_loggers
 
         loggers = attach_loggers(app, rerun_save=rerun_save, record_mcap=mcap)
-    cpu0 = time.process_time()  # every thread of the process: Rerun's batcher and file sink included
+    cpu0 = time.process_time()  # every thread of this process; the writer processes report theirs
     try:
         m = app.run(seconds, fast=True).as_dict()
     finally:
         from follower.viz.hooks import close_all
 
         close_all(loggers)
-    cpu = time.process_time() - cpu0
+    cpu = time.process_time() - cpu0 + sum(getattr(lg.writer, "cpu_s", None) or 0.0 for lg in loggers)
     return {"ticks": m["ticks"], "wall_time_s": m["wall_time_s"], "loop_hz": m["ticks"] / m["wall_time_s"], "cpu_loop_hz": m["ticks"] / cpu}
 
 
@@ -92,7 +92,7 @@ def table(res: dict) -> Table:
                 name, f"{b[key]:.1f}", f"{100 * res[key + '_drop']:.1f} %", f"{c[key]:.1f}", f"{100 * res[key + '_cpu_drop']:.1f} %",
                 f"{res[size + '_mb_per_robot_s']:.2f} MB / robot s",
             )
-    t.caption = "target: --rerun-save drops the loop rate by <= 10 %; ticks / CPU s (all threads) is the figure a loaded machine cannot skew"
+    t.caption = "target: --rerun-save drops the loop rate by <= 10 %; ticks / CPU s (all threads of the run, and its writer process after start-up) is the figure a loaded machine cannot skew"
     return t
 
 

@@ -5,6 +5,7 @@ moves forward, boxes lie inside their image, and the tree of a known tick is wha
 from __future__ import annotations
 
 import io
+import os
 import re
 from pathlib import Path
 
@@ -265,3 +266,35 @@ def test_cli_tree_format_and_replay_conversion(run, tmp_path):
     assert r.exit_code == 0, r.output
     assert (tmp_path / "x.rrd").stat().st_size > 0 and (tmp_path / "x.mcap").stat().st_size > 0
     assert f"({TICKS} ticks, {len(range(0, TICKS, 4))} images)" in r.output
+
+
+def test_a_writer_process_that_dies_is_reported_once_and_the_run_goes_on(tmp_path, capsys):
+    prof = load_profile("sim", OVERRIDES)
+    app = FollowerApp(prof, scenario=SCENE, seed=0)
+    app.setup()
+    lg = RerunLogger(save=tmp_path / "x.rrd").attach(app)
+    proc = lg.writer._proc
+    assert proc.is_alive() and proc.pid != os.getpid()  # the writer is another process
+    ticks = []
+
+    def kill_at_5(app) -> None:
+        ticks.append(1)
+        if len(ticks) == 5:
+            proc.kill()
+            proc.join(10)
+
+    app.on_tick.insert(0, kill_at_5)
+    m = app.run(15 / prof.control_rate_hz, fast=True)
+    lg.close()  # returns (no wait for a dead process)
+    err = capsys.readouterr().err
+    assert m.ticks == 15 and lg.writer.dead
+    assert err.count("warning: RerunWriter:") == 1 and "the run goes on without it" in err
+
+
+def test_an_unwritable_output_is_one_clear_error_before_the_run(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(rerun_log.VizError, match="cannot write the Rerun recording"):
+        RerunLogger(save=blocker / "x.rrd")
+    with pytest.raises(rerun_log.VizError, match="cannot write the MCAP file"):
+        McapLogger(blocker / "x.mcap")

@@ -30,18 +30,20 @@ from __future__ import annotations
 import base64
 import json
 import math
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from follower.errors import FollowerError
 from follower.viz.scene import (
     CMD_NAMES,
     SceneLogger,
     StaticScene,
     TickScene,
+    VizError,
+    check_writable,
     write_recording,
 )
 
@@ -62,7 +64,7 @@ TOPICS = {
 PATH_EVERY = 5
 
 
-class McapError(FollowerError):
+class McapError(VizError):
     """The MCAP file could not be written."""
 
 
@@ -336,8 +338,9 @@ class McapWriter:
 class McapLogger(SceneLogger):
     """``FollowerApp.on_tick`` callback: writes every tick of a live run to an MCAP file."""
 
-    def __init__(self, path: Path, image_every: int = 1, depth_every: int = 1) -> None:
-        super().__init__(McapWriter(path), image_every, depth_every)
+    def __init__(self, path: Path, image_every: int = 1, depth_every: int = 1, process: bool = True) -> None:
+        check_writable(Path(path), "the MCAP file")  # the error now, in this process
+        super().__init__(partial(McapWriter, path), image_every, depth_every, process=process)
 
 
 def convert_recording(directory: Path, out: Path) -> tuple[Path, int, int]:

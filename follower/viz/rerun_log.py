@@ -30,6 +30,7 @@ README lists them; :data:`ENTITIES` is the same list, and the default blueprint 
 from __future__ import annotations
 
 import math
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -38,12 +39,13 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from follower.errors import FollowerError
 from follower.viz.scene import (
     CMD_NAMES,
     SceneLogger,
     StaticScene,
     TickScene,
+    VizError,
+    check_writable,
     write_recording,
 )
 
@@ -63,10 +65,7 @@ SIM_ENTITIES = ("world/walls", "world/people_truth")
 GREEN, YELLOW, GREY, RED, BLUE = (0, 200, 0), (255, 200, 0), (170, 170, 170), (230, 40, 40), (60, 120, 255)
 STATUS_COLORS = {"SUCCESS": (0, 180, 0), "RUNNING": (60, 120, 255), "FAILURE": (230, 40, 40), "INVALID": (150, 150, 150)}
 PATH_EVERY = 5  # ticks between path updates (a growing strip logged every tick would be quadratic)
-
-
-class VizError(FollowerError):
-    """A viewer or an output file could not be opened."""
+SERIES_EVERY = 8  # ticks of time series sent as one column batch (one call instead of one per tick and series)
 
 
 def blueprint() -> rrb.Blueprint:
@@ -107,13 +106,7 @@ class RerunWriter:
         bp = blueprint()
         sinks: list[Any] = []
         if save is not None:
-            save = Path(save)
-            try:
-                save.parent.mkdir(parents=True, exist_ok=True)
-                with open(save, "ab"):
-                    pass
-            except OSError as e:
-                raise VizError(f"cannot write the Rerun recording {save}: {e.strerror or e}") from None
+            save = check_writable(Path(save), "the Rerun recording")
             sinks.append(rr.FileSink(str(save)))
         if spawn:
             try:
@@ -134,6 +127,7 @@ class RerunWriter:
         self._static_done = False
         self._shown: set[str] = set()  # entities holding data now (cleared when it goes away)
         self._nodes: dict[str, tuple[str, str]] = {}
+        self._series: dict[str, list[tuple[int, float, list[float]]]] = {}  # entity -> (tick, t, values) not yet sent
         self.rec.log("command", rr.SeriesLines(names=list(CMD_NAMES)), static=True)
         self.rec.log("robot/head", rr.SeriesLines(names=["yaw", "pitch"]), static=True)
         self.rec.log("metrics/timing_ms", rr.SeriesLines(names=[n.removesuffix("_ms") for n in TIMING]), static=True)
@@ -163,6 +157,21 @@ class RerunWriter:
                 ),
                 static=True,
             )
+
+    def _scalars(self, path: str, i: int, t: float, values: list[float]) -> None:
+        self._series.setdefault(path, []).append((i, t, values))
+
+    def _send_series(self) -> None:
+        """The buffered time series, one ``send_columns`` per entity: per-tick ``rr.log`` calls of
+        scalars were a third of the writer's cost; a viewer shows them at most ``SERIES_EVERY`` ticks late."""
+        for path, rows in self._series.items():
+            if rows:
+                self.rec.send_columns(
+                    path,
+                    indexes=[rr.TimeColumn(TICK_TIMELINE, sequence=[r[0] for r in rows]), rr.TimeColumn(TIMELINE, duration=[r[1] for r in rows])],
+                    columns=rr.Scalars.columns(scalars=np.asarray([r[2] for r in rows], dtype=np.float64)),
+                )
+                rows.clear()
 
     def _clear(self, path: str) -> None:
         if path in self._shown:
@@ -231,9 +240,9 @@ class RerunWriter:
                 ),
             )
         if sc.head is not None:
-            rec.log("robot/head", rr.Scalars(list(sc.head)))
+            self._scalars("robot/head", sc.i, sc.t, [float(v) for v in sc.head])
         if sc.cmd is not None:
-            rec.log("command", rr.Scalars([math.nan if v is None else float(v) for v in sc.cmd]))
+            self._scalars("command", sc.i, sc.t, [math.nan if v is None else float(v) for v in sc.cmd])
         if sc.safety:
             rec.log("safety", rr.TextLog("safety: " + ", ".join(sc.safety), level="WARN"))
         if sc.tree_text:
@@ -244,12 +253,15 @@ class RerunWriter:
                 rec.log(f"tree/nodes/{_path_part(name)}", rr.TextLog(f"{status}  {fb}".rstrip(), level=status, color=STATUS_COLORS.get(status)))
         for name in ("distance_m", "bearing_deg", "truth_distance_m"):
             if name in sc.scalars:
-                rec.log(f"metrics/{name}", rr.Scalars(sc.scalars[name]))
+                self._scalars(f"metrics/{name}", sc.i, sc.t, [sc.scalars[name]])
         if any(k in sc.scalars for k in TIMING):
-            rec.log("metrics/timing_ms", rr.Scalars([sc.scalars.get(k, math.nan) for k in TIMING]))
+            self._scalars("metrics/timing_ms", sc.i, sc.t, [sc.scalars.get(k, math.nan) for k in TIMING])
         self.ticks += 1
+        if self.ticks % SERIES_EVERY == 0:
+            self._send_series()
 
     def close(self) -> None:
+        self._send_series()
         if self._path and len(self._path) >= 2:
             self.rec.log("world/path", rr.LineStrips3D([self._path], colors=[BLUE], radii=0.015))
         self.rec.flush()
@@ -257,10 +269,13 @@ class RerunWriter:
 
 
 class RerunLogger(SceneLogger):
-    """``FollowerApp.on_tick`` callback: logs every tick of a live run to Rerun."""
+    """``FollowerApp.on_tick`` callback: logs every tick of a live run to Rerun (from a writer
+    process unless ``process=False``; :class:`~follower.viz.scene.WriterProcess` says why)."""
 
-    def __init__(self, save: Path | None = None, spawn: bool = False, connect: str | None = None, image_every: int = 1, depth_every: int = 1) -> None:
-        super().__init__(RerunWriter(save=save, spawn=spawn, connect=connect), image_every, depth_every)
+    def __init__(self, save: Path | None = None, spawn: bool = False, connect: str | None = None, image_every: int = 1, depth_every: int = 1, process: bool = True) -> None:
+        if save is not None:
+            check_writable(Path(save), "the Rerun recording")
+        super().__init__(partial(RerunWriter, save=save, spawn=spawn, connect=connect), image_every, depth_every, process=process)
 
 
 def convert_recording(directory: Path, out: Path) -> tuple[Path, int, int]:
@@ -276,4 +291,4 @@ def read_rrd(path: Path | str, index: str = TIMELINE):
     return store, store.reader(index).to_arrow_table()
 
 
-__all__ = ["ENTITIES", "RerunLogger", "RerunWriter", "blueprint", "convert_recording", "read_rrd"]
+__all__ = ["ENTITIES", "RerunLogger", "RerunWriter", "VizError", "blueprint", "convert_recording", "read_rrd"]

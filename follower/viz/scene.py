@@ -12,10 +12,16 @@ them (a recording's frames are scaled by ``frame_scale``).
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
+import pickle
+import queue
 import re
+import signal
 import time
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -23,6 +29,7 @@ import numpy as np
 import py_trees
 
 from follower.behaviors import keys
+from follower.errors import FollowerError, warn
 from follower.record import load_recording
 from follower.sim.scenario import load_scenario
 from follower.tree import build_tree
@@ -62,6 +69,7 @@ class TickScene:
     image: np.ndarray | None = None  # RGB uint8, only on ticks with a new frame
     jpeg: bytes | None = None
     depth_mm: np.ndarray | None = None  # uint16 millimetres (0 = no value), only on new depth frames
+    depth_m: np.ndarray | None = None  # the depth frame as taken (metres), until :func:`complete_scene` converts it
     image_size: tuple[int, int] | None = None  # (w, h) of the image boxes are in
     detections: list[tuple[tuple[float, float, float, float], float]] = field(default_factory=list)
     tracks: list[tuple[int, tuple[float, float, float, float], float, bool]] = field(default_factory=list)
@@ -78,6 +86,7 @@ class TickScene:
     nodes: list[tuple[str, str, str]] = field(default_factory=list)  # name, status this tick, feedback this tick
     tree_text: str = ""
     scalars: dict[str, float] = field(default_factory=dict)
+    completed: bool = False  # JPEG, 16-bit depth and the tree's rows filled (:func:`complete_scene`)
 
 
 CMD_NAMES = ("vx", "vy", "vtheta", "head_yaw", "head_pitch")
@@ -113,6 +122,22 @@ def _jpeg(img: np.ndarray, quality: int = 85) -> bytes:
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:
     d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
     return np.clip(np.round(d * 1000.0), 0, 65535).astype(np.uint16)
+
+
+def complete_scene(sc: TickScene, tree: Any, quality: int = 85) -> TickScene:
+    """Fill the costly parts of a live scene once: the JPEG, the 16-bit depth, the tree's rows and
+    text. Done where the writer runs, so a writer process takes this work off the run loop."""
+    if sc.completed:
+        return sc
+    if sc.image is not None and sc.jpeg is None:
+        sc.jpeg = _jpeg(sc.image, quality)
+    if sc.depth_m is not None and sc.depth_mm is None:
+        sc.depth_mm, sc.depth_m = depth_to_mm(sc.depth_m), None
+    if tree is not None and not sc.nodes:
+        sc.nodes = node_rows(tree, sc.snapshot)
+        sc.tree_text = tree_text(tree, sc.snapshot)
+    sc.completed = True
+    return sc
 
 
 def _to_robot(pose: tuple[float, float, float], x: float, y: float) -> tuple[float, float]:
@@ -242,6 +267,9 @@ class LiveSource:
         self.images = 0  # images handed to the writers
         self._last: tuple[int, TickScene] | None = None
 
+    def complete(self, sc: TickScene) -> TickScene:
+        return complete_scene(sc, self.tree, self.quality)
+
     _shared: dict[int, tuple[Any, LiveSource]] = {}
 
     @classmethod
@@ -266,7 +294,7 @@ class LiveSource:
 
     def _build(self, app: Any) -> TickScene:
         s = snapshot(app)
-        sc = base_scene(s, self.tree)
+        sc = base_scene(s, None)  # the tree's rows and text: complete_scene, where the writer runs
         if self.times is not None:
             for k, v in self.times.take().items():
                 sc.scalars.setdefault(k, v)
@@ -274,8 +302,7 @@ class LiveSource:
         if frame is not None and frame.seq != self._rgb_seq:
             self._rgb_seq = frame.seq
             if self._n_rgb % self.image_every == 0:
-                img = np.ascontiguousarray(frame.image)
-                sc.image, sc.jpeg = img, _jpeg(img, self.quality)
+                sc.image = np.ascontiguousarray(frame.image)
                 self.images += 1
             self._n_rgb += 1
         if frame is not None:
@@ -284,7 +311,7 @@ class LiveSource:
         if depth is not None and depth.seq != self._depth_seq:
             self._depth_seq = depth.seq
             if self._n_depth % self.depth_every == 0:
-                sc.depth_mm = depth_to_mm(depth.image)
+                sc.depth_m = depth.image
             self._n_depth += 1
         state = app.blackboard(keys.ROBOT_STATE)
         if sc.robot_pose is None and state is not None:
@@ -336,18 +363,145 @@ class RecordingSource:
             yield sc
 
 
-class SceneLogger:
-    """``FollowerApp.on_tick`` callback: hands every tick of a live run to ``writer``
-    (anything with ``log_static``, ``log`` and ``close``), through the app's shared :class:`LiveSource`."""
+class VizError(FollowerError):
+    """A viewer, an output file or a writer process could not be opened."""
 
-    def __init__(self, writer: Any, image_every: int = 1, depth_every: int = 1) -> None:
-        self.writer = writer
+
+def check_writable(path: Path, what: str) -> Path:
+    """``path`` can be created and written (its folder made), or one line saying why not."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "ab"):
+            pass
+    except OSError as e:
+        raise VizError(f"cannot write {what} {path}: {e.strerror or e}") from None
+    return path
+
+
+def _serve(inbox: Any, outbox: Any, make_writer: Callable[[], Any], profile: Any, quality: int) -> None:
+    """The writer process: pickled scenes in, the writer's file or viewer out. Answers "ready" or
+    the exception that stopped it at the start, and ("closed", CPU seconds spent writing) or what
+    went wrong at the end."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the run; the run then closes us (the file stays whole)
+    try:
+        writer = make_writer()
+        tree = build_tree(profile)
+    except Exception as e:
+        outbox.put(e if isinstance(e, FollowerError) else VizError(f"{type(e).__name__}: {e}"))
+        return
+    outbox.put("ready")
+    cpu0 = time.process_time()
+    try:
+        while (msg := inbox.get()) is not None:
+            kind, payload = pickle.loads(msg)
+            if kind == "static":
+                writer.log_static(payload)
+            else:
+                writer.log(complete_scene(payload, tree, quality))
+        writer.close()
+    except Exception as e:
+        outbox.put(f"{type(e).__name__}: {e}")
+        return
+    outbox.put(("closed", time.process_time() - cpu0))
+
+
+class WriterProcess:
+    """A scene writer (Rerun's, MCAP's) in its own process, with the writer's interface.
+
+    Building the writers' messages is Python work of 2-5 ms a tick, a tenth of the closed loop's
+    tick on 2 cores, and the simulator's renderer holds the GIL, so a thread would not take it off
+    the run loop; a process does. The loop pickles each scene (images raw, ~0.1 ms); the process
+    encodes the JPEG and the depth, draws the tree and writes. The queue is bounded: a writer that
+    falls behind slows the run rather than eat memory; one that dies is reported once and the run
+    goes on without it.
+    """
+
+    remote = True  # scenes are completed in the writer process (SceneLogger skips it here)
+    START_S = 60.0
+    CLOSE_S = 120.0
+    PUT_S = 10.0
+
+    def __init__(self, make_writer: Callable[[], Any], profile: Any, quality: int = 85, maxsize: int = 32) -> None:
+        ctx = mp.get_context("spawn")  # never fork a process that holds pybullet or libqi
+        self.name = getattr(getattr(make_writer, "func", make_writer), "__name__", "writer")
+        self._in, self._out = ctx.Queue(maxsize=maxsize), ctx.Queue()
+        self._proc = ctx.Process(target=_serve, args=(self._in, self._out, make_writer, profile, quality), name=f"follower-{self.name}", daemon=True)
+        self._proc.start()
+        try:
+            first = self._out.get(timeout=self.START_S)
+        except queue.Empty:
+            self._proc.kill()
+            raise VizError(f"the {self.name} process did not start within {self.START_S:.0f} s") from None
+        if first != "ready":
+            self._proc.join(5)
+            raise first if isinstance(first, BaseException) else VizError(str(first))
+        self.ticks = 0
+        self.dead = False
+        self.cpu_s: float | None = None  # the process's CPU time after its start-up (known after close)
+
+    def _send(self, kind: str, payload: Any) -> None:
+        if self.dead:
+            return
+        try:
+            self._in.put(pickle.dumps((kind, payload), protocol=5), timeout=self.PUT_S)
+        except queue.Full:
+            self._fail(f"the {self.name} process took no tick for {self.PUT_S:.0f} s")
+            return
+        if not self._proc.is_alive():
+            try:
+                why = str(self._out.get_nowait())
+            except queue.Empty:
+                why = f"the {self.name} process exited ({self._proc.exitcode})"
+            self._fail(why)
+
+    def _fail(self, why: str) -> None:
+        self.dead = True
+        self._in.cancel_join_thread()  # what is still queued for a dead reader is dropped, not waited for at exit
+        warn(f"{self.name}: {why}; the run goes on without it", key=f"writer-process-{id(self)}")
+
+    def log_static(self, st: StaticScene | None) -> None:
+        self._send("static", st)
+
+    def log(self, sc: TickScene) -> None:
+        self._send("tick", sc)
+        self.ticks += 1
+
+    def close(self) -> None:
+        """Wait for the writer to write what it was sent and close its file."""
+        if not self.dead:
+            try:
+                self._in.put(None, timeout=self.PUT_S)
+                msg = self._out.get(timeout=self.CLOSE_S)
+            except (queue.Full, queue.Empty):
+                msg = f"the {self.name} process did not finish within {self.CLOSE_S:.0f} s"
+            if isinstance(msg, tuple) and msg[0] == "closed":
+                self.cpu_s = float(msg[1])
+            else:
+                self._fail(str(msg))
+        self._proc.join(10)
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._in.close()
+        self._out.close()
+
+
+class SceneLogger:
+    """``FollowerApp.on_tick`` callback: hands every tick of a live run to the writer that
+    ``make_writer`` builds (anything with ``log_static``, ``log`` and ``close``), through the app's
+    shared :class:`LiveSource`; in a :class:`WriterProcess` unless ``process=False``."""
+
+    def __init__(self, make_writer: Callable[[], Any], image_every: int = 1, depth_every: int = 1, process: bool = True) -> None:
+        self.make_writer = make_writer
+        self.process = process
+        self.writer: Any = None
         self.image_every, self.depth_every = image_every, depth_every
         self.source: LiveSource | None = None
         self._app: Any = None
 
     def attach(self, app: Any) -> SceneLogger:
         """Log ``app`` from its next tick (after ``setup()``: the stage timers wrap its detector and tracker)."""
+        if self.writer is None:
+            self.writer = WriterProcess(self.make_writer, app.profile) if self.process else self.make_writer()
         self._app = app
         self.source = LiveSource.shared(app, self.image_every, self.depth_every)
         self.writer.log_static(self.source.static)
@@ -359,10 +513,12 @@ class SceneLogger:
         if self.source is None or self._app is not app:
             self.attach(app)
         assert self.source is not None
-        self.writer.log(self.source.scene(app))
+        sc = self.source.scene(app)
+        self.writer.log(sc if getattr(self.writer, "remote", False) else self.source.complete(sc))
 
     def close(self) -> None:
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
 
 
 def write_recording(directory: Any, writer: Any) -> None:
@@ -376,4 +532,4 @@ def write_recording(directory: Any, writer: Any) -> None:
         writer.close()
 
 
-__all__ = ["LiveSource", "RecordingSource", "SceneLogger", "StaticScene", "TickScene", "base_scene", "node_rows", "tree_text", "write_recording"]
+__all__ = ["LiveSource", "RecordingSource", "SceneLogger", "StaticScene", "TickScene", "VizError", "WriterProcess", "base_scene", "check_writable", "complete_scene", "node_rows", "tree_text", "write_recording"]
