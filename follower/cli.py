@@ -365,6 +365,9 @@ def eval_tracking_cmd(
     lookalike_fraction: Annotated[
         float, typer.Option("--lookalike-fraction", help="Fraction of the crossers dressed like the target (CIE76 dE < 15, same height), 0-1.", min=0.0, max=1.0)
     ] = 0.0,
+    depth: Annotated[
+        bool, typer.Option("--depth/--no-depth", help="Detections carry odometry-frame positions as the depth pose gives them (truth + 3 cm noise, 5 % missing); --no-depth: image only.")
+    ] = True,
 ) -> None:
     """HOTA, MOTA, IDF1, ID switches, target_kept_rate and identity by truth (hijacks) on scripted crossings and occlusions."""
     from follower.eval.tracking import eval_tracking  # lazy: per command
@@ -377,7 +380,7 @@ def eval_tracking_cmd(
         from follower.perception.detector import make_detector  # lazy: per command
 
         detector = make_detector(prof.detector, prof.resolve)
-    m = eval_tracking(sequences=sequences, seed=seed, out=out, profile=prof, detector=detector, lookalike_fraction=lookalike_fraction)
+    m = eval_tracking(sequences=sequences, seed=seed, out=out, profile=prof, detector=detector, lookalike_fraction=lookalike_fraction, depth=depth)
     _print_metrics(m, ("HOTA", "MOTA", "IDF1", "id_switches", "target_kept_rate", "wrong_person_ticks", "wrong_person_s", "hijacks", "target_id_switches", "ms_per_frame"), out)
 
 

@@ -521,3 +521,22 @@ def test_someone_appearing_where_the_target_could_not_have_been_is_never_taken()
     tid = hist[5][0]
     assert all(h.get(1) != tid for h in hist)
     assert trk.chosen_candidate() is None and trk.target() is None
+
+
+def test_a_track_that_jumps_to_someone_else_leaves_its_sightings_behind():
+    # a track noted the target (g 0.02) at A, then, during a head sweep, took a look-alike 2.7 m
+    # away (g 0.11): the look around must choose A, not wherever the track ended up
+    from follower.perception.target_identity import LossEpisode
+
+    ep = LossEpisode(t_lost=0.0, same_m=0.4, ratio=0.8)
+    ep.note(2, 0.02, (0.4, -1.2), 6.0)
+    ep.note(2, 0.11, (-2.3, -0.6), 11.0, full_view=True)
+    ep.looked_around()
+    assert ep.chosen is not None and ep.chosen.xy == (0.4, -1.2)
+    assert not ep.is_chosen(2, (-2.3, -0.6), 11.1)  # the track itself, now elsewhere, is not the chosen one
+    assert ep.is_chosen(7, (0.45, -1.15), 12.0)  # whoever is seen at A is
+    # a track that stays put is one person: its best look counts, nothing is split
+    ep2 = LossEpisode(t_lost=0.0, same_m=0.4, ratio=0.8)
+    ep2.note(3, 0.05, (1.0, 1.0), 5.0)
+    ep2.note(3, 0.03, (1.1, 1.05), 6.0)
+    assert len(ep2.notes) == 1 and ep2.notes[3].g == 0.03

@@ -185,6 +185,8 @@ class LossEpisode:
     cannot be told apart, the episode is ambiguous and the robot asks instead of guessing. So is
     it when someone was seen only in views too poor to judge (cut by the image border, e.g. a
     person so close that only the torso shows): the best of the others is not clearly the target.
+    A track's notes are one person only while it stays in one place: when it jumps (two look-alikes,
+    the head sweeping between them), the sightings before the jump are kept as a note of their own.
     Notes of one person (two tracks at the same place, e.g. before and after a head sweep) are
     merged by position: within ``same_m`` plus a slow walk between the two sightings, at most
     ``2 * same_m`` (a chosen person who walked further is not taken back on position alone).
@@ -201,9 +203,16 @@ class LossEpisode:
         self.chosen: CandidateNote | None = None
         self.alike = 0  # people that could not be told apart at the last decision (0: decided)
         self.unjudged: dict[int, CandidateNote] = {}  # seen only in views too poor to judge
+        self._split = 0  # keys (negative) of sightings a track left behind when it jumped to someone else
 
     def note(self, uid: int, g: float, xy: tuple[float, float] | None, t: float, full_view: bool = True) -> None:
         n = self.notes.get(uid)
+        if n is not None and not self._same(n, CandidateNote(uid, g, xy, t)) and xy is not None and n.xy is not None:
+            # the track jumped to someone else (two look-alikes, a head sweep between them): what it
+            # saw until now stays a sighting of its own, at its own place, and may still be chosen
+            self._split -= 1
+            self.notes[self._split] = CandidateNote(self._split, n.g, n.xy, n.t, n.full_view)
+            n = None
         if n is None:
             self.notes[uid] = CandidateNote(uid, g, xy, t, full_view)
         else:
@@ -262,9 +271,12 @@ class LossEpisode:
         self.chosen = best
 
     def is_chosen(self, uid: int, xy: tuple[float, float] | None, t: float) -> bool:
-        """Whether a track (``uid`` at ``xy`` now) is the chosen person: the same track, or at
-        the chosen one's place."""
+        """Whether a track (``uid`` at ``xy`` now) is the chosen person: at the chosen one's place
+        (with depth; the same track and a track that moved away are not enough), or without
+        depth the same track."""
         c = self.chosen
         if c is None:
             return False
-        return uid == c.uid or self._same(c, CandidateNote(uid, c.g, xy, t))
+        if xy is None or c.xy is None:
+            return uid == c.uid
+        return self._same(c, CandidateNote(uid, c.g, xy, t))

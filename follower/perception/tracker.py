@@ -735,6 +735,11 @@ class Tracker:
             tr.reacquire_streak = 0
             tr.gallery_distances.clear()
             return None
+        if self._late(tr) and not (ep is not None and ep.is_chosen(tr.uid, tr.det_xy, fr.t)):
+            # noted; the look around decides (two late look-alikes in one view are no ambiguity
+            # yet: holding for them would stop the search before it has seen everyone)
+            tr.reacquire_streak = 0
+            return None
         if not ratio_ok(g, second, self.cfg.candidate_ratio):
             n_alike = sum(1 for c in cands[1:] if not ratio_ok(g, c[0], self.cfg.candidate_ratio)) + 1
             self._note_ambiguity(fr, n_alike, f"{n_alike} candidates, cannot tell")
@@ -745,9 +750,6 @@ class Tracker:
             self._note_ambiguity(fr, 1, "1 candidate, as like someone seen beside the target")
             tr.reacquire_streak = 0
             tr.gallery_distances.clear()
-            return None
-        if self._late(tr) and not (ep is not None and ep.is_chosen(tr.uid, tr.det_xy, fr.t)):
-            tr.reacquire_streak = 0  # noted; the look around decides
             return None
         tr.reacquire_streak += 1
         tr.gallery_distances.append(g)

@@ -65,11 +65,13 @@ def eval_tracking(
     use_ego: bool = True,
     log: Callable[[str], None] = print,
     lookalike_fraction: float = 0.0,
+    depth: bool = True,
 ) -> dict:
     """Generate/reuse ``sequences`` sequences under ``out/sequences``, track, write ``out/metrics.json``.
 
     ``embedder`` overrides ``profile.tracker.embedder`` (``cnn`` or ``histogram``); ``detector`` (a
-    project Detector) replaces the noisy truth boxes.
+    project Detector) replaces the noisy truth boxes. ``depth``: detections carry their
+    odometry-frame positions (:func:`~follower.eval.tracking.run.with_positions`).
     """
     if not 0.0 <= lookalike_fraction <= 1.0:
         raise ConfigError(f"lookalike fraction must be in [0, 1], got {lookalike_fraction}")
@@ -79,11 +81,11 @@ def eval_tracking(
     paths = ensure_sequences(sequences, seed, out / "sequences", profile, log, lookalike_fraction)
     emb = make_embedder(cfg, profile.resolve)
     seqs, results = [], []
-    for p in paths:
+    for i, p in enumerate(paths):
         seq = load_sequence(p)
         trk = Tracker(cfg, emb, seq.camera, auto_lock=False)
         seqs.append(seq)
-        results.append(run_sequence(seq, trk, detector, use_ego))
+        results.append(run_sequence(seq, trk, detector, use_ego, depth=depth, seed=seed * 1000 + i))
     metrics = score(seqs, results)
     metrics.update({
         "seed": seed,
@@ -91,6 +93,8 @@ def eval_tracking(
         "detections": "project detector" if detector is not None else "ground-truth boxes with noise",
         "ego_motion_compensation": use_ego,
         "lookalike_fraction": lookalike_fraction,
+        "depth": "truth + 3 cm noise, 5 % missing (run.with_positions)" if depth else None,
+        "looked_around": "every frame while the target is lost (the scripted camera sees the whole scene)",
     })
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))

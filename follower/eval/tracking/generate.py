@@ -86,7 +86,7 @@ def generate_sequence(
             for tr in world.truth():
                 if tr.box is None:
                     continue
-                gt.append([k, tr.person_id, *tr.box, tr.visible_fraction])
+                gt.append([k, tr.person_id, *tr.box, tr.visible_fraction, tr.x, tr.y])
                 gts.append((tr.person_id, tr.box, tr.visible_fraction))
             dets += noisy_detections(k, gts, rng, info.width, info.height)
     finally:
@@ -97,7 +97,7 @@ def generate_sequence(
         frames=frames,
         t=np.asarray(ts),
         ego=np.asarray(ego, dtype=np.float64),
-        gt=np.asarray(gt, dtype=np.float64).reshape(-1, 7),
+        gt=np.asarray(gt, dtype=np.float64).reshape(-1, 9),
         dets=np.asarray(dets, dtype=np.float64).reshape(-1, 6),
         target_id=int(target_id),
         camera=info,

@@ -13,7 +13,7 @@ from follower.types import CameraInfo, Detection
 FPS = 15.0
 SEQ_SECONDS = 8.0
 KINDS = ("crossing", "occlusion", "turn", "lookalike")
-FORMAT_VERSION = 2  # 2: the solid-torso person model
+FORMAT_VERSION = 3  # 2: the solid-torso person model; 3: people's positions in the truth
 GT_MIN_VISIBLE = 0.3
 
 
@@ -24,7 +24,8 @@ class TrackingSequence:
     frames: list[bytes]  # JPEG
     t: np.ndarray  # (F,)
     ego: np.ndarray  # (F, 2) d_yaw, d_pitch since the previous frame
-    gt: np.ndarray  # (G, 7) frame, person_id, x1, y1, x2, y2, visible_fraction (every person with a visible pixel)
+    gt: np.ndarray  # (G, 9) frame, person_id, x1, y1, x2, y2, visible_fraction, x, y (every person with a visible
+    # pixel; x, y: odometry frame, m; the robot only turns in place, so odometry is the world)
     dets: np.ndarray  # (D, 6) frame, x1, y1, x2, y2, score (truth + noise)
     target_id: int
     camera: CameraInfo
@@ -42,6 +43,11 @@ class TrackingSequence:
     def truth(self, k: int, min_visible: float = GT_MIN_VISIBLE) -> tuple[np.ndarray, np.ndarray]:
         rows = self.gt[(self.gt[:, 0] == k) & (self.gt[:, 6] >= min_visible)]
         return rows[:, 1].astype(np.int64), rows[:, 2:6]
+
+    def positions(self, k: int, min_visible: float = GT_MIN_VISIBLE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(ids, boxes, xy)`` of the people in frame ``k`` (``xy``: odometry frame, m)."""
+        rows = self.gt[(self.gt[:, 0] == k) & (self.gt[:, 6] >= min_visible)]
+        return rows[:, 1].astype(np.int64), rows[:, 2:6], rows[:, 7:9]
 
     def __len__(self) -> int:
         return len(self.frames)
