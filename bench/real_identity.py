@@ -174,21 +174,15 @@ def contact_sheet(
 
 
 def write_png(path: Path, bgr: np.ndarray, max_kb: int) -> str:
-    """Write ``bgr`` as PNG; above ``max_kb`` retry with a 256, 128, then 64 colour palette (Pillow,
-    if installed). How it was written."""
-    cv2.imwrite(str(path), bgr, [cv2.IMWRITE_PNG_COMPRESSION, 9])
-    if max_kb <= 0 or path.stat().st_size <= max_kb * 1024:
-        return "full colour"
-    try:
-        from PIL import Image
-    except ImportError:
-        return "full colour (over budget; Pillow missing for a palette)"
-    img = Image.fromarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-    for n in (256, 128, 64):
-        img.quantize(colors=n, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(path, optimize=True)
-        if path.stat().st_size <= max_kb * 1024:
-            break
-    return f"{n}-colour palette"
+    """Write ``bgr`` as PNG; above ``max_kb`` shrink it by 0.85 steps until it fits. How it was written."""
+    scale = 1.0
+    img = bgr
+    while True:
+        cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        if max_kb <= 0 or path.stat().st_size <= max_kb * 1024 or scale < 0.3:
+            return "full size" if scale == 1.0 else f"scaled {scale:.2f} to fit {max_kb} KB"
+        scale *= 0.85
+        img = cv2.resize(bgr, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
 
 
 # ----------------------------------------------------------------------------- figures
@@ -311,13 +305,22 @@ def main(argv: list[str] | None = None) -> int:
                     help="at most this many tiles in target_sheet.png (the frames with a target box, evenly thinned; 0: none)")
     ap.add_argument("--target-cols", type=int, default=14, help="tiles per target_sheet.png row")
     ap.add_argument("--max-kb", type=int, default=380,
-                    help="a sheet PNG over this size is written with a colour palette (0: never)")
+                    help="a sheet PNG over this size is written smaller (0: never)")
     ap.add_argument("--crops", action="store_true", help="also write every frame's target crop to OUT/crops/")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--out", type=Path, default=Path("out/bench/real_identity"), help="output folder")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file (make bench)")
     a = ap.parse_args(argv)
     if a.every < 1:
         ap.error("--every must be >= 1")
+    if not Path(a.video).exists():
+        why = (f"{a.video} not found: the real footage is Debian's opencv-doc examples "
+               "(apt-get download opencv-doc && dpkg -x opencv-doc_*.deb /tmp/ocvdoc/x); skipped")
+        print(why)
+        if a.json:
+            a.json.parent.mkdir(parents=True, exist_ok=True)
+            a.json.write_text(json.dumps({"skipped": why}) + "\n", encoding="utf-8")
+        return 0
 
     code = code_state()  # before the run: the code it imports is this
     prof = load_profile(a.profile, [f"detector.kind={a.detector}", *a.sets])
@@ -355,6 +358,9 @@ def main(argv: list[str] | None = None) -> int:
             if r["crop"] is not None:
                 cv2.imwrite(str(cdir / f"{i:04d}_u{r['uid']}.jpg"), cv2.cvtColor(r["crop"], cv2.COLOR_RGB2BGR))
     (a.out / "real_identity.json").write_text(json.dumps(fig, indent=1) + "\n", encoding="utf-8")
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(fig, indent=1) + "\n", encoding="utf-8")
     print_table(fig, sheet_path)
     return 0
 

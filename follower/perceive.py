@@ -290,8 +290,14 @@ def perceive(
     write_frames: str = "auto",
     progress: bool = True,
     detector: Any = None,
+    look_around: bool = True,
 ) -> dict[str, Any]:
     """Run detector -> tracker (-> pose with depth) over ``source``; write the outputs; the summary.
+
+    ``look_around``: footage has no search, so while the target is lost the tracker is told every
+    frame that it has seen all there is to see (:meth:`Tracker.looked_around`): a person first seen
+    after the loss is then judged against everyone it has noted, instead of waiting forever for a
+    sweep of the robot's gaze (False: the robot's rule without its search, never re-acquired late).
 
     ``width`` rescales every input frame to that width first (e.g. 320: what Pepper's top camera
     gives); ``write_frames``: ``auto`` (video for a video source, PNGs otherwise), ``video``,
@@ -335,6 +341,8 @@ def perceive(
                 dets = det.detect(rgb)
                 t1 = time.perf_counter()
                 tracker.update(dets, rgb, fr.t)
+                if look_around and tracker.target_id is not None and tracker.target() is None:
+                    tracker.looked_around()
                 t2 = time.perf_counter()
                 tracks = tracker.tracks()
                 target = tracker.target()
