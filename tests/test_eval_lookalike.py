@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -10,6 +11,8 @@ from typer.testing import CliRunner
 from follower.cli import app as cli_app
 from follower.config import load_profile
 from follower.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parent.parent
 
 IDENTITY_KEYS = ("wrong_person_ticks", "wrong_person_s", "hijacks")
 
@@ -73,3 +76,32 @@ def test_eval_cli_lists_the_lookalike_options():
     assert all(o in rec.output for o in ("--bystanders", "--lookalike", "--bystander-motion"))
     trk = runner.invoke(cli_app, ["eval", "tracking", "--help"], env={"COLUMNS": "200"})
     assert "--lookalike-fraction" in trk.output
+
+
+@pytest.mark.skipif(not (ROOT / "models" / "detector.onnx").exists() or not (ROOT / "models" / "reid.onnx").exists(), reason="models not built")
+def test_a_look_alike_crossing_close_in_front_of_the_target_in_pybullet_does_not_take_its_box():
+    """The home look-alike scene, camera perception: at ~14.8 s a person in the target's clothes
+    (shirt ΔE ~4) crosses 0.38 m in front of it, one detector box over both with the crosser's
+    depth. The followed box must never cover the crosser, and the target must be followed again
+    once it steps out (it was hijacked for the rest of the run before: 777 wrong ticks)."""
+    from follower.app import FollowerApp
+    from follower.behaviors import keys
+    from follower.eval import identity
+
+    prof = load_profile("sim", ["perception=camera", "controller.kind=proportional"])
+    app = FollowerApp(prof, scenario="home_lookalike", seed=0)
+    app.setup()
+    ident = identity.IdentityLog(prof.dt)
+    labels = []
+    try:
+        w = app.world
+        while w.t < 18.5:
+            app.tick()
+            box = getattr(app.blackboard(keys.TARGET), "box", None)
+            labels.append((w.t, ident.add_truth(w.t, box, w.truth(), w.target_id)))
+            app.robot.advance(prof.dt)
+    finally:
+        app.shutdown()
+    assert ident.summary()["wrong_person_ticks"] == 0
+    assert any(lb == identity.RIGHT for t, lb in labels if t < 14.5)
+    assert sum(lb == identity.RIGHT for t, lb in labels if t > 16.5) >= 15, "the target was not followed again after the crossing"

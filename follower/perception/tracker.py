@@ -275,7 +275,7 @@ class Tracker:
         self._apply_matches(fr, matches)  # 6
         self._age_and_delete()
         self._start_tracks(fr, {i for _, i in matches}, image)
-        self._merge_duplicates()
+        self._merge_duplicates(fr.t)
         self._update_target(fr)  # 7
         self._update_ambiguity(fr)
         return [tr.to_track() for tr in self._tracks if tr.state == CONFIRMED and tr.time_since_update == 0]
@@ -540,6 +540,9 @@ class Tracker:
         for c, i in enumerate(cols):
             if row[c] >= _INF and not fr.target_lost:
                 continue
+            if not fr.target_lost and self._nearer_someone_else(fr, i, j):
+                row[c] = _INF
+                continue
             if fr.target_lost or fr.contested[i]:
                 g = self._target_may_take(fr, i, j)
                 if g is None or g > self.cfg.reacquire_distance:
@@ -712,6 +715,8 @@ class Tracker:
                 continue
             elsewhere = {o.uid for o in seen_now if o is not tr}
             g_k, neg = self._galleries.negative_margin(f, elsewhere)
+            if self._where_target_should_be(tr, fr.t):
+                neg = float("inf")  # the target stepping out of an occlusion, where its motion said
             cands.append((self._galleries.target_distance(f), neg if ratio_ok(g_k, neg, self.cfg.negative_ratio) else -1.0, tr))
         if not cands:
             return None
@@ -832,6 +837,55 @@ class Tracker:
             return None  # as like someone seen beside the target as like the target
         return g
 
+    NEARER_M = 0.1  # how much nearer another person's predicted place a detection must be to be theirs
+
+    def _where_target_should_be(self, tr: _Track, t: float) -> bool:
+        """Whether ``tr`` was first seen, within ``coast_s`` of the loss, inside ``xy_gate_m`` of
+        where the target's motion carried it, and no other live person should be nearer there.
+
+        That is the target reappearing from behind whoever hid it (the crosser is tracked
+        elsewhere): it is taken back on appearance alone, without the test against the negatives
+        (which a look-alike crosser, seen beside the target in several short tracks, would fail)."""
+        ep = self._episode
+        if tr.first_fix is None or ep is None:
+            return False
+        t_first, xy = tr.first_fix
+        if not 0.0 <= t_first - ep.t_lost <= self.cfg.coast_s:
+            return False
+        r = self._target_motion.region(t_first, self.cfg.xy_gate_m, self.cfg.coast_s, grace_s=float("inf"))
+        if r is None:
+            return False
+        d = float(np.hypot(xy[0] - r[0][0], xy[1] - r[0][1]))
+        if d > r[1]:
+            return False
+        for o in self._tracks:
+            if o is tr or o.state != CONFIRMED or o.time_since_update > 2 or o.track_id == self.target_id:
+                continue
+            ro = o.motion.region(t_first, 0.0, self.cfg.coast_s)
+            if ro is not None and float(np.hypot(xy[0] - ro[0][0], xy[1] - ro[0][1])) < d + self.NEARER_M:
+                return False
+        return True
+
+    def _nearer_someone_else(self, fr: _Frame, i: int, j: int) -> bool:
+        """Whether detection ``i``'s depth position is clearly nearer where another live, confirmed
+        person should be now than where the target (track ``j``) should be: then it is theirs,
+        whatever the boxes and clothes say (a look-alike crossing in front of the target, one box
+        over both, its depth the crosser's)."""
+        xy = fr.det_xy(i)
+        if xy is None:
+            return False
+        me = self._tracks[j].motion.region(fr.t, 0.0, self.cfg.coast_s)
+        if me is None:
+            return False
+        d_me = float(np.hypot(xy[0] - me[0][0], xy[1] - me[0][1]))
+        for k, o in enumerate(self._tracks):
+            if k == j or o.state != CONFIRMED or o.time_since_update > 2:
+                continue
+            r = o.motion.region(fr.t, 0.0, self.cfg.coast_s)
+            if r is not None and float(np.hypot(xy[0] - r[0][0], xy[1] - r[0][1])) + self.NEARER_M < d_me:
+                return True
+        return False
+
     def _in_target_region(self, xy: tuple[float, float] | None, t: float) -> bool:
         """Whether a person at ``xy`` can be the target (True without depth, or without a fix)."""
         if xy is None:
@@ -935,13 +989,22 @@ class Tracker:
     def _kf_update(self, tr: _Track, box: np.ndarray, score: float) -> None:
         tr.kf.update(_xyxy_to_z(box).reshape(4, 1), R=self._measurement_cov(tr, score))
 
-    def _merge_duplicates(self) -> None:
+    def _apart_in_depth(self, a: _Track, b: _Track, t: float) -> bool:
+        ra = a.motion.region(t, 0.0, self.cfg.coast_s)
+        rb = b.motion.region(t, 0.0, self.cfg.coast_s)
+        if ra is None or rb is None:
+            return False
+        return float(np.hypot(*(ra[0] - rb[0]))) > self.cfg.xy_gate_m
+
+    def _merge_duplicates(self, t: float) -> None:
         """Two confirmed tracks on one person (one born while the other coasted, or two that take
         turns on a walking person's box as its width swings with the gait): drop the lost one
         when it sits on the matched one (IoU, or same centre and height) and looks the same.
 
         The matched track keeps its id, except that the older id survives when both are not the
         target; a lost *target* is never merged into another track (that is re-acquisition's job).
+        Two tracks whose depth positions are more than ``xy_gate_m`` apart are two people, however
+        much their boxes overlap.
         """
         conf = [tr for tr in self._tracks if tr.state == CONFIRMED]
         matched = [tr for tr in conf if tr.time_since_update == 0]
@@ -961,6 +1024,8 @@ class Tracker:
                 same_place = abs(zl[0] - zm[0]) < 0.25 * h and abs(zl[1] - zm[1]) < 0.1 * h and abs(zl[3] - zm[3]) < 0.15 * h
                 if not (iou[a, b] > self.DUPLICATE_IOU or same_place):
                     continue
+                if self._apart_in_depth(other, keep, t):
+                    continue  # one box in front of another, two people (a crosser passing the target)
                 if other.feature is not None and keep.feature is not None:
                     if 1.0 - float(other.feature @ keep.feature) > 0.5 * self.cfg.max_appearance_distance:
                         continue
