@@ -535,24 +535,9 @@ def test_a_track_that_jumps_to_someone_else_leaves_its_sightings_behind():
     assert ep.chosen is not None and ep.chosen.xy == (0.4, -1.2)
     assert not ep.is_chosen(2, (-2.3, -0.6), 11.1)  # the track itself, now elsewhere, is not the chosen one
     assert ep.is_chosen(7, (0.45, -1.15), 12.0)  # whoever is seen at A is
-    # a track that stays put is one person: its looks are pooled (median), nothing is split
+    # a track that stays put is one person: its best look counts, nothing is split
     ep2 = LossEpisode(t_lost=0.0, same_m=0.4, ratio=0.8)
     for k, g in enumerate((0.05, 0.03, 0.04)):
         ep2.note(3, g, (1.0 + 0.05 * k, 1.0), 5.0 + k / 15)
-    assert len(ep2.notes) == 1 and abs(ep2.notes[3].g - 0.04) < 1e-9
-
-
-def test_one_lucky_look_does_not_make_a_look_alike_the_best():
-    # the target gave 10 looks around 0.04; a look-alike 30 looks around 0.07, one of them 0.01
-    # (noise): by the lowest look the look-alike would win; by the median the target does
-    from follower.perception.target_identity import LossEpisode
-
-    rng = np.random.default_rng(0)
-    ep = LossEpisode(t_lost=0.0, same_m=0.4, ratio=0.8)
-    for k in range(10):
-        ep.note(1, 0.04 + rng.normal(0, 0.003), (1.0, 0.5), 4.0 + k / 15)
-    for k in range(30):
-        ep.note(2, 0.01 if k == 12 else 0.07 + rng.normal(0, 0.004), (-1.0, 1.5), 6.0 + k / 15)
-    best = ep.people()[0]
-    assert best.uid == 1
+    assert len(ep2.notes) == 1 and ep2.notes[3].g == 0.03
 

@@ -17,7 +17,7 @@ Used by :class:`follower.perception.tracker.Tracker`; no state of the tracker's 
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -166,32 +166,13 @@ def ratio_ok(best: float, second: float, ratio: float, floor: float = RATIO_FLOO
 
 @dataclass
 class CandidateNote:
-    """One person seen while the target was lost who passed every identity gate.
-
-    ``g`` is the median gallery distance of its looks, not the lowest: the lowest of many noisy
-    looks favours whoever was seen longest (a look-alike in view for 30 frames will give one lucky
-    0.02), and the comparison between people must be like with like."""
+    """One person seen while the target was lost who passed every identity gate."""
 
     uid: int  # the internal id of the track it was seen as
-    g0: float  # gallery distance of the first look
+    g: float  # lowest gallery distance seen (the best look it gave)
     xy: tuple[float, float] | None  # last odometry-frame position
     t: float  # when it was last seen
     full_view: bool = True  # seen at least once whole (not cut by the image border)
-    looks: list[float] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        if not self.looks:
-            self.looks = [self.g0]
-
-    def add(self, g: float) -> None:
-        self.looks.append(g)
-        del self.looks[: -self.MAX_LOOKS]
-
-    @property
-    def g(self) -> float:
-        return float(np.median(self.looks))
-
-    MAX_LOOKS = 45  # 3 s of looks at 15 Hz
 
 
 class LossEpisode:
@@ -230,13 +211,12 @@ class LossEpisode:
             # the track jumped to someone else (two look-alikes, a head sweep between them): what it
             # saw until now stays a sighting of its own, at its own place, and may still be chosen
             self._split -= 1
-            self.notes[self._split] = CandidateNote(self._split, n.g0, n.xy, n.t, n.full_view, list(n.looks))
+            self.notes[self._split] = CandidateNote(self._split, n.g, n.xy, n.t, n.full_view)
             n = None
         if n is None:
             self.notes[uid] = CandidateNote(uid, g, xy, t, full_view)
         else:
-            n.add(g)
-            n.t = t
+            n.g, n.t = min(n.g, g), t
             n.xy = xy if xy is not None else n.xy
             n.full_view = n.full_view or full_view
         self.unjudged.pop(uid, None)
@@ -262,16 +242,15 @@ class LossEpisode:
         return float(np.hypot(a.xy[0] - b.xy[0], a.xy[1] - b.xy[1])) <= self.same_m + slack
 
     def people(self) -> list[CandidateNote]:
-        """The notes merged into people (their looks pooled), best-looking first."""
+        """The notes merged into people, best-looking first (each person keeps its best note)."""
         out: list[CandidateNote] = []
         for n in sorted(self.notes.values(), key=lambda n: n.g):
             same = next((p for p in out if self._same(n, p)), None)
             if same is None:
-                out.append(CandidateNote(n.uid, n.g0, n.xy, n.t, n.full_view, list(n.looks)))
+                out.append(CandidateNote(n.uid, n.g, n.xy, n.t, n.full_view))
             else:
                 same.full_view = same.full_view or n.full_view
-                same.looks += n.looks
-        return sorted(out, key=lambda p: p.g)
+        return out
 
     def looked_around(self) -> None:
         self.looked = True
