@@ -275,7 +275,7 @@ class Tracker:
         self._apply_matches(fr, matches)  # 6
         self._age_and_delete()
         self._start_tracks(fr, {i for _, i in matches}, image)
-        self._merge_duplicates(fr.t)
+        self._merge_duplicates()
         self._update_target(fr)  # 7
         self._update_ambiguity(fr)
         return [tr.to_track() for tr in self._tracks if tr.state == CONFIRMED and tr.time_since_update == 0]
@@ -989,22 +989,13 @@ class Tracker:
     def _kf_update(self, tr: _Track, box: np.ndarray, score: float) -> None:
         tr.kf.update(_xyxy_to_z(box).reshape(4, 1), R=self._measurement_cov(tr, score))
 
-    def _apart_in_depth(self, a: _Track, b: _Track, t: float) -> bool:
-        ra = a.motion.region(t, 0.0, self.cfg.coast_s)
-        rb = b.motion.region(t, 0.0, self.cfg.coast_s)
-        if ra is None or rb is None:
-            return False
-        return float(np.hypot(*(ra[0] - rb[0]))) > self.cfg.xy_gate_m
-
-    def _merge_duplicates(self, t: float) -> None:
+    def _merge_duplicates(self) -> None:
         """Two confirmed tracks on one person (one born while the other coasted, or two that take
         turns on a walking person's box as its width swings with the gait): drop the lost one
         when it sits on the matched one (IoU, or same centre and height) and looks the same.
 
         The matched track keeps its id, except that the older id survives when both are not the
         target; a lost *target* is never merged into another track (that is re-acquisition's job).
-        Two tracks whose depth positions are more than ``xy_gate_m`` apart are two people, however
-        much their boxes overlap.
         """
         conf = [tr for tr in self._tracks if tr.state == CONFIRMED]
         matched = [tr for tr in conf if tr.time_since_update == 0]
@@ -1024,8 +1015,6 @@ class Tracker:
                 same_place = abs(zl[0] - zm[0]) < 0.25 * h and abs(zl[1] - zm[1]) < 0.1 * h and abs(zl[3] - zm[3]) < 0.15 * h
                 if not (iou[a, b] > self.DUPLICATE_IOU or same_place):
                     continue
-                if self._apart_in_depth(other, keep, t):
-                    continue  # one box in front of another, two people (a crosser passing the target)
                 if other.feature is not None and keep.feature is not None:
                     if 1.0 - float(other.feature @ keep.feature) > 0.5 * self.cfg.max_appearance_distance:
                         continue
