@@ -49,7 +49,9 @@ detector:
   threads: 1                 # onnxruntime threads (1 is faster on 2 busy cores)
 
 tracker:
-  embedder: cnn
+  # cnn+colour: the re-id CNN and part colour histograms, and after a look around the robot picks
+  # someone only if both cues agree (README, "Who the target is"); cnn: the CNN alone
+  embedder: cnn+colour
   reid_model: models/reid.onnx
 
 pose:

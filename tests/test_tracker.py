@@ -541,3 +541,34 @@ def test_a_track_that_jumps_to_someone_else_leaves_its_sightings_behind():
         ep2.note(3, g, (1.0 + 0.05 * k, 1.0), 5.0 + k / 15)
     assert len(ep2.notes) == 1 and ep2.notes[3].g == 0.03
 
+
+
+def test_with_two_cues_the_choice_needs_both_to_agree():
+    # cnn+colour: person 1 is best by the combined distance, but the part colours put person 2
+    # nearer the target: the two witnesses disagree, so the robot asks instead of choosing
+    from follower.perception.target_identity import LossEpisode
+
+    ep = LossEpisode(t_lost=0.0, same_m=0.4, ratio=0.8)
+    ep.note(1, 0.02, (1.0, 0.5), 4.0, cues=(0.01, 0.12))
+    ep.note(2, 0.12, (-1.0, 1.5), 6.0, cues=(0.20, 0.05))
+    ep.looked_around()
+    assert ep.chosen is None and ep.alike == 2
+    # when both cues agree, the clearly best is chosen
+    ep2 = LossEpisode(t_lost=0.0, same_m=0.4, ratio=0.8)
+    ep2.note(1, 0.02, (1.0, 0.5), 4.0, cues=(0.01, 0.04))
+    ep2.note(2, 0.12, (-1.0, 1.5), 6.0, cues=(0.20, 0.05))
+    ep2.looked_around()
+    assert ep2.chosen is not None and ep2.chosen.uid == 1
+
+
+def test_cue_distances_are_each_cues_own_cosine_distance():
+    from follower.perception.target_identity import Galleries
+
+    w = 0.5
+    a = np.array([1.0, 0.0]), np.array([0.0, 1.0])  # cnn part, colour part of the gallery entry
+    g = Galleries(10, 10, parts=((0, 2, 1 - w), (2, 4, w)))
+    g.add_target(np.r_[a[0] * np.sqrt(1 - w), a[1] * np.sqrt(w)])
+    f = np.r_[np.array([1.0, 0.0]) * np.sqrt(1 - w), np.array([1.0, 0.0]) * np.sqrt(w)]  # same cnn, other colour
+    d_cnn, d_col = g.cue_distances(f)
+    assert abs(d_cnn) < 1e-6 and abs(d_col - 1.0) < 1e-6
+    assert Galleries(10, 10).cue_distances(f) is None

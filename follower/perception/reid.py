@@ -212,6 +212,12 @@ class PartColourEmbedder(Embedder):
         self._wh = np.float32(np.sqrt(colour_weight))
         self.dim = inner.dim + self.hist.dim
 
+    @property
+    def parts(self) -> tuple[tuple[int, int, float], tuple[int, int, float]]:
+        """``(start, stop, weight)`` of the CNN's and the colours' slices of a feature: each slice
+        dotted with another's, divided by its weight, is that cue's own cosine similarity."""
+        return (0, self.inner.dim, 1.0 - self.colour_weight), (self.inner.dim, self.dim, self.colour_weight)
+
     def embed(self, image: np.ndarray, boxes: Sequence[Box]) -> np.ndarray:
         if len(boxes) == 0:
             return np.zeros((0, self.dim), dtype=np.float32)

@@ -96,7 +96,8 @@ class Galleries:
 
     K_NEAREST = 5
 
-    def __init__(self, size: int, negative_size: int) -> None:
+    def __init__(self, size: int, negative_size: int, parts: tuple[tuple[int, int, float], ...] | None = None) -> None:
+        self.parts = parts  # the embedder's cue slices (cnn+colour), for per-cue distances
         self.target: deque[np.ndarray] = deque(maxlen=size)
         self.negatives: deque[tuple[int, np.ndarray]] = deque(maxlen=negative_size)
         self._tmat: np.ndarray | None = None
@@ -132,6 +133,22 @@ class Galleries:
         if self._tmat is None:
             self._tmat = np.stack(self.target)
         return self._knn(self._tmat, f, k)
+
+    def cue_distances(self, f: np.ndarray, k: int = K_NEAREST) -> tuple[float, ...] | None:
+        """Each cue's own distance of ``f`` to the target gallery (cnn+colour: the CNN's, the
+        colours'), or None for a single-cue embedder."""
+        if not self.parts or not self.target:
+            return None
+        if self._tmat is None:
+            self._tmat = np.stack(self.target)
+        out = []
+        for a, b, w in self.parts:
+            if w <= 0.0:
+                continue
+            d = 1.0 - (self._tmat[:, a:b] @ f[a:b]) / w
+            kk = min(k, len(d))
+            out.append(float(np.mean(np.partition(d, kk - 1)[:kk])))
+        return tuple(out)
 
     def negative_margin(self, f: np.ndarray, exclude: set[int] = frozenset()) -> tuple[float, float]:
         """``(d_target, d_negative)`` compared like with like: the mean of the same number of
@@ -173,6 +190,21 @@ class CandidateNote:
     xy: tuple[float, float] | None  # last odometry-frame position
     t: float  # when it was last seen
     full_view: bool = True  # seen at least once whole (not cut by the image border)
+    cues: tuple[float, ...] | None = None  # each cue's lowest distance (cnn+colour), if the embedder has cues
+
+
+def _lowest(a: tuple[float, ...] | None, b: tuple[float, ...] | None) -> tuple[float, ...] | None:
+    if a is None or b is None:
+        return a if b is None else b
+    return tuple(min(x, y) for x, y in zip(a, b))
+
+
+def _cues_disagree(best: CandidateNote, other: CandidateNote) -> bool:
+    """Whether some cue finds ``other`` nearer the target than ``best`` (two witnesses: the
+    choice is made only when the CNN and the part colours both point at the same person)."""
+    if best.cues is None or other.cues is None:
+        return False
+    return any(b > o for b, o in zip(best.cues, other.cues))
 
 
 class LossEpisode:
@@ -182,7 +214,8 @@ class LossEpisode:
     loss is only *noted* until the robot has looked around (:meth:`looked_around`, called by the
     search once its gaze has swept the circle). Then the decision is comparative: the best-looking
     person is chosen only if it passes the ratio test against every other person noted; if two
-    cannot be told apart, the episode is ambiguous and the robot asks instead of guessing. So is
+    cannot be told apart, the episode is ambiguous and the robot asks instead of guessing. With
+    an embedder of several cues (``cnn+colour``) the best must also be best by each cue alone. So is
     it when someone was seen only in views too poor to judge (cut by the image border, e.g. a
     person so close that only the torso shows): the best of the others is not clearly the target.
     A track's notes are one person only while it stays in one place: when it jumps (two look-alikes,
@@ -205,18 +238,20 @@ class LossEpisode:
         self.unjudged: dict[int, CandidateNote] = {}  # seen only in views too poor to judge
         self._split = 0  # keys (negative) of sightings a track left behind when it jumped to someone else
 
-    def note(self, uid: int, g: float, xy: tuple[float, float] | None, t: float, full_view: bool = True) -> None:
+    def note(self, uid: int, g: float, xy: tuple[float, float] | None, t: float, full_view: bool = True,
+             cues: tuple[float, ...] | None = None) -> None:
         n = self.notes.get(uid)
         if n is not None and not self._same(n, CandidateNote(uid, g, xy, t)) and xy is not None and n.xy is not None:
             # the track jumped to someone else (two look-alikes, a head sweep between them): what it
             # saw until now stays a sighting of its own, at its own place, and may still be chosen
             self._split -= 1
-            self.notes[self._split] = CandidateNote(self._split, n.g, n.xy, n.t, n.full_view)
+            self.notes[self._split] = CandidateNote(self._split, n.g, n.xy, n.t, n.full_view, n.cues)
             n = None
         if n is None:
-            self.notes[uid] = CandidateNote(uid, g, xy, t, full_view)
+            self.notes[uid] = CandidateNote(uid, g, xy, t, full_view, cues)
         else:
             n.g, n.t = min(n.g, g), t
+            n.cues = _lowest(n.cues, cues)
             n.xy = xy if xy is not None else n.xy
             n.full_view = n.full_view or full_view
         self.unjudged.pop(uid, None)
@@ -247,9 +282,10 @@ class LossEpisode:
         for n in sorted(self.notes.values(), key=lambda n: n.g):
             same = next((p for p in out if self._same(n, p)), None)
             if same is None:
-                out.append(CandidateNote(n.uid, n.g, n.xy, n.t, n.full_view))
+                out.append(CandidateNote(n.uid, n.g, n.xy, n.t, n.full_view, n.cues))
             else:
                 same.full_view = same.full_view or n.full_view
+                same.cues = _lowest(same.cues, n.cues)
         return out
 
     def looked_around(self) -> None:
@@ -263,7 +299,7 @@ class LossEpisode:
             return
         best = people[0]
         # a view cut by the border is no fair comparison: whoever was only seen so is not ruled out
-        alike = [p for p in people[1:] if not p.full_view or not ratio_ok(best.g, p.g, self.ratio)]
+        alike = [p for p in people[1:] if not p.full_view or not ratio_ok(best.g, p.g, self.ratio) or _cues_disagree(best, p)]
         alike += [u for u in self.unjudged.values() if not self._same(u, best)]
         if alike or not best.full_view:
             self.alike = len(alike) + 1  # (1: only one person, seen too poorly to be sure)

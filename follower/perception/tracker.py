@@ -245,7 +245,7 @@ class Tracker:
         self._last_t: float | None = None
         self._image_wh = (camera.width, camera.height)
         self.target_id: int | None = None
-        self._galleries = Galleries(cfg.gallery_size, cfg.negative_gallery_size)
+        self._galleries = Galleries(cfg.gallery_size, cfg.negative_gallery_size, getattr(embedder, "parts", None))
         self._gallery_added_frame = -(10**9)
         self._target_seen: tuple[float, tuple[float, float, float, float], tuple[float, float]] | None = None
         self._target_motion = PlanarMotion(max_speed=cfg.max_human_speed_mps)
@@ -726,7 +726,9 @@ class Tracker:
                 if other.state != CONFIRMED:
                     continue
                 if g_c <= self.cfg.reacquire_distance and neg_c >= 0.0:
-                    ep.note(other.uid, g_c, other.det_xy, fr.t, not self._cut_by_border(other))
+                    f_c = other.fresh_feature(fr.frame)
+                    cues = self._galleries.cue_distances(f_c) if f_c is not None else None
+                    ep.note(other.uid, g_c, other.det_xy, fr.t, not self._cut_by_border(other), cues)
                 elif self._cut_by_border(other):
                     ep.note_unjudged(other.uid, other.det_xy, fr.t)
                 else:
