@@ -540,7 +540,7 @@ class Tracker:
         for c, i in enumerate(cols):
             if row[c] >= _INF and not fr.target_lost:
                 continue
-            if not fr.target_lost and self._nearer_someone_else(fr, i, j):
+            if self._nearer_someone_else(fr, i, j):
                 row[c] = _INF
                 continue
             if fr.target_lost or fr.contested[i]:
