@@ -858,15 +858,19 @@ class Tracker:
         if r is None:
             return False
         d = float(np.hypot(xy[0] - r[0][0], xy[1] - r[0][1]))
-        if d > r[1]:
-            return False
+        return d <= r[1] and self._nearest_other(xy, t_first, {id(tr), *(id(o) for o in self._tracks if o.track_id == self.target_id)}) >= d + self.NEARER_M
+
+    def _nearest_other(self, xy: tuple[float, float], t: float, exclude: set[int]) -> float:
+        """Distance from ``xy`` to the nearest place where a live, confirmed person (not in
+        ``exclude``, by ``id``) should be at ``t``; inf if none."""
+        best = float("inf")
         for o in self._tracks:
-            if o is tr or o.state != CONFIRMED or o.time_since_update > 2 or o.track_id == self.target_id:
+            if id(o) in exclude or o.state != CONFIRMED or o.time_since_update > 2:
                 continue
-            ro = o.motion.region(t_first, 0.0, self.cfg.coast_s)
-            if ro is not None and float(np.hypot(xy[0] - ro[0][0], xy[1] - ro[0][1])) < d + self.NEARER_M:
-                return False
-        return True
+            r = o.motion.region(t, 0.0, self.cfg.coast_s)
+            if r is not None:
+                best = min(best, float(np.hypot(xy[0] - r[0][0], xy[1] - r[0][1])))
+        return best
 
     def _nearer_someone_else(self, fr: _Frame, i: int, j: int) -> bool:
         """Whether detection ``i``'s depth position is clearly nearer where another live, confirmed
@@ -880,13 +884,7 @@ class Tracker:
         if me is None:
             return False
         d_me = float(np.hypot(xy[0] - me[0][0], xy[1] - me[0][1]))
-        for k, o in enumerate(self._tracks):
-            if k == j or o.state != CONFIRMED or o.time_since_update > 2:
-                continue
-            r = o.motion.region(fr.t, 0.0, self.cfg.coast_s)
-            if r is not None and float(np.hypot(xy[0] - r[0][0], xy[1] - r[0][1])) + self.NEARER_M < d_me:
-                return True
-        return False
+        return self._nearest_other(xy, fr.t, {id(self._tracks[j])}) + self.NEARER_M < d_me
 
     def _in_target_region(self, xy: tuple[float, float] | None, t: float) -> bool:
         """Whether a person at ``xy`` can be the target (True without depth, or without a fix)."""
