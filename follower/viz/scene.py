@@ -435,7 +435,6 @@ class WriterProcess:
         if first != "ready":
             self._proc.join(5)
             raise first if isinstance(first, BaseException) else VizError(str(first))
-        self.ticks = 0
         self.dead = False
         self.cpu_s: float | None = None  # the process's CPU time after its start-up (known after close)
 
@@ -464,7 +463,6 @@ class WriterProcess:
 
     def log(self, sc: TickScene) -> None:
         self._send("tick", sc)
-        self.ticks += 1
 
     def close(self) -> None:
         """Wait for the writer to write what it was sent and close its file."""
