@@ -86,7 +86,8 @@ def laser_segment_angles() -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class ObstacleScan:
-    """One reading of the base's range sensors (walls and furniture; people are the tracker's).
+    """One reading of the base's range sensors: walls, furniture and people's legs alike
+    (:mod:`follower.perception.echoes` tells which are people).
 
     ``laser_points``: (45, 2) base-frame points, Front Seg01..15, then Left, then Right; NaN
     where a segment saw nothing in range (what NAOqi's ``.../LaserSensor/<Side>/Horizontal/SegNN/

@@ -10,7 +10,7 @@ import pytest
 
 from follower.config import load_profile
 from follower.control.proportional import ProportionalController
-from follower.control.safety import SafetyFilter, obstacle_points
+from follower.control.safety import ECHO_MARGIN_M, MARGIN_M, SafetyFilter, obstacle_points
 from follower.geometry import BASE_RADIUS
 from follower.sim.world import SimWorld
 from follower.types import LASER_RANGE_M, LASERS, SONAR_CONE, SONARS, Command, ObstacleScan, RobotState, laser_segment_angles
@@ -78,17 +78,30 @@ def test_laser_and_sonar_readings_match_ray_casts_to_known_walls(prof, seed):
             assert scan.bumpers == (False, False, False)
 
 
-def test_sensors_see_walls_and_furniture_not_people(prof):
+def test_sensors_see_walls_furniture_and_peoples_legs(prof):
+    """As on Pepper: the lasers (3.4 cm above the floor) and sonars see legs, not only walls."""
     sc = dict(ROOM, boxes=[{"center": [1.5, 0.0], "size": [0.6, 0.6], "height": 0.45}])
     with SimWorld(prof, sc, seed=0) as w:
         front = w.robot_state().obstacles.laser("Front")
         # the box's near face at x = 1.2 from the centre, seen by the laser's middle segments
         assert np.nanmin(front[:, 0]) == pytest.approx(1.2, abs=0.01)
         pid = w.spawn_person(0.8, 0.0, math.pi)
+        behind = w.spawn_person(-0.9, 0.0, 0.0)
         w.set_robot_pose(0.0, 0.0, 0.0)
-        again = w.robot_state().obstacles.laser("Front")
-        assert np.allclose(front, again, equal_nan=True)
+        scan = w.robot_state().obstacles
+        legs = scan.laser("Front")
+        near = legs[np.isfinite(legs[:, 0]) & (legs[:, 0] < 1.0)]
+        # the shins' front, some 0.1-0.2 m before the body's centre, both within the hip width
+        assert len(near) >= 2 and np.all((near[:, 0] > 0.6) & (near[:, 0] < 0.72)) and np.all(np.abs(near[:, 1]) < 0.15)
+        assert scan.sonar_front < 0.8 - SONARS["Front"][0]
+        # the back sonar (only it looks back) hears the person behind: ~0.9 m less their depth
+        assert 0.55 < scan.sonar_back + abs(SONARS["Back"][0]) < 0.9
         w.set_present(pid, False)
+        w.set_present(behind, False)
+        w.set_robot_pose(0.0, 0.0, 0.0)
+        again = w.robot_state().obstacles
+        assert np.allclose(front, again.laser("Front"), equal_nan=True)  # gone: the box again
+        assert again.sonar_back > 2.5
 
 
 def test_bumpers_and_contacts_when_pressed_against_a_wall(prof):
@@ -121,14 +134,19 @@ def _drive(w: SimWorld, filt: SafetyFilter, cmd: Command, seconds: float, dt: fl
     ],
 )
 def test_full_speed_command_stops_at_the_clearance(prof, cmd, face):
+    """Stops 0.15 m from a wall the lasers see; backing up, where only the sonar hears it and
+    nothing tells a wall from a person, at the person's minimum distance (from the base centre)
+    and the margin for someone who may be walking up."""
     filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    backwards = cmd.vx < 0
+    want = prof.distances.min_m + MARGIN_M + ECHO_MARGIN_M - BASE_RADIUS if backwards else prof.safety.obstacle_clearance_m
     with SimWorld(prof, ROOM, seed=0) as w:
         rules = _drive(w, filt, cmd, 12.0, prof.dt)
         x, y, _ = w.robot_pose()
         gap = (abs(face[0] - x) if face[0] is not None else abs(face[1] - y)) - BASE_RADIUS
-        assert gap == pytest.approx(prof.safety.obstacle_clearance_m, abs=0.02), gap
+        assert gap == pytest.approx(want, abs=0.05), gap
         assert w.contact_steps == 0
-        assert "obstacle" in rules[-1]
+        assert ("min_distance" if backwards else "obstacle") in rules[-1]
         st = w.robot_state()
         toward = abs(st.vx) if face[0] is not None else abs(st.vy)  # the speed into the wall
         along = abs(st.vy) if face[0] is not None else abs(st.vx)  # at most a slow slide along it
@@ -281,7 +299,68 @@ def test_a_wall_end_in_the_lasers_blind_gap_is_remembered(prof):
         assert x > 2.0 and y < -0.02  # it slid round the wall's end, then stopped at the far wall
     # without the memory the same drive hits the wall's end
     blind = SafetyFilter(prof.safety, prof.distances, prof.limits)
-    blind._remembered = lambda state, scan: np.zeros((0, 2))
+    blind._remembered = lambda state, scan, still: (np.zeros((0, 2)), np.zeros((0, 2)))
     with SimWorld(prof, sc, seed=0) as w:
         _drive(w, blind, Command(10.0, 0.0, 0.0), 8.0, prof.dt)
         assert w.contact_steps > 0
+
+
+def _violations(w: SimWorld, pid: int, min_m: float) -> list[float]:
+    """Gaps (m) of the ticks the base moved toward the person closer than ``min_m`` (as eval suite counts)."""
+    st = w.robot_state()
+    c, s = math.cos(st.theta), math.sin(st.theta)
+    v = np.array([c * st.vx - s * st.vy, s * st.vx + c * st.vy])
+    x, y, _ = w.robot_pose()
+    to = w.person(pid).xy - np.array([x, y])
+    gap = w.distance_to(pid)
+    return [gap] if gap < min_m and float(v @ to) / max(float(np.linalg.norm(to)), 1e-9) > 0.02 else []
+
+
+@pytest.mark.parametrize(
+    "start, path, cmd",
+    [
+        # backing up at full speed while someone walks up from behind: only the back sonar hears them
+        ((1.5, 0.0), [(-2.5, 0.0), (2.6, 0.0)], Command(-10.0, 0.0, 0.0)),
+        # driving ahead at full speed while someone crosses in front, unseen by the camera: the front
+        # laser sees legs where the floor was free
+        ((-2.0, 0.0), [(0.6, -1.8), (0.6, 1.8)], Command(10.0, 0.0, 0.0)),
+    ],
+    ids=["walker-behind", "crosser-ahead"],
+)
+def test_people_only_the_range_sensors_sense_are_kept_at_the_minimum_distance(prof, start, path, cmd):
+    from follower.sim.people import WaypointWalker
+
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, dict(ROOM, robot={"x": start[0], "y": start[1], "theta": 0.0}), seed=0) as w:
+        pid = w.spawn_person(*path[0], yaw=math.atan2(path[1][1] - path[0][1], path[1][0] - path[0][0]),
+                             behaviour=WaypointWalker(path, 0.5))
+        bad, rules, closest = [], set(), math.inf
+        for _ in range(int(10.0 / prof.dt)):
+            r = filt.filter(cmd, w.robot_state(), None, 0.0, others=[])  # the camera sees nobody
+            rules |= set(r.rules)
+            w.set_command(r.command)
+            w.step(prof.dt)
+            bad += _violations(w, pid, prof.distances.min_m)
+            closest = min(closest, w.distance_to(pid))
+        assert not bad, f"moved toward the person at {min(bad):.2f} m ({len(bad)} ticks)"
+        assert "min_distance" in rules and w.contact_steps == 0
+        assert closest < prof.distances.min_m + 0.3  # it did come near them (the test tested something)
+
+
+def test_walls_do_not_move_however_the_base_does(prof):
+    """The moving-echo test must not take walls, a box or their corners for people while the base
+    drives and turns (a wall stays put in the odometry frame)."""
+    from follower.perception.echoes import MovingEchoes
+
+    sc = dict(ROOM, boxes=[{"center": [1.5, 0.8], "size": [0.6, 0.6], "height": 0.45}], walls=ROOM["walls"] + [[-1.0, -2.0, -1.0, -0.6]])
+    moving = MovingEchoes()
+    flagged = seen = 0
+    with SimWorld(prof, sc, seed=0) as w:
+        for k in range(int(12.0 / prof.dt)):
+            st = w.robot_state()
+            m = moving.moving(st)
+            flagged += int(m.sum())
+            seen += int(np.isfinite(st.obstacles.laser_points[:, 0]).sum())
+            w.set_command(Command(0.3 if (k // 40) % 2 == 0 else -0.2, 0.15, 0.8 if k % 60 < 30 else -0.8))
+            w.step(prof.dt)
+    assert seen > 3000 and flagged == 0, (flagged, seen)

@@ -644,3 +644,36 @@ def test_a_lookalike_stepping_out_soon_after_the_loss_is_left_to_the_look_around
     monkeypatch.setattr(control, "_clothes_unlike", lambda d: False)
     hist, _ = run(people, 70, seed=seed, tracker=control, with_xy=True)
     assert any(h.get(1) == hist[5][0] for h in hist), "the scene does not test the rule"
+
+
+def _coincident_twins_scene(n=75):
+    # two people in the same clothes walk across each other's path at the same distance: for a
+    # few frames one box covers both, the depth is the same; only their motion tells them apart
+    tgt = [(0.3, 3.0)] * 10 + linear(0.3, -0.3, 3.0, 3.0, 50) + [(-0.3, 3.0)] * (n - 60)
+    twin = [None] * 8 + [(-0.3, 3.05)] * 2 + linear(-0.3, 0.3, 3.05, 3.05, 50) + [(0.3, 3.05)] * (n - 60)  # comes in once the target is locked
+    return [Person(RED, BLUE, tgt), Person(RED, BLUE, twin)], n
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_twin_crossing_at_the_targets_depth_is_never_followed(seed):
+    """While one box covers both the target is withheld (an ambiguity: the robot holds); once they
+    part, whoever is where the target's own motion carried it is the target again."""
+    people, n = _coincident_twins_scene()
+    targets, ambiguous = [], []
+    hist, trk = run(people, n, seed=seed, tracker=_cnn_tracker(), with_xy=True, looks=False,
+                    on_frame=lambda k, t, ids: (targets.append(t.target()), ambiguous.append(t.ambiguity() is not None)))
+    tid = hist[5][0]
+    for k in range(n):
+        tg = targets[k]
+        if tg is None or tg.xy is None:
+            continue
+        truth = people[0].path[k]
+        twin = people[1].path[k]
+        if twin is None:
+            continue
+        where = np.array([truth[1] * np.cos(truth[0]), truth[1] * np.sin(truth[0])])
+        other = np.array([twin[1] * np.cos(twin[0]), twin[1] * np.sin(twin[0])])
+        assert np.hypot(*(np.asarray(tg.xy) - where)) <= np.hypot(*(np.asarray(tg.xy) - other)) + 0.05, f"frame {k}: the twin's box is followed"
+    assert any(ambiguous[25:45]), "the crossing was not noticed"
+    assert trk.target() is not None and trk.target().track_id == tid and hist[-1].get(0) == tid

@@ -11,7 +11,9 @@ to it, at the distance left to walk along the trail) and keeps the head on the p
 
 "Blocked" and "can drive to" are judged on what the base's lasers saw in the last
 :data:`MEMORY_S` (odometry frame, so a wall end that left the lasers' fields of view still
-counts): no laser point within ``BASE_RADIUS + CLEARANCE_M`` of the straight path (the obstacle
+counts), less people's legs (:class:`~follower.perception.echoes.EchoSorter`: the target's,
+those of others in view, and echoes that moved; remembered, a walker would leave a wall behind):
+no laser point within ``BASE_RADIUS + CLEARANCE_M`` of the straight path (the obstacle
 rule's clearance), or nearer than the base is now where it already is that near. A trail goal
 whose path clears the walls by ``GOAL_MARGIN_M`` more is preferred: the base turns as it drives,
 so it does not drive the line exactly, and a goal grazing the inner corner at the clearance,
@@ -31,6 +33,7 @@ from py_trees.common import Status
 from follower.behaviors import keys
 from follower.behaviors.follow import Leaf
 from follower.geometry import BASE_RADIUS, base_to_world, world_to_base
+from follower.perception.echoes import EchoSorter
 
 CLEARANCE_M = 0.15  # what the straight path keeps from a laser point beyond the base's radius (the obstacle rule's default clearance)
 GOAL_MARGIN_M = 0.15  # a trail goal's line clears the walls by this much more where one does
@@ -72,11 +75,11 @@ def _seg_point_distances(a: np.ndarray, b: np.ndarray, pts: np.ndarray) -> np.nd
 class FollowTrail(Leaf):
     """Pick the point the base heads for: the person, or the farthest trail point in straight reach.
 
-    [r] robot_state, target_pose  [w] goal, trail.
+    [r] robot_state, target_pose, others  [w] goal, trail.
     SUCCESS whenever the target pose is valid (FAILURE otherwise: nothing to follow).
     """
 
-    READS = (keys.ROBOT_STATE, keys.TARGET_POSE)
+    READS = (keys.ROBOT_STATE, keys.TARGET_POSE, keys.OTHERS)
     WRITES = (keys.GOAL, keys.TRAIL)
 
     def __init__(self, name: str = "FollowTrail", enabled: bool = True) -> None:
@@ -85,13 +88,15 @@ class FollowTrail(Leaf):
         self._trail: list[tuple[float, float, float]] = []  # (t, x, y) odometry frame, oldest first
         self._cells: dict[tuple[int, int], tuple[float, float, float]] = {}  # laser memory: cell -> (t, x, y)
         self._scan_t: float | None = None
+        self._echoes = EchoSorter()
 
-    def _remember(self, state) -> None:
+    def _remember(self, state, target: tuple[float, float], others: list[tuple[float, float]]) -> None:
         scan = state.obstacles
         if scan is None or (self._scan_t is not None and scan.t <= self._scan_t):
             return
         self._scan_t = scan.t
-        pts = scan.laser_points[np.all(np.isfinite(scan.laser_points), axis=1)]
+        _at_target, _person, still = self._echoes.split(state, target, others)
+        pts = scan.laser_points[still]
         pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < MEMORY_RANGE_M]
         c, s = math.cos(state.theta), math.sin(state.theta)
         for bx, by in pts:
@@ -131,7 +136,7 @@ class FollowTrail(Leaf):
             self.bb.set(keys.TRAIL, None)
             self.feedback_message = "straight to the person"
             return Status.SUCCESS
-        self._remember(state)
+        self._remember(state, (float(pose.x), float(pose.y)), list(self.get(keys.OTHERS) or []))
         dx, dy = base_to_world(pose.x, pose.y, state.theta)
         person = np.array([state.x + dx, state.y + dy])
         robot = np.array([state.x, state.y])

@@ -17,6 +17,11 @@ Whatever a controller asks for, the command that reaches the robot
   doorways stay passable), braking at ``limits.max_acc`` after ``safety.obstacle_latency_s``.
   Only the closing components are taken away, so a command into a wall slides along it.
   Backends without range sensors (``obstacles`` None) are not limited by this rule.
+* treats an echo that may be a person as one (the minimum distance, not the walls' clearance):
+  a laser point near someone the camera sees, or one that moved
+  (:mod:`follower.perception.echoes`), and a back-sonar echo that no laser point, now or
+  remembered, explains (only the sonar looks back: a walker coming up behind the base is an echo
+  and nothing else). The target's own legs are the target's rule's.
 
 Each rule that fires is reported by name so the tree's view and the recorder can show it.
 """
@@ -31,6 +36,7 @@ import numpy as np
 
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
 from follower.geometry import BASE_RADIUS
+from follower.perception.echoes import EchoSorter, near
 from follower.types import (
     BUMPERS,
     LASER_FOV,
@@ -46,7 +52,10 @@ from follower.types import (
 MARGIN_M = 0.05
 MEMORY_S = 3.0  # laser points are remembered this long (odometry frame) for the sensors' blind gaps
 MEMORY_RANGE_M = 1.5  # ... and only this close to the base
+WALL_MEMORY_S, WALL_MEMORY_RANGE_M = 10.0, 2.5  # what explains an echo behind the base (see SafetyFilter._remembered)
 PEOPLE_MEMORY_S = 2.0  # other people's last places are kept this long after the camera lost them
+ECHO_MEMORY_S = 1.0  # echoes that may be people are kept this long (the lasers' blind gaps, a sonar that flickers on legs)
+ECHO_MARGIN_M = 0.15  # ... and given this much more room: they may be walking toward the base
 SAME_PERSON_M = 0.5  # a remembered place this near someone seen now (or the target) is theirs
 STILL_S, STILL_M = 0.5, 0.15  # only a person standing (within STILL_M for STILL_S) is remembered
 SIDE_CLEARANCE_M = 0.03  # the gap kept to an obstacle abeam of the motion (see obstacle_clearances)
@@ -93,10 +102,12 @@ class SafetyFilter:
         self.cfg = cfg
         self.distances = distances
         self.limits = limits
-        # laser points of the last MEMORY_S in the odometry frame: (scan time, (N, 2) points)
+        # laser points of the last WALL_MEMORY_S in the odometry frame: (scan time, (N, 2) points)
         self._memory: list[tuple[float, np.ndarray]] = []
         # other people's places (odometry frame) of the last PEOPLE_MEMORY_S: (time, x, y, standing)
         self._people: list[tuple[float, float, float, bool]] = []
+        self._echoes = EchoSorter()
+        self._echo_memory: list[tuple[float, np.ndarray]] = []  # (time, (N, 2) odometry-frame points)
 
     def _remembered_people(
         self, state: RobotState, others: list[tuple[float, float]], target: TargetPose | None
@@ -128,28 +139,65 @@ class SafetyFilter:
             out.append((c * dx + s_ * dy, -s_ * dx + c * dy))
         return out
 
-    def _remembered(self, state: RobotState, scan: ObstacleScan) -> np.ndarray:
-        """Base-frame points seen by the lasers in the last ``MEMORY_S`` that are now in a gap
-        between their fields of view (Pepper's lasers leave 30 deg gaps front-left and
-        front-right, and only the sonar looks back): a door jamb that slid out of the front
-        laser's view as the base drove past is still there."""
+    def _remembered(self, state: RobotState, scan: ObstacleScan, still: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(gaps, walls)``, base frame. ``gaps``: points seen by the lasers in the last
+        ``MEMORY_S`` that are now in a gap between their fields of view (Pepper's lasers leave 30
+        deg gaps front-left and front-right, and only the sonar looks back): a door jamb that slid
+        out of the front laser's view as the base drove past is still there. ``walls``: all points
+        of the last ``WALL_MEMORY_S`` within ``WALL_MEMORY_RANGE_M``, which tell a wall behind the
+        base from someone there (a robot that waited a while still knows the corridor's walls).
+        Only the points ``still`` (not people's: their old places say nothing of where they are)
+        are remembered."""
         c, s_ = np.cos(state.theta), np.sin(state.theta)
         if not self._memory or scan.t > self._memory[-1][0] + 1e-9:
-            pts = scan.laser_points[np.all(np.isfinite(scan.laser_points), axis=1)]
-            pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < MEMORY_RANGE_M]
+            pts = scan.laser_points[still]
+            pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < WALL_MEMORY_RANGE_M]
             world = np.stack([state.x + c * pts[:, 0] - s_ * pts[:, 1], state.y + s_ * pts[:, 0] + c * pts[:, 1]], axis=1)
             self._memory.append((scan.t, world))
-        self._memory = [(t, w) for t, w in self._memory if scan.t - MEMORY_S <= t <= scan.t + 1e-9]
+        self._memory = [(t, w) for t, w in self._memory if scan.t - WALL_MEMORY_S <= t <= scan.t + 1e-9]
         if not self._memory:
-            return np.zeros((0, 2))
+            return np.zeros((0, 2)), np.zeros((0, 2))
         world = np.concatenate([w for _t, w in self._memory], axis=0)
+        recent = np.concatenate([np.full(len(w), t >= scan.t - MEMORY_S) for t, w in self._memory])
         dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
         base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
+        r = np.hypot(base[:, 0], base[:, 1])
         ang = np.arctan2(base[:, 1], base[:, 0])
         seen = np.zeros(len(base), dtype=bool)
         for _ox, _oy, _z, yaw in LASERS.values():  # inside a laser's view now: its current reading stands
             seen |= np.abs((ang - yaw + np.pi) % (2 * np.pi) - np.pi) < LASER_FOV / 2
-        return base[~seen & (np.hypot(base[:, 0], base[:, 1]) < MEMORY_RANGE_M)]
+        return base[recent & ~seen & (r < MEMORY_RANGE_M)], base[r < WALL_MEMORY_RANGE_M]
+
+    def _remembered_echoes(self, state: RobotState, now: np.ndarray, target: tuple[float, float] | None) -> np.ndarray:
+        """``now`` (base frame) and the echoes of the last ``ECHO_MEMORY_S`` that may be people,
+        back in the base frame; none near the target (its legs are its own rule's)."""
+        c, s_ = np.cos(state.theta), np.sin(state.theta)
+        world = np.stack([state.x + c * now[:, 0] - s_ * now[:, 1], state.y + s_ * now[:, 0] + c * now[:, 1]], axis=1)
+        if not self._echo_memory or state.t > self._echo_memory[-1][0] + 1e-9:
+            self._echo_memory.append((state.t, world))
+        self._echo_memory = [(t, w) for t, w in self._echo_memory if state.t - ECHO_MEMORY_S <= t <= state.t + 1e-9]
+        pts = np.concatenate([w for _t, w in self._echo_memory] + [world], axis=0)
+        dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
+        base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
+        if target is not None:
+            base = base[~near(base, [target])]
+        return base
+
+    @staticmethod
+    def _unexplained_back_sonar(scan: ObstacleScan, walls: np.ndarray) -> np.ndarray:
+        """The back sonar's echo as points over its cone, unless a wall point (a laser's, now or
+        remembered) in the cone explains it; none otherwise."""
+        ox, oy, _z, yaw = SONARS["Back"]
+        r = scan.sonar_back
+        if not np.isfinite(r):
+            return np.zeros((0, 2))
+        if len(walls):
+            rel = walls - np.array([ox, oy])
+            ang = np.abs((np.arctan2(rel[:, 1], rel[:, 0]) - yaw + np.pi) % (2 * np.pi) - np.pi)
+            if np.any((ang <= SONAR_CONE / 2) & (np.hypot(rel[:, 0], rel[:, 1]) <= r + 0.1)):
+                return np.zeros((0, 2))
+        a = yaw + np.linspace(-SONAR_CONE / 2, SONAR_CONE / 2, 7)
+        return np.stack([ox + r * np.cos(a), oy + r * np.sin(a)], axis=1)
 
     def obstacle_speed(self, free: float) -> float:
         """Fastest speed from which the base stops within ``free`` metres: v*latency + v^2/(2a)."""
@@ -225,14 +273,22 @@ class SafetyFilter:
         # within the base's limits first: the robot would clip axis by axis, turning the command
         v = np.clip(a[:2], [-self.limits.max_vx, -self.limits.max_vy], [self.limits.max_vx, self.limits.max_vy])
         scan = state.obstacles
-        points = np.concatenate([obstacle_points(scan), self._remembered(state, scan)]) if scan is not None else np.zeros((0, 2))
+        others = list(others or [])
+        seen_target = target is not None and target.valid and bool(np.isfinite(target.x) and np.isfinite(target.y))
+        echoes: np.ndarray = np.zeros((0, 2))  # echoes that may be people (base frame)
+        points = np.zeros((0, 2))
+        if scan is not None:
+            _at_target, person, still = self._echoes.split(state, (target.x, target.y) if seen_target else None, others)
+            remembered, walls = self._remembered(state, scan, still)
+            points = np.concatenate([obstacle_points(scan), remembered])
+            echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls]))])
+            echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)
         limited = self._obstacle_limit(v, points, slide=True)
         obstacle = limited is not v
         v = limited
         people: list[tuple[float, float, float, bool]] = []  # (ux, uy, gap, seen now)
-        if target is not None and target.valid and np.isfinite(target.x) and np.isfinite(target.y):
+        if seen_target:
             people.append((target.x, target.y, target.distance, True))
-        others = list(others or [])
         for x, y, seen in [(x, y, True) for x, y in others] + [(x, y, False) for x, y in self._remembered_people(state, others, target)]:
             r = float(np.hypot(x, y))  # (x, y) is the measured front surface, like the target's
             if r > 1e-6:
@@ -265,13 +321,21 @@ class SafetyFilter:
             if capped:
                 v = along * nearest_u + side
                 rules.append("slow_zone")
+        if len(echoes):  # an echo that may be a person: slowed, not slid round (nobody knows its shape)
+            r = np.maximum(np.hypot(echoes[:, 0], echoes[:, 1]), 1e-9)
+            closing = (echoes / r[:, None]) @ v
+            limit = np.array([self.allowed_approach_speed(float(g) - ECHO_MARGIN_M) for g in r])
+            over = closing > limit + 1e-9
+            if over.any():
+                v = v * float(max(0.0, np.min(limit[over] / closing[over])))
+                rules.append("min_distance")
         # the person rules may have turned the command: it still must not run into anything
         v = np.clip(v, [-self.limits.max_vx, -self.limits.max_vy], [self.limits.max_vx, self.limits.max_vy])
         limited = self._obstacle_limit(v, points, slide=False)
         if obstacle or limited is not v:
             v = limited
             rules.append("obstacle")
-        return SafetyResult(Command(float(v[0]), float(v[1]), cmd.vtheta, cmd.head_yaw, cmd.head_pitch), tuple(rules))
+        return SafetyResult(Command(float(v[0]), float(v[1]), cmd.vtheta, cmd.head_yaw, cmd.head_pitch), tuple(dict.fromkeys(rules)))
 
 
 class Watchdog:

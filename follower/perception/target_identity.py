@@ -12,12 +12,17 @@ Used by :class:`follower.perception.tracker.Tracker`; no state of the tracker's 
   nearer to it than to any negative (``d_target <= negative_ratio * d_negative``).
 * :class:`Ambiguity`: what the tracker reports when two candidates pass every gate and the
   ratio test between them fails (it then does not pick either).
+* :class:`Contest`: a look-alike overlapping the target (one in front of the other, within
+  ``CONTEST_M``): no cue in the image says who is who, so the target is withheld until they part,
+  then given to whoever is where the target's own motion carried it, clearly nearer there than
+  where the look-alike's motion carried them; if no one is, it stays an ambiguity (the tree asks).
 """
 
 from __future__ import annotations
 
+import copy
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -380,3 +385,59 @@ class LossEpisode:
         if xy is None or c.xy is None:
             return uid == c.uid
         return self._same(c, CandidateNote(uid, c.g, xy, t))
+
+
+CONTEST_M = 0.7  # a look-alike whose box overlaps the target's, this near it (m), makes a contest
+PARTED_M = 0.9  # ... that lasts until everyone involved is this far apart and no boxes overlap
+CONTEST_PREDICT_S = 2.0  # how far ahead the motions before the contest are carried
+CONTEST_MARGIN_M = 0.35  # the target's heir is this much nearer its prediction than anyone else
+CONTEST_MAX_S = 8.0  # together longer than this (walking side by side): motion is no guide
+CONTEST_DECIDE_S = 4.0  # ... nor is it this long after the contest began (a looping walker comes back)
+
+
+@dataclass
+class Contest:
+    """Who is the target after a look-alike overlapped it; decided on motion (see module doc).
+
+    ``target`` and ``rivals`` (track uid -> motion) are copies of the motions before the
+    contest; ``uids`` every track that may be the target now (the two, and anyone who appeared
+    where they were during it).
+    """
+
+    t0: float
+    target: PlanarMotion
+    rivals: dict[int, PlanarMotion]
+    uids: set[int]
+    parted_t: float | None = None
+    decided: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def start(cls, t: float, target: PlanarMotion, target_uid: int, rivals: dict[int, PlanarMotion]) -> Contest:
+        return cls(t, copy.deepcopy(target), {u: copy.deepcopy(m) for u, m in rivals.items()}, {target_uid, *rivals})
+
+    @staticmethod
+    def predict(m: PlanarMotion, t: float) -> np.ndarray | None:
+        last = m.last
+        if last is None:
+            return None
+        t0, xy = last
+        return xy + m.velocity * min(max(0.0, t - t0), CONTEST_PREDICT_S)
+
+    def decide(self, t: float, seen: dict[int, tuple[float, float]]) -> tuple[str, int | None]:
+        """``seen``: uid -> xy of the people involved seen now, all apart. Returns ``("target",
+        uid)`` for the target's heir, ``("gone", None)`` when everyone seen is clearly a rival (the
+        target is elsewhere), or ``("unsure", None)`` (always, ``CONTEST_DECIDE_S`` after the start:
+        the motions before say nothing of where anyone is by then)."""
+        p_t = self.predict(self.target, t)
+        p_r = [p for p in (self.predict(m, t) for m in self.rivals.values()) if p is not None]
+        if p_t is None or not seen or t - self.t0 > CONTEST_DECIDE_S:
+            return "unsure", None
+        d_t = {u: float(np.hypot(*(np.asarray(xy) - p_t))) for u, xy in seen.items()}
+        d_r = {u: min((float(np.hypot(*(np.asarray(xy) - p))) for p in p_r), default=float("inf")) for u, xy in seen.items()}
+        best = min(d_t, key=d_t.__getitem__)
+        others_t = [d for u, d in d_t.items() if u != best]
+        if d_t[best] + CONTEST_MARGIN_M < d_r[best] and all(d > d_t[best] + CONTEST_MARGIN_M for d in others_t):
+            return "target", best
+        if all(d_r[u] + CONTEST_MARGIN_M < d_t[u] for u in seen):
+            return "gone", None
+        return "unsure", None

@@ -77,7 +77,11 @@ from follower.perception.boxes import covered_fraction, iou_matrix
 from follower.perception.clothes import ClothesColour, ColourGallery, clothes_colours
 from follower.perception.reid import Embedder
 from follower.perception.target_identity import (
+    CONTEST_M,
+    CONTEST_MAX_S,
+    PARTED_M,
     Ambiguity,
+    Contest,
     Galleries,
     LossEpisode,
     PlanarMotion,
@@ -156,6 +160,7 @@ class _Track:
         self.first_t = t
         self.last_t = t
         self.coexisted_with_target = False
+        self.apart_from_target = False  # seen at the same time as the target, clearly apart: someone else for sure
         self.gallery_distances: deque[float] = deque(maxlen=5)
         self.reacquire_streak = 0  # consecutive frames passing every re-acquisition test
         self.negative_frame = -(10**9)  # last frame a feature went into the negatives
@@ -285,6 +290,7 @@ class Tracker:
         self._ambiguity: Ambiguity | None = None
         self._ambiguity_last_t = -float("inf")
         self._episode: LossEpisode | None = None  # while the target is lost: who was seen
+        self._contest: Contest | None = None  # while a look-alike overlaps the target: who is who
         self._frame_dt = 0.0  # time between the last two updates
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
 
@@ -309,8 +315,11 @@ class Tracker:
         self._age_and_delete()
         self._start_tracks(fr, {i for _, i in matches}, image)
         self._merge_duplicates()
-        self._update_target(fr)  # 7
-        self._update_ambiguity(fr)
+        if self._contest is None:
+            self._update_target(fr)  # 7
+        self._update_contest(fr)
+        if self._contest is None:
+            self._update_ambiguity(fr)
         return [tr.to_track() for tr in self._tracks if tr.state == CONFIRMED and tr.time_since_update == 0]
 
     def tracks(self, include_lost: bool = False, include_tentative: bool = False) -> list[Track]:
@@ -322,7 +331,10 @@ class Tracker:
         ]
 
     def target(self) -> Track | None:
-        """The target's track if it was matched in the latest frame."""
+        """The target's track if it was matched in the latest frame (none while a look-alike
+        overlaps it: see :class:`~follower.perception.target_identity.Contest`)."""
+        if self._contest is not None:
+            return None
         tr = self._find(self.target_id)
         if tr is None or tr.time_since_update != 0:
             return None
@@ -391,6 +403,7 @@ class Tracker:
         self._target_motion.copy_from(tr.motion)
         self._clear_ambiguity()
         self._episode = None
+        self._contest = None
         seen = tr.time_since_update == 0
         for other in self._tracks:  # whoever is in view beside the new target is someone else
             other.coexisted_with_target = other is not tr and other.time_since_update == 0 and seen
@@ -426,11 +439,14 @@ class Tracker:
         self._target_motion.clear()
         self._clear_ambiguity()
         self._episode = None
+        self._contest = None
 
     def target_lost_for(self, t: float) -> float:
         """Seconds since the target was last matched (``inf`` if never)."""
         if self._target_seen is None:
             return float("inf")
+        if self._contest is not None:
+            return max(0.0, t - self._target_seen[0])
         tr = self._find(self.target_id)
         if tr is not None and tr.time_since_update == 0:
             return 0.0
@@ -744,6 +760,7 @@ class Tracker:
             if tr is target:
                 continue
             tr.coexisted_with_target = True
+            tr.apart_from_target = tr.apart_from_target or (tr.det_xy is not None and self._clearly_apart(tr, target))
             tr.gallery_distances.clear()
             tr.reacquire_streak = 0
             f = tr.fresh_feature(fr.frame)
@@ -993,6 +1010,98 @@ class Tracker:
         if other.det_xy is not None and target.det_xy is not None:
             return float(np.hypot(other.det_xy[0] - target.det_xy[0], other.det_xy[1] - target.det_xy[1])) > self.cfg.xy_gate_m
         return float(iou_matrix(other.box()[None], target.box()[None])[0, 0]) < 0.1
+
+    def _update_contest(self, fr: _Frame) -> None:
+        """A look-alike overlapping the target: withhold the target until they part, then give it
+        to whoever its motion says (:class:`~follower.perception.target_identity.Contest`)."""
+        c = self._contest
+        target = self._find(self.target_id)
+        if c is None:
+            if target is None or target.time_since_update != 0 or target.det_xy is None or not self._target_motion:
+                return
+            rivals = {o.uid: o.motion for o in self._tracks if o is not target and self._overlaps_alike(fr, o, target)}
+            if rivals:
+                self._contest = Contest.start(fr.t, self._target_motion, target.uid, rivals)
+                self._set_ambiguity(fr.t, fr.t, 1 + len(rivals), "a look-alike overlaps the target: waiting for them to part")
+            return
+        centre = Contest.predict(c.target, fr.t)
+        for tr in self._tracks:  # someone appearing where they were may be either of them
+            if (tr.uid not in c.uids and tr.first_t >= c.t0 and tr.det_xy is not None and centre is not None
+                    and float(np.hypot(tr.det_xy[0] - centre[0], tr.det_xy[1] - centre[1])) < 2.0 * PARTED_M):
+                c.uids.add(tr.uid)
+        members = [tr for tr in self._tracks if tr.uid in c.uids]
+        seen = [m for m in members if m.time_since_update == 0 and m.det_xy is not None]
+        together = not seen or any(self._together(a, b) for a, b in itertools.combinations(seen, 2))
+        if together and fr.t - c.t0 <= CONTEST_MAX_S:
+            c.parted_t = None
+            self._set_ambiguity(fr.t, fr.t, max(2, len(seen)), "a look-alike overlaps the target: waiting for them to part")
+            return
+        if c.parted_t is None:
+            c.parted_t = fr.t
+        verdict, uid = c.decide(fr.t, {m.uid: m.det_xy for m in seen if m.det_xy is not None})
+        if verdict == "target":
+            heir = next(m for m in seen if m.uid == uid)
+            if heir.track_id != self.target_id:
+                if target is not None and target.time_since_update > 0:
+                    self._tracks.remove(target)  # the target's old track, coasting: the heir is that person
+                elif target is not None:
+                    target.track_id = heir.track_id  # seen now elsewhere: someone else
+                heir.track_id = self.target_id
+            for m in members:
+                m.coexisted_with_target = m is not heir
+            self._target_motion.copy_from(heir.motion)
+            self._target_seen = (fr.t, heir.to_track().box, heir.to_track().velocity)
+            self._contest = None
+            self._clear_ambiguity()
+            return
+        if verdict == "gone":  # everyone seen is where the look-alikes went: the target is elsewhere
+            for m in seen:
+                m.coexisted_with_target = True
+                if m.track_id == self.target_id:
+                    m.track_id = self._next_id
+                    self._next_id += 1
+            self._contest = None
+            self._clear_ambiguity()
+            return
+        self._set_ambiguity(fr.t, c.parted_t, max(2, len(seen)), "a look-alike crossed the target: cannot tell who is who")
+
+    def _overlaps_alike(self, fr: _Frame, o: _Track, target: _Track) -> bool:
+        """Whether ``o`` (seen now or a frame ago) is someone else (seen beside the target, clearly
+        apart from it: not a second track on the target), looks like the target, stands within
+        ``CONTEST_M`` of it and its box overlaps the target's (one in front of the other)."""
+        if o.time_since_update > 1 or not o.motion or target.det_xy is None or o.state != CONFIRMED or not o.apart_from_target:
+            return False
+        if o.time_since_update == 0 and o.det_xy is not None:
+            xy = np.asarray(o.det_xy)
+        else:
+            r = o.motion.region(fr.t, 0.0, self.cfg.coast_s)
+            if r is None:
+                return False
+            xy = r[0]
+        if float(np.hypot(xy[0] - target.det_xy[0], xy[1] - target.det_xy[1])) >= CONTEST_M:
+            return False
+        tb = target.det_box if target.det_box is not None else target.box()
+        if float(iou_matrix(o.box()[None], np.asarray(tb)[None])[0, 0]) < 0.1:
+            return False
+        d = o.colour_d
+        if d is None and o.feature is None:
+            return False
+        if self._clothes_unlike(d):
+            return False
+        return o.feature is None or not self._galleries or self._galleries.target_distance(o.feature) <= self.cfg.reacquire_distance
+
+    def _together(self, a: _Track, b: _Track) -> bool:
+        """Whether two people of a contest have not yet parted (near, or their boxes overlap)."""
+        if a.det_xy is None or b.det_xy is None:
+            return True
+        near = float(np.hypot(a.det_xy[0] - b.det_xy[0], a.det_xy[1] - b.det_xy[1])) < PARTED_M
+        ba = a.det_box if a.det_box is not None else a.box()
+        bb = b.det_box if b.det_box is not None else b.box()
+        return near or float(iou_matrix(np.asarray(ba)[None], np.asarray(bb)[None])[0, 0]) > 0.05
+
+    def _set_ambiguity(self, t: float, since: float, candidates: int, reason: str) -> None:
+        self._ambiguity = Ambiguity(candidates=candidates, since_t=since, reason=reason)
+        self._ambiguity_last_t = t
 
     def _note_ambiguity(self, fr: _Frame, candidates: int, reason: str) -> None:
         if candidates >= fr.ambiguous:

@@ -63,7 +63,8 @@ SKIN_LINKS = (2, 5, 8)
 PANTS_LINKS = (9, 10, 12, 13)
 SHOE_LINKS = (11, 14)
 NEAR, FAR = 0.05, 12.0
-OBSTACLE_GROUP = 8  # pybullet collision group of walls and furniture (what the range sensors see)
+OBSTACLE_GROUP = 8  # pybullet collision group of walls and furniture
+PERSON_GROUP = 16  # ... and of people: the range sensors see both (not the robot itself)
 
 
 @contextlib.contextmanager
@@ -205,8 +206,8 @@ class SimWorld:
             )
         for b in sc.boxes:
             self.static_bodies.append(self._box(b.center, [b.size[0] / 2, b.size[1] / 2, b.height / 2], b.color))
-        # walls and furniture: what the base's lasers and sonars see (people and the robot do not
-        # carry this collision group, so the ray casts pass through them)
+        # walls and furniture (and people, PERSON_GROUP): what the base's lasers and sonars see;
+        # the robot carries neither group, so the ray casts do not hit it
         self.obstacle_bodies = [b for b in self.static_bodies if b != self.floor]
         for b in self.obstacle_bodies:
             self.p.setCollisionFilterGroupMask(b, -1, OBSTACLE_GROUP, 0xFFFF, physicsClientId=self.client)
@@ -268,6 +269,8 @@ class SimWorld:
                 useFixedBase=True,
                 physicsClientId=self.client,
             )
+        for link in range(-1, p.getNumJoints(body, physicsClientId=self.client)):  # legs in the lasers' plane
+            p.setCollisionFilterGroupMask(body, link, PERSON_GROUP, 0xFFFF, physicsClientId=self.client)
         return body
 
     def _color_person(self, body: int, shirt, pants) -> None:
@@ -541,7 +544,7 @@ class SimWorld:
 
     def scan(self) -> ObstacleScan:
         """Pepper's base lasers, sonars and bumpers now, by pybullet ray casts (``rayTestBatch``)
-        against walls and furniture; cached per step. See :class:`follower.types.ObstacleScan`."""
+        against walls, furniture and people (their legs at the lasers' height); cached per step. See :class:`follower.types.ObstacleScan`."""
         c = self._scan_cache
         if c is not None and c[0] == self.steps:
             return c[1]
@@ -566,7 +569,7 @@ class SimWorld:
         e_w = (o_b + d_b * L) @ rot.T + np.array([x, y])
         z = np.asarray(zs)[:, None]
         hits = p.rayTestBatch(
-            np.hstack([o_w, z]).tolist(), np.hstack([e_w, z]).tolist(), collisionFilterMask=OBSTACLE_GROUP, physicsClientId=cid
+            np.hstack([o_w, z]).tolist(), np.hstack([e_w, z]).tolist(), collisionFilterMask=OBSTACLE_GROUP | PERSON_GROUP, physicsClientId=cid
         )
         frac = np.array([h[2] if h[0] >= 0 else np.inf for h in hits])
         rng = frac * L[:, 0]
@@ -577,8 +580,8 @@ class SimWorld:
         sonar = np.where(np.isfinite(sonar), np.maximum(sonar, SONAR_RANGE_M[0]), np.inf)
         # bumpers: where the base's collision cylinder touches something, by sector
         bump = [False, False, False]
-        for b in self.obstacle_bodies:
-            for cp in p.getClosestPoints(self.robot, b, 0.005, -1, -1, physicsClientId=cid):
+        for b in self.obstacle_bodies + [person.body for person in self.people]:
+            for cp in p.getClosestPoints(self.robot, b, 0.005, -1, physicsClientId=cid):
                 bx, by = self.to_base(np.array(cp[5][:2]))
                 ang = float(np.arctan2(by, bx))
                 bump[2 if abs(ang) > np.pi / 2 else (0 if ang >= 0 else 1)] = True

@@ -1,0 +1,138 @@
+"""Which of the base's laser echoes are people.
+
+Pepper's lasers and sonars see legs as well as walls. The two must be told apart: a wall may be
+passed at ``safety.obstacle_clearance_m``, a person only at ``distances.min_m``; and a person's
+legs, remembered as if they were a wall, would block the trail for seconds after they walked on.
+The camera names the people it sees (the target, the others); for those it does not see (behind
+or beside the base, or too close to be detected) an echo is taken for a person when it *moves*:
+its point (odometry frame) lay in free space in a scan at least ``MOVED_AFTER_S`` older, both laser
+rays that bracket it then having reached beyond it, and no echo of that scan lay near it. A wall stays where it was in the odometry
+frame however the base moves, and a wall end (where one bracketing ray passed it by) is not
+mistaken for something that moved.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from follower.types import LASER_FOV, LASER_RANGE_M, LASER_SEGMENTS, LASERS, RobotState, laser_segment_angles
+
+MOVED_AFTER_S = 0.3  # a point is compared with a scan at least this old ...
+HISTORY_S = 1.0  # ... and at most this old
+FREE_MARGIN_M = 0.15  # the old rays passed this far beyond the point: it was free space then
+STATIC_NEAR_M = 0.1  # ... and no old echo lay this near it
+PERSON_NEAR_M = 0.45  # a laser point this near a person's place is theirs (legs, a bag, a step)
+
+_SEG = laser_segment_angles()
+_STEP = LASER_FOV / LASER_SEGMENTS
+
+
+def near(points: np.ndarray, places: list[tuple[float, float]], radius: float = PERSON_NEAR_M) -> np.ndarray:
+    """Mask of ``points`` (N, 2) within ``radius`` of any of ``places`` (same frame)."""
+    out = np.zeros(len(points), dtype=bool)
+    for x, y in places:
+        if math.isfinite(x) and math.isfinite(y):
+            out |= np.hypot(points[:, 0] - x, points[:, 1] - y) < radius
+    return out
+
+
+class MovingEchoes:
+    """Flags laser points that moved, by a free-space test against an older scan (see module doc).
+
+    Feed every state; each scan is taken once (by its time). ``moving(state)`` gives a mask over
+    ``state.obstacles.laser_points`` (False for NaN points and while no old scan is at hand).
+    """
+
+    def __init__(self) -> None:
+        self._history: deque[tuple[float, float, float, float, np.ndarray]] = deque()  # (t, x, y, theta, ranges)
+        self._cache: tuple[float, np.ndarray] | None = None
+
+    def moving(self, state: RobotState) -> np.ndarray:
+        scan = state.obstacles
+        if scan is None:
+            return np.zeros(0, dtype=bool)
+        if self._cache is not None and self._cache[0] == scan.t:
+            return self._cache[1]
+        pts = scan.laser_points
+        out = np.zeros(len(pts), dtype=bool)
+        ref = None
+        for h in self._history:  # newest scan at least MOVED_AFTER_S old
+            if scan.t - HISTORY_S <= h[0] <= scan.t - MOVED_AFTER_S:
+                ref = h
+        ok = np.all(np.isfinite(pts), axis=1)
+        if ref is not None and ok.any():
+            out[ok] = self._free_then(state, pts[ok], ref)
+        self._history.append((scan.t, state.x, state.y, state.theta, np.asarray(scan.laser_ranges, dtype=np.float64)))
+        while self._history and self._history[0][0] < scan.t - HISTORY_S:
+            self._history.popleft()
+        self._cache = (scan.t, out)
+        return out
+
+    @staticmethod
+    def _free_then(state: RobotState, pts: np.ndarray, ref: tuple[float, float, float, float, np.ndarray]) -> np.ndarray:
+        """Whether each base-frame point was free space in the old scan ``ref``."""
+        _t, rx, ry, rth, ranges = ref
+        c, s = math.cos(state.theta), math.sin(state.theta)
+        wx = state.x + c * pts[:, 0] - s * pts[:, 1]
+        wy = state.y + s * pts[:, 0] + c * pts[:, 1]
+        cr, sr = math.cos(rth), math.sin(rth)
+        dx, dy = wx - rx, wy - ry
+        bx, by = cr * dx + sr * dy, -sr * dx + cr * dy  # in the old base frame
+        free = np.zeros(len(pts), dtype=bool)
+        for i, (ox, oy, _z, yaw) in enumerate(LASERS.values()):
+            lx, ly = bx - ox, by - oy
+            dist = np.hypot(lx, ly)
+            ang = (np.arctan2(ly, lx) - yaw + np.pi) % (2 * np.pi) - np.pi
+            # between two of the laser's rays then (not in the half-step at a field's edge), and
+            # short of its reach (farther, "nothing" is unknown, not free)
+            pos = (ang - _SEG[0]) / _STEP
+            inside = (pos >= 0.0) & (pos <= LASER_SEGMENTS - 1) & (dist < LASER_RANGE_M[1] - FREE_MARGIN_M)
+            if not inside.any():
+                continue
+            lo = np.clip(np.floor(pos).astype(int), 0, LASER_SEGMENTS - 2)
+            hi = lo + 1
+            r = ranges[i * LASER_SEGMENTS : (i + 1) * LASER_SEGMENTS]
+            beyond = dist + FREE_MARGIN_M
+            free |= inside & (r[lo] > beyond) & (r[hi] > beyond)
+        # a thin thing (a wall's end seen end-on) may slip between both rays at range: any old
+        # echo near the point says it was there
+        for i, (ox, oy, _z, yaw) in enumerate(LASERS.values()):
+            r = ranges[i * LASER_SEGMENTS : (i + 1) * LASER_SEGMENTS]
+            ok = np.isfinite(r)
+            if not ok.any() or not free.any():
+                continue
+            a = yaw + _SEG[ok]
+            px, py = ox + r[ok] * np.cos(a), oy + r[ok] * np.sin(a)
+            d = np.hypot(bx[:, None] - px[None, :], by[:, None] - py[None, :]).min(axis=1)
+            free &= d > STATIC_NEAR_M
+        return free
+
+
+class EchoSorter:
+    """Sorts each scan's laser points: the target's, other people's, and the rest (walls, furniture).
+
+    ``split(state, target, others)``: three masks over ``state.obstacles.laser_points``; ``target``
+    and ``others`` are base-frame places of the people the camera sees (``target`` None when it
+    is not seen). A point is a person's when it is near someone seen or when it moved (see
+    :class:`MovingEchoes`); near the target wins; NaN points are in no mask.
+    """
+
+    def __init__(self) -> None:
+        self._moving = MovingEchoes()
+
+    def split(
+        self, state: RobotState, target: tuple[float, float] | None, others: list[tuple[float, float]]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        scan = state.obstacles
+        if scan is None:
+            empty = np.zeros(0, dtype=bool)
+            return empty, empty, empty
+        pts = scan.laser_points
+        ok = np.all(np.isfinite(pts), axis=1)
+        safe = np.where(ok[:, None], pts, 0.0)
+        at_target = ok & near(safe, [target] if target is not None else [])
+        person = ok & ~at_target & (self._moving.moving(state) | near(safe, others))
+        return at_target, person, ok & ~at_target & ~person
