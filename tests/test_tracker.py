@@ -677,3 +677,24 @@ def test_a_twin_crossing_at_the_targets_depth_is_never_followed(seed):
         assert np.hypot(*(np.asarray(tg.xy) - where)) <= np.hypot(*(np.asarray(tg.xy) - other)) + 0.05, f"frame {k}: the twin's box is followed"
     assert any(ambiguous[25:45]), "the crossing was not noticed"
     assert trk.target() is not None and trk.target().track_id == tid and hist[-1].get(0) == tid
+
+
+def test_contest_gives_the_target_to_whoever_its_motion_carried_there():
+    """Contest.decide alone: the target walked +x at 0.5 m/s, the look-alike -x; 1 s after they met
+    whoever stands where the target's motion leads is the target, someone only where the
+    look-alike's leads means the target is elsewhere, and past CONTEST_DECIDE_S motion says nothing."""
+    from follower.perception.target_identity import CONTEST_DECIDE_S, Contest, PlanarMotion
+
+    def walker(vx):
+        m = PlanarMotion()
+        for k in range(10):
+            m.add(0.1 * k, (vx * 0.1 * k, 0.0))
+        return m
+
+    tgt, twin = walker(0.5), walker(-0.5)  # both at the origin-ish at t = 0.9
+    c = Contest.start(0.9, tgt, 1, {2: twin})
+    t = 1.9
+    assert c.decide(t, {7: (0.95, 0.02), 8: (-0.95, 0.0)}) == ("target", 7)
+    assert c.decide(t, {8: (-0.95, 0.0)}) == ("gone", None)
+    assert c.decide(t, {7: (0.05, 0.0), 8: (-0.1, 0.0)})[0] == "unsure"  # both near where they met
+    assert c.decide(0.9 + CONTEST_DECIDE_S + 0.1, {7: (2.5, 0.0)})[0] == "unsure"

@@ -173,10 +173,11 @@ class SafetyFilter:
         back in the base frame; none near the target (its legs are its own rule's)."""
         c, s_ = np.cos(state.theta), np.sin(state.theta)
         world = np.stack([state.x + c * now[:, 0] - s_ * now[:, 1], state.y + s_ * now[:, 0] + c * now[:, 1]], axis=1)
-        if not self._echo_memory or state.t > self._echo_memory[-1][0] + 1e-9:
+        fresh = not self._echo_memory or state.t > self._echo_memory[-1][0] + 1e-9
+        if fresh:
             self._echo_memory.append((state.t, world))
         self._echo_memory = [(t, w) for t, w in self._echo_memory if state.t - ECHO_MEMORY_S <= t <= state.t + 1e-9]
-        pts = np.concatenate([w for _t, w in self._echo_memory] + [world], axis=0)
+        pts = np.concatenate([w for _t, w in self._echo_memory] + ([] if fresh else [world]), axis=0)
         dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
         base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
         if target is not None:

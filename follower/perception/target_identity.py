@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import copy
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -409,7 +409,6 @@ class Contest:
     rivals: dict[int, PlanarMotion]
     uids: set[int]
     parted_t: float | None = None
-    decided: dict[str, float] = field(default_factory=dict)
 
     @classmethod
     def start(cls, t: float, target: PlanarMotion, target_uid: int, rivals: dict[int, PlanarMotion]) -> Contest:
