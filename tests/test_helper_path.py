@@ -16,6 +16,7 @@ from follower.sim.people import (  # noqa: E402
     GoTo,
     PersonState,
     StepContext,
+    WaypointWalker,
     advance,
     plan_path,
     seg_distance,
@@ -92,6 +93,36 @@ def test_a_straight_walker_sticks_where_the_planned_one_arrives(layout, start, g
     assert np.linalg.norm(np.diff(track, axis=0), axis=1).sum() < 16.0
 
 
+def test_a_walker_rejoins_its_path_round_the_wall_after_answering_the_robot():
+    """The helper was the target: after the touch it goes back to its walk, from the far side of
+    the wall; straight to its next waypoint it would stay pressed on the wall for ever."""
+    from follower.sim.scenario import load_scenario
+
+    segs = load_scenario(WALLED).segments()
+    robot = (WALLED["robot"]["x"], WALLED["robot"]["y"])
+
+    def walk(rejoin: bool):
+        w = WaypointWalker([(-2.0, -1.5), (-2.0, -2.2)], speed=0.5)
+        w.index = 1  # on its way to the second waypoint when it was called away
+        s = PersonState(2.4, -1.5, 0.0)  # where it touched the robot's head, east of the wall
+        if rejoin:
+            w.rejoin(np.array([s.x, s.y]), segs)
+        track = []
+        for k in range(int(40.0 / (1 / 15))):
+            speed, yaw = w.step(s, 1 / 15, StepContext(k / 15, segs, np.asarray(robot, dtype=float)))
+            s = advance(s, speed, yaw, 1 / 15, segs)
+            track.append((s.x, s.y))
+            if w.done:
+                break
+        return w, np.array(track)
+
+    stuck, _ = walk(rejoin=False)
+    assert not stuck.done
+    w, track = walk(rejoin=True)
+    assert w.done and np.max(track[:, 1]) > 1.4  # round the top of the wall, to the end of its walk
+    assert min(seg_distance(p, segs)[0].min() for p in track) >= PERSON_RADIUS
+
+
 def test_helper_answers_the_call_from_behind_a_wall(prof):
     """In the world: the robot asks for help; the target, on the far side of a wall, walks round
     it (and round the table), stands in front of the robot facing it and touches its head."""
@@ -134,3 +165,35 @@ def test_helper_stands_where_the_robot_can_see_it_when_the_robot_faces_a_wall(pr
         assert d.min() >= PERSON_RADIUS
         assert not segment_blocked(np.array([3.3, 0.0]), np.array([st.x, st.y]), w.segments, 0.05)
         assert math.dist((st.x, st.y), (3.3, 0.0)) == pytest.approx(0.95, abs=0.1)
+
+
+# two rooms joined by a 0.87 m door in the wall x = 0 (y in [0, 0.87]); the robot stands just
+# inside the east room beside the door, facing north: its base leaves no person-wide gap in the
+# door, so the spot in front of it cannot be reached from the west room (generated layout 3014)
+DOORWAY = {
+    "walls": [[-4, -3, 4, -3], [4, -3, 4, 4], [4, 4, -4, 4], [-4, 4, -4, -3], [0, -3, 0, 0.0], [0, 0.87, 0, 4]],
+    "robot": {"x": 0.41, "y": 0.685, "theta": 1.39},
+}
+
+
+def test_helper_comes_where_it_can_reach_when_the_robot_blocks_the_door(prof):
+    """The spot in front of the robot is behind the robot's own base for a helper in the other
+    room: the helper goes to one it can walk to (beside the robot, where the head's look around
+    sees it), rather than walking at the wall for ever (as it did, never touching the head)."""
+    with SimWorld(prof, DOORWAY, seed=0) as w:
+        pid = w.spawn_person(-2.0, -1.0, 0.0, is_target=True)
+        w.target_id = pid
+        w.say(prof.recovery.speech_text)
+        touched = False
+        for _ in range(int(40.0 / prof.dt)):
+            w.step(prof.dt)
+            if w.consume_head_touch():
+                touched = True
+                break
+        assert touched, f"the helper never arrived: at {w.person(pid).xy}"
+        st = w.person(pid).state
+        x, y, th = w.robot_pose()
+        assert math.dist((st.x, st.y), (x, y)) == pytest.approx(0.95, abs=0.1)
+        assert not segment_blocked(np.array([x, y]), np.array([st.x, st.y]), w.segments, 0.05)
+        bearing = math.remainder(math.atan2(st.y - y, st.x - x) - th, 2 * math.pi)
+        assert 0.5 < abs(bearing) <= 1.8 + math.radians(28)  # beside: out of a straight head's view, in the look's

@@ -153,6 +153,56 @@ def test_search_timeout_speaks_without_blocking_and_touch_retargets_most_central
         app.shutdown()
 
 
+def test_touched_by_someone_beside_it_the_robot_looks_around_and_takes_them():
+    """Whoever touched the head may stand beside the robot (it blocked a doorway): the head looks
+    to either side until someone is seen, and that person becomes the target."""
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0"])
+    try:
+        world = app.world
+        step(app, 1.0)
+        world.remove_person(world.target_id)
+        step(app, 3.5)
+        assert world.spoken == [app.profile.recovery.speech_text]
+        x, y, th = world.robot_pose()
+        side = 1.35  # rad left of the base's heading: outside the camera's view with the head ahead
+        helper = world.spawn_person(x + 0.9 * math.cos(th + side), y + 0.9 * math.sin(th + side), yaw=th + side + math.pi)
+        step(app, 0.5)
+        assert app.blackboard(keys.TARGET) is None  # not seen, not taken
+        world.touch_head()
+        ran = step(app, 6.0)
+        assert app.blackboard(keys.TARGET_ID) == helper
+        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+        assert world.robot_state().head_yaw > 0.5 or abs(world.robot_pose()[2] - th) > 0.5  # turned to them
+    finally:
+        app.shutdown()
+
+
+def test_a_touch_before_the_request_is_no_answer_to_it():
+    """A head touch latched while the robot was still searching (someone brushing past) does not
+    count once it asks: whoever stands in front is taken only after a touch that follows it."""
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0"])
+    try:
+        world = app.world
+        step(app, 1.0)
+        old = world.target_id
+        world.remove_person(old)
+        step(app, 1.5)  # searching, not asked yet
+        assert world.spoken == []
+        world.touch_head()
+        x, y, th = world.robot_pose()
+        step(app, 2.5)
+        assert world.spoken == [app.profile.recovery.speech_text]
+        x, y, th = world.robot_pose()
+        front = world.spawn_person(x + 1.2 * math.cos(th), y + 1.2 * math.sin(th), yaw=th + math.pi)
+        ran = step(app, 1.0)
+        assert app.blackboard(keys.TARGET_ID) == old and ran[-1][0].get("WaitForHeadTouch") == Status.RUNNING
+        world.touch_head()
+        step(app, 0.5)
+        assert app.blackboard(keys.TARGET_ID) == front
+    finally:
+        app.shutdown()
+
+
 def test_search_that_finds_another_person_does_not_lock_onto_them():
     app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=6.0"])
     try:

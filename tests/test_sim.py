@@ -138,6 +138,25 @@ def test_random_walker_stays_out_of_walls(world):
         assert d.min() > 0.2
 
 
+def test_random_walkers_do_not_walk_into_the_robot(world):
+    """Five walkers set off straight at the standing robot from 1.5 m: each walk that would close
+    inside RandomWalker.ROBOT_KEEP_M of its centre ends there (kinematic people used to walk
+    through the base)."""
+    from follower.sim.people import RandomWalker
+
+    x, y, _ = world.robot_pose()
+    ids = []
+    for k in range(5):
+        a = 2 * np.pi * k / 5
+        walker = RandomWalker(np.random.default_rng(10 + k))
+        ids.append(world.spawn_person(x + 1.5 * np.cos(a), y + 1.5 * np.sin(a), a + np.pi, behaviour=walker))
+    closest = np.inf
+    for _ in range(int(60 / DT)):
+        world.step(DT)
+        closest = min(closest, min(float(np.hypot(*(world.person(i).xy - np.array([x, y])))) for i in ids))
+    assert closest > RandomWalker.ROBOT_KEEP_M - 0.05
+
+
 def test_robot_does_not_pass_through_walls(world):
     world.set_command(Command(vx=0.5))
     for _ in range(int(20 / DT)):

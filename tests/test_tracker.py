@@ -486,6 +486,7 @@ def test_a_late_newcomer_is_only_noted_until_the_robot_has_looked_around():
     tid = hist[5][0]
     assert all(h.get(1) != tid for h in hist), "taken on sight, without looking around first"
     assert trk.chosen_candidate() is None
+    trk.asked_for_help()  # asking with nobody in doubt (no ambiguity) does not stop the choice
     # the search reports a full sweep: the one person seen is chosen, and locked when seen again
     trk.looked_around()
     chosen = trk.chosen_candidate()
@@ -510,6 +511,60 @@ def test_two_late_look_alikes_after_a_look_around_are_an_ambiguity_not_a_choice(
     a = trk.ambiguity()
     assert a is not None and a.candidates == 2 and "cannot tell" in a.reason
     assert trk.chosen_candidate() is None
+
+
+def _twins_then_one_walks_over(asked: bool, seed: int):
+    """Two late look-alikes after the look around (an ambiguity); then one leaves the view and the
+    other walks to where it stood: their notes merge by position into one person."""
+    people, n = _late_twin_scene(second_twin=True)
+    _, trk = run(people, n, seed=seed, tracker=_cnn_tracker(), with_xy=True, looks=False)
+    trk.looked_around()
+    assert trk.ambiguity() is not None and trk.chosen_candidate() is None
+    if asked:
+        trk.asked_for_help()  # the tree's Speak leaf: "I lost you", waiting for the head touch
+    people[1].path += [None] * 40  # a walks out of view
+    people[2].path += linear(-0.2, 0.2, 2.4, 2.6, 20) + [(0.2, 2.6)] * 20  # b takes a's place
+    people[0].path += [None] * 40
+    hist, trk = run(people, 40, seed=seed, tracker=trk, with_xy=True, looks=False, start=n)
+    return hist, trk
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1])
+def test_after_asking_for_help_the_tracker_never_picks_between_the_same_people(seed):
+    # without the ask, the merged notes make one person, who is chosen and followed: the failure
+    # this guards against (generated layouts 1001, 1025: a twin taken while waiting for the touch)
+    hist, trk = _twins_then_one_walks_over(asked=False, seed=seed)
+    assert trk.target() is not None and any(h.get(2) == trk.target_id for h in hist)
+    # asked: nobody is taken on its own; the ambiguity is still said; the head touch decides
+    hist, trk = _twins_then_one_walks_over(asked=True, seed=seed)
+    tid = trk.target_id
+    assert all(h.get(1) != tid and h.get(2) != tid for h in hist), "picked a look-alike while waiting for the touch"
+    a = trk.ambiguity()
+    assert trk.target() is None and a is not None and "cannot tell" in a.reason
+    new = trk.lock_most_central()  # the head touch: whoever stands in front is the target now
+    assert new is not None and trk.target_id == new.track_id and trk.ambiguity() is None
+
+
+def test_a_frozen_loss_episode_chooses_nobody_even_after_a_better_look():
+    from follower.perception.target_identity import LossEpisode
+
+    def two_alike() -> LossEpisode:
+        ep = LossEpisode(0.0, same_m=0.4, ratio=0.8, clothes_spread=1.0, clothes_margin=1.5)
+        ep.note(1, 0.05, (0.0, 2.0), 1.0, clothes=0.2)
+        ep.note(2, 0.05, (2.0, 0.0), 1.0, clothes=0.3)
+        ep.looked_around()
+        assert ep.alike == 2 and ep.chosen is None
+        return ep
+
+    ep = two_alike()  # not frozen: a much better look at 1 decides for 1
+    ep.note(1, 0.001, (0.0, 2.0), 3.0, clothes=0.2)
+    assert ep.chosen is not None and ep.chosen.uid == 1 and ep.alike == 0
+    ep = two_alike()
+    ep.freeze()  # asked for help: the same look decides nothing, the ambiguity stands
+    ep.note(1, 0.001, (0.0, 2.0), 3.0, clothes=0.2)
+    ep.looked_around()
+    assert ep.chosen is None and ep.alike == 2
 
 
 @needs_reid

@@ -271,6 +271,7 @@ class AmbiguousTracker:
     def __init__(self, inner) -> None:
         self.inner = inner
         self.since: float | None = None
+        self.asked = False
 
     @property
     def target_id(self):
@@ -301,6 +302,10 @@ class AmbiguousTracker:
 
     def looked_around(self):
         self.inner.looked_around()
+
+    def asked_for_help(self):
+        self.asked = True
+        self.inner.asked_for_help()
 
     def chosen_candidate(self):
         return self.inner.chosen_candidate()
@@ -336,6 +341,7 @@ def test_ambiguity_holds_then_asks_without_searching(ambiguous):
         assert "2 candidates, cannot tell: asking" in feedback[spoke[0]]["Speak"]
         assert r[-1].get("WaitForHeadTouch") == Status.RUNNING
         assert world.spoken == [app.profile.recovery.speech_text]
+        assert tracker.asked  # Speak told the tracker, which keeps the people apart till the touch
     finally:
         app.shutdown()
 

@@ -264,9 +264,9 @@ class RotateSearch(Leaf):
             self._stop()
 
 
-def _hold_still(robot) -> Command:
-    """Base stopped, head straight ahead: where a helper is asked to stand."""
-    return robot.send(Command(0.0, 0.0, 0.0, 0.0, 0.0))
+def _hold_still(robot, head_yaw: float = 0.0) -> Command:
+    """Base stopped, head straight ahead (where a helper is asked to stand) unless told otherwise."""
+    return robot.send(Command(0.0, 0.0, 0.0, head_yaw, 0.0))
 
 
 class Speak(Leaf):
@@ -274,6 +274,9 @@ class Speak(Leaf):
 
     [r] ambiguity (only for the feedback: asking because look-alikes cannot be told apart)
     [w] command
+
+    Tells the tracker it asked: if it asked because people cannot be told apart, the tracker no
+    longer picks one of them on its own (only the head touch does).
     """
 
     READS = (keys.AMBIGUITY,)
@@ -287,6 +290,7 @@ class Speak(Leaf):
         assert self.c is not None
         self.bb.set(keys.COMMAND, _hold_still(self.c.robot))
         self.c.robot.say(self.text)  # returns a handle at once; nobody waits on it
+        self.c.tracker.asked_for_help()  # people it cannot tell apart stay so until the head touch
         self.feedback_message = f'said "{self.text}"'
         _prefix_ambiguity(self, "asking")
         return Status.SUCCESS
@@ -295,40 +299,61 @@ class Speak(Leaf):
 class WaitForHeadTouch(Leaf):
     """Wait, base stopped and head forward, until the head is touched and someone is in view.
 
-    FAILURE after ``timeout_s``. [r] tracks, ambiguity (feedback only) [w] command
+    Whoever touched the head stands within arm's reach, but not necessarily in front (beside the
+    robot where it blocks a doorway, say): touched with nobody in view, the head looks to either
+    side in turn (:data:`LOOK_YAWS`, each held ``LOOK_HOLD_S``) until someone is seen, so that
+    Retarget can take them. FAILURE after ``timeout_s``. [r] tracks, ambiguity (feedback only),
+    robot_state [w] command
     """
 
-    READS = (keys.TRACKS, keys.AMBIGUITY)
+    READS = (keys.TRACKS, keys.AMBIGUITY, keys.ROBOT_STATE)
     WRITES = (keys.COMMAND,)
+    LOOK_YAWS = (0.9, 1.8, -0.9, -1.8, 0.0)  # rad: the camera's 56 deg at each covers +-2.3 rad
+    LOOK_HOLD_S = 1.5
 
     def __init__(self, name: str = "WaitForHeadTouch", timeout_s: float = 30.0) -> None:
         super().__init__(name)
         self.timeout_s = timeout_s
         self._t0 = 0.0
-        self._touched = False
+        self._touched_t: float | None = None
 
     def initialise(self) -> None:
         assert self.c is not None
         self._t0 = self.c.robot.now()
-        self._touched = False
+        self._touched_t = None
+        self.c.robot.head_touched()  # a touch latched before the request is no answer to it
 
     def update(self) -> Status:
         c = self.c
         assert c is not None
-        self.bb.set(keys.COMMAND, _hold_still(c.robot))
-        if c.robot.head_touched():
-            self._touched = True
-        waited = c.robot.now() - self._t0
-        if self._touched and self.get(keys.TRACKS):
+        now = c.robot.now()
+        if self._touched_t is None and c.robot.head_touched():
+            self._touched_t = now
+        waited = now - self._t0
+        if self._touched_t is not None and self.get(keys.TRACKS):
+            self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now)))
             self.feedback_message = "head touched"
             return Status.SUCCESS
+        self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now)))
         if waited > self.timeout_s:
             self.feedback_message = f"no touch in {self.timeout_s:.0f} s"
             return Status.FAILURE
-        what = "touched, waiting for a person in view" if self._touched else "waiting for a head touch"
+        what = "touched, looking for a person" if self._touched_t is not None else "waiting for a head touch"
         self.feedback_message = f"{what} ({waited:.0f}/{self.timeout_s:.0f} s)"
         _prefix_ambiguity(self, "asking")
         return Status.RUNNING
+
+    def _head_yaw(self, now: float) -> float:
+        """Straight ahead until touched; then, nobody in view, each of LOOK_YAWS in turn (held
+        where it is the tick someone is seen, so that the person stays in the image)."""
+        if self._touched_t is None:
+            return 0.0
+        if self.get(keys.TRACKS):
+            st = self.get(keys.ROBOT_STATE) or self.c.robot.state()  # type: ignore[union-attr]
+            return float(st.head_yaw)
+        lim = self.c.profile.limits  # type: ignore[union-attr]
+        k = int((now - self._touched_t) / self.LOOK_HOLD_S) % len(self.LOOK_YAWS)
+        return max(lim.head_yaw_min, min(lim.head_yaw_max, self.LOOK_YAWS[k]))
 
 
 class Retarget(Leaf):

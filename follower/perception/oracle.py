@@ -84,6 +84,9 @@ class OracleTracker:
     def looked_around(self) -> None:
         pass
 
+    def asked_for_help(self) -> None:
+        pass  # the oracle is never unsure
+
     def chosen_candidate(self) -> None:
         return None
 

@@ -235,6 +235,10 @@ class LossEpisode:
     Notes of one person (two tracks at the same place, e.g. before and after a head sweep) are
     merged by position: within ``same_m`` plus a slow walk between the two sightings, at most
     ``2 * same_m`` (a chosen person who walked further is not taken back on position alone).
+    Once the robot has asked for help because people could not be told apart, the episode
+    decides nothing more (:meth:`freeze`): while it waits for the head touch, notes merged by
+    position or a better look at one twin must not pick between the same people (a head touch or
+    a re-lock ends the episode).
     """
 
     SLOW_WALK = 0.3  # m/s: how far one person plausibly moved between two notes
@@ -254,6 +258,7 @@ class LossEpisode:
         # undecided only because of views cut by the border (no ambiguity yet: the search looks closer)
         self.waiting_for_view = False
         self._split = 0  # keys (negative) of sightings a track left behind when it jumped to someone else
+        self.asked = False  # the robot asked for help because people could not be told apart
 
     def note(self, uid: int, g: float, xy: tuple[float, float] | None, t: float, full_view: bool = True,
              cues: tuple[float, ...] | None = None, clothes: float | None = None) -> None:
@@ -314,6 +319,12 @@ class LossEpisode:
         self.looked = True
         self.decide()
 
+    def freeze(self) -> None:
+        """The robot asked for help because people could not be told apart: decide nothing more
+        (only the head touch picks now)."""
+        self.asked = True
+        self.chosen = None
+
     def _told_apart_by_clothes(self, best: CandidateNote, other: CandidateNote) -> bool:
         """Whether the clothes' colours say ``best`` is the target and ``other`` is not: ``best``
         within the target's own view-to-view variation, ``other`` beyond ``clothes_margin`` times
@@ -347,6 +358,8 @@ class LossEpisode:
         return s is not None and best.clothes is not None and best.clothes > self.clothes_margin * s
 
     def decide(self) -> None:
+        if self.asked:
+            return  # frozen: only the head touch chooses now
         people = self.people()
         self.chosen, self.alike, self.waiting_for_view = None, 0, False
         if not people:

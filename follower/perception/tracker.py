@@ -290,6 +290,7 @@ class Tracker:
         self._ambiguity: Ambiguity | None = None
         self._ambiguity_last_t = -float("inf")
         self._episode: LossEpisode | None = None  # while the target is lost: who was seen
+        self._asked_ambiguity: Ambiguity | None = None  # why the robot asked for help (episode frozen)
         self._contest: Contest | None = None  # while a look-alike overlaps the target: who is who
         self._frame_dt = 0.0  # time between the last two updates
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
@@ -353,6 +354,8 @@ class Tracker:
         image border stand in the way: the search takes a closer look first).
         """
         ep = self._episode
+        if ep is not None and ep.asked:
+            return self._asked_ambiguity  # as it stood when the robot asked, until the head touch
         if ep is not None and ep.alike and not ep.waiting_for_view:
             since = self._ambiguity.since_t if self._ambiguity is not None else ep.t_lost
             return Ambiguity(candidates=ep.alike, since_t=since, reason=f"{ep.alike} candidate{'s' if ep.alike > 1 else ''}, cannot tell")
@@ -363,6 +366,16 @@ class Tracker:
         noted (the best-looking if clearly best, else ambiguity). Called by the search."""
         if self._episode is not None:
             self._episode.looked_around()
+
+    def asked_for_help(self) -> None:
+        """The robot is asking for help (the second stage). If it asks because people noted during
+        the loss cannot be told apart, none of them is taken back on its own any more: only the
+        head touch (:meth:`lock_most_central`) or a re-lock picks the target. Asked because nobody
+        was found, a later sighting still decides."""
+        amb = self.ambiguity()
+        if self._episode is not None and amb is not None and not self._episode.asked:
+            self._episode.freeze()
+            self._asked_ambiguity = amb
 
     def chosen_candidate(self) -> tuple[float, float] | None:
         """Odometry-frame position of the person chosen after the look around, if any and known:
@@ -735,6 +748,8 @@ class Tracker:
         if self._episode is None and self._target_seen is not None:
             self._episode = LossEpisode(self._target_seen[0], self.cfg.xy_gate_m, self.cfg.candidate_ratio,
                                         self._colours.spread, self.cfg.clothes_margin)
+        if self._episode is not None and self._episode.asked:
+            return  # asked for help because people could not be told apart: the head touch picks
         best = self._reacquisition_candidate(fr, seen_now)
         if best is None:
             return

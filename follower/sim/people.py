@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from follower.geometry import wrap_angle
@@ -99,6 +100,17 @@ class WaypointWalker(Behaviour):
         self.reached_end = False  # reached the far end (for out-and-back evaluations)
         self._pause = 0.0
         self.done = len(self.path) == 0
+        self._detour: list[np.ndarray] = []  # corners back to the path (after answering the robot)
+
+    def rejoin(self, pos: np.ndarray, segments: np.ndarray, pause_s: float = 2.0) -> None:
+        """Back to the walk after a detour (the helper answering the robot's call): it stands
+        ``pause_s`` first (the robot turns to whoever touched it), then the way to the waypoint it
+        was heading for goes round walls (:func:`plan_path`), not through them."""
+        if self.done:
+            return
+        self._pause = max(self._pause, pause_s)
+        p = plan_path(pos, self.path[self.index], segments, PERSON_RADIUS)
+        self._detour = [np.asarray(c, dtype=np.float64) for c in p[1:-1]] if p else []
 
     def step(self, s: PersonState, dt: float, ctx: StepContext) -> tuple[float, float]:
         if ctx.t < self.start_delay_s or self.done:
@@ -107,8 +119,10 @@ class WaypointWalker(Behaviour):
             self._pause -= dt
             return 0.0, s.yaw
         pos = np.array([s.x, s.y])
-        goal = self.path[self.index]
-        if np.linalg.norm(goal - pos) < 0.15:
+        while self._detour and np.linalg.norm(self._detour[0] - pos) < 0.15:
+            self._detour.pop(0)
+        goal = self._detour[0] if self._detour else self.path[self.index]
+        if not self._detour and np.linalg.norm(goal - pos) < 0.15:
             self._advance()
             if self.done or self._pause > 0.0:
                 return 0.0, s.yaw
@@ -167,7 +181,14 @@ class WaypointWalker(Behaviour):
 
 
 class RandomWalker(Behaviour):
-    """The paper's random walker: walk a random distance, turn a random angle, or stop a while."""
+    """The paper's random walker: walk a random distance, turn a random angle, or stop a while.
+
+    Like a wall, the robot is not walked into: a walk that would come within ``ROBOT_KEEP_M`` of
+    its centre, closing, ends there (people do not walk through a robot; the simulated ones are
+    kinematic and would, pressing its bumpers from behind where no camera sees them).
+    """
+
+    ROBOT_KEEP_M = 0.6
 
     def __init__(self, rng: np.random.Generator, max_speed: float = 0.5, clearance: float = 0.35) -> None:
         self.rng = rng
@@ -203,7 +224,9 @@ class RandomWalker(Behaviour):
             pos = np.array([s.x, s.y])
             nxt = pos + self._speed * dt * 4 * np.array([np.cos(s.yaw), np.sin(s.yaw)])
             d, _ = seg_distance(nxt, ctx.segments)
-            if len(d) and d.min() < self.clearance:
+            robot = np.asarray(ctx.robot_xy, dtype=np.float64) if ctx.robot_xy is not None else None
+            into_robot = robot is not None and np.linalg.norm(nxt - robot) < min(self.ROBOT_KEEP_M, np.linalg.norm(pos - robot))
+            if (len(d) and d.min() < self.clearance) or into_robot:
                 self._left = 0.0
                 return 0.0, s.yaw
             self._left -= self._speed * dt
@@ -390,6 +413,39 @@ def plan_path(start, goal, segments: np.ndarray, radius: float = PERSON_RADIUS, 
     if np.linalg.norm(out[-1] - goal) > 1e-9:
         out.append(goal)
     return out
+
+
+def reachable(start, points, segments: np.ndarray, radius: float = PERSON_RADIUS, res: float = GRID_RES_M,
+              discs: list[tuple[np.ndarray, float]] | None = None, margin: float = 0.05) -> list[bool]:
+    """Whether a person of ``radius`` (+ ``margin``, as :func:`plan_path` keeps) standing at
+    ``start`` can walk to each of ``points``: the same occupancy grid, one flood fill
+    (4-connected, so no corner is cut) instead of one failed A* search per point."""
+    start = np.asarray(start, dtype=np.float64)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    segs = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    need = radius + margin
+    every = np.vstack([segs[:, :2], segs[:, 2:], start[None], pts]) if len(segs) else np.vstack([start[None], pts])
+    lo, hi = every.min(axis=0) - 1.0, every.max(axis=0) + 1.0
+    dist, origin = occupancy_grid(segs, need, lo, hi, res, discs)
+    free = (dist >= need).astype(np.uint8)
+    _n, labels = cv2.connectedComponents(free, connectivity=4)
+
+    def label(p: np.ndarray, reach: int = 0) -> int:
+        """The free component at ``p``; with ``reach``, the nearest free cell within that many
+        (a person standing closer to a wall than the planner's margin, as plan_path allows)."""
+        i = int(np.clip(round((p[1] - origin[1]) / res), 0, free.shape[0] - 1))
+        j = int(np.clip(round((p[0] - origin[0]) / res), 0, free.shape[1] - 1))
+        if free[i, j] or not reach:
+            return int(labels[i, j])
+        i0, j0 = max(0, i - reach), max(0, j - reach)
+        ii, jj = np.nonzero(free[i0: i + reach + 1, j0: j + reach + 1])
+        if not len(ii):
+            return 0
+        k = int(np.argmin((ii + i0 - i) ** 2 + (jj + j0 - j) ** 2))
+        return int(labels[ii[k] + i0, jj[k] + j0])
+
+    own = label(start, reach=12)
+    return [bool(own) and label(p) == own for p in pts]
 
 
 def advance(s: PersonState, speed: float, yaw: float, dt: float, segments: np.ndarray) -> PersonState:

@@ -26,6 +26,7 @@ from follower.config import Profile
 from follower.geometry import BODY_HALF_DEPTH, wrap_angle
 from follower.sim.people import (
     PERSON_RADIUS,
+    ROBOT_RADIUS,
     Behaviour,
     GoTo,
     PersonState,
@@ -35,6 +36,7 @@ from follower.sim.people import (
     WaypointWalker,
     advance,
     random_clothes,
+    reachable,
     seg_distance,
     segment_blocked,
 )
@@ -443,7 +445,7 @@ class SimWorld:
         if not candidates:
             return
         person = next((p for p in candidates if p.is_target), candidates[0])
-        goal, face = self._responder_spot()
+        goal, face = self._responder_spot(person.xy)
         self._responder = {
             "id": person.person_id,
             "old": person.behaviour,
@@ -453,19 +455,30 @@ class SimWorld:
             "touch_t": None,
         }
 
-    def _responder_spot(self, reach: float = 0.95) -> tuple[tuple[float, float], float]:
-        """Where the helper stands: ``reach`` in front of the robot, facing it; if a wall or
-        furniture is there (a robot facing a wall), the free spot nearest in angle from which
-        the robot is in plain sight."""
+    def _responder_spot(self, helper: tuple[float, float] | None = None, reach: float = 0.95) -> tuple[tuple[float, float], float]:
+        """Where the helper stands: ``reach`` in front of the robot, facing it, where the camera
+        sees them; if a wall or furniture is there (a robot facing a wall) or the helper cannot
+        walk there from ``helper`` (the robot itself blocks the doorway between them), a spot a
+        little nearer or further, or a little to the side, still in view; failing those, the free
+        spot nearest in angle from which the robot is in plain sight."""
         x, y, th = self._pose
-        for da in np.radians([0, 30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180]):
-            a = th + da
-            p = np.array([x + reach * np.cos(a), y + reach * np.sin(a)])
+        front = [(r, a) for a in (0, 15, -15) for r in (reach, 0.8, 1.2)]  # all inside the camera's 56 deg
+        around = [(reach, a) for a in (30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180)]
+        spots = []
+        for r, da in front + around:
+            a = th + np.radians(da)
+            p = np.array([x + r * np.cos(a), y + r * np.sin(a)])
             d, _ = seg_distance(p, self.segments)
             if len(d) and d.min() < PERSON_RADIUS + 0.1:
                 continue
             if len(self.segments) and segment_blocked(np.array([x, y]), p, self.segments, 0.06):
                 continue
+            spots.append((p, a))
+        if spots and helper is not None:
+            ok = reachable(helper, [p for p, _a in spots], self.segments, discs=[(np.array([x, y]), ROBOT_RADIUS)])
+            spots = [s for s, k in zip(spots, ok) if k] or spots
+        if spots:
+            p, a = spots[0]
             return (float(p[0]), float(p[1])), float(wrap_angle(a + np.pi))
         return (x + reach * np.cos(th), y + reach * np.sin(th)), float(wrap_angle(th + np.pi))
 
@@ -481,7 +494,11 @@ class SimWorld:
             r["touch_t"] = self.t + 1.0
         if r["touch_t"] is not None and self.t >= r["touch_t"]:
             self.touch_head()
-            person.behaviour = Static() if not isinstance(r["old"], WaypointWalker) else r["old"]
+            if isinstance(r["old"], WaypointWalker):  # back to its walk, round the walls
+                r["old"].rejoin(person.xy, self.segments)
+                person.behaviour = r["old"]
+            else:
+                person.behaviour = Static()
             self._responder = None
 
     # ------------------------------------------------------------------ stepping
