@@ -155,8 +155,8 @@ def test_search_timeout_speaks_without_blocking_and_touch_retargets_most_central
 
 def test_touched_by_someone_beside_it_the_robot_looks_around_and_takes_them():
     """Whoever touched the head may stand beside the robot (it blocked a doorway): the head looks
-    to either side until someone is seen, and that person becomes the target."""
-    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0"])
+    to either side until someone within reach is seen, and that person becomes the target."""
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])  # depth: who is near
     try:
         world = app.world
         step(app, 1.0)
@@ -164,8 +164,10 @@ def test_touched_by_someone_beside_it_the_robot_looks_around_and_takes_them():
         step(app, 3.5)
         assert world.spoken == [app.profile.recovery.speech_text]
         x, y, th = world.robot_pose()
-        side = 1.35  # rad left of the base's heading: outside the camera's view with the head ahead
+        side = 1.75  # rad left of the base's heading: outside the camera's view with the head ahead
         helper = world.spawn_person(x + 0.9 * math.cos(th + side), y + 0.9 * math.sin(th + side), yaw=th + side + math.pi)
+        far = 0.75  # someone across the room, whom the look sees first (head at +0.9): not taken
+        world.spawn_person(x + 4.0 * math.cos(th + far), y + 4.0 * math.sin(th + far), yaw=th + far + math.pi)
         step(app, 0.5)
         assert app.blackboard(keys.TARGET) is None  # not seen, not taken
         world.touch_head()

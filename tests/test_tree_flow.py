@@ -283,6 +283,9 @@ class AmbiguousTracker:
     def target(self):
         return self.inner.target()
 
+    def lock(self, track_id):
+        self.inner.lock(track_id)
+
     def lock_most_central(self):
         return self.inner.lock_most_central()
 

@@ -301,26 +301,30 @@ class WaitForHeadTouch(Leaf):
 
     Whoever touched the head stands within arm's reach, but not necessarily in front (beside the
     robot where it blocks a doorway, say): touched with nobody in view, the head looks to either
-    side in turn (:data:`LOOK_YAWS`, each held ``LOOK_HOLD_S``) until someone is seen, so that
-    Retarget can take them. FAILURE after ``timeout_s``. [r] tracks, ambiguity (feedback only),
-    robot_state [w] command
+    side in turn (:data:`LOOK_YAWS`, each held ``LOOK_HOLD_S``) until someone within ``REACH_M``
+    is seen, so that Retarget can take them. FAILURE after ``timeout_s``.
+
+    [r] tracks, ambiguity (feedback only), robot_state  [w] command
     """
 
     READS = (keys.TRACKS, keys.AMBIGUITY, keys.ROBOT_STATE)
     WRITES = (keys.COMMAND,)
     LOOK_YAWS = (0.9, 1.8, -0.9, -1.8, 0.0)  # rad: the camera's 56 deg at each covers +-2.3 rad
     LOOK_HOLD_S = 1.5
+    REACH_M = 1.5  # whoever touched the head stands this near the base's centre
 
     def __init__(self, name: str = "WaitForHeadTouch", timeout_s: float = 30.0) -> None:
         super().__init__(name)
         self.timeout_s = timeout_s
         self._t0 = 0.0
         self._touched_t: float | None = None
+        self._looking = False  # touched with nobody in view: the head looks to either side
 
     def initialise(self) -> None:
         assert self.c is not None
         self._t0 = self.c.robot.now()
         self._touched_t = None
+        self._looking = False
         self.c.robot.head_touched()  # a touch latched before the request is no answer to it
 
     def update(self) -> Status:
@@ -329,12 +333,13 @@ class WaitForHeadTouch(Leaf):
         now = c.robot.now()
         if self._touched_t is None and c.robot.head_touched():
             self._touched_t = now
+            self._looking = not self.get(keys.TRACKS)  # nobody in front: whoever touched is beside
         waited = now - self._t0
-        if self._touched_t is not None and self.get(keys.TRACKS):
-            self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now)))
+        found = self._touched_t is not None and self._someone_to_take()
+        self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now, found)))
+        if found:
             self.feedback_message = "head touched"
             return Status.SUCCESS
-        self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now)))
         if waited > self.timeout_s:
             self.feedback_message = f"no touch in {self.timeout_s:.0f} s"
             return Status.FAILURE
@@ -343,12 +348,21 @@ class WaitForHeadTouch(Leaf):
         _prefix_ambiguity(self, "asking")
         return Status.RUNNING
 
-    def _head_yaw(self, now: float) -> float:
-        """Straight ahead until touched; then, nobody in view, each of LOOK_YAWS in turn (held
-        where it is the tick someone is seen, so that the person stays in the image)."""
-        if self._touched_t is None:
+    def _someone_to_take(self) -> bool:
+        """Someone in view; while looking around, someone within ``REACH_M`` of the base (who
+        touched it), not whoever the turned head sees first across the room."""
+        tracks = self.get(keys.TRACKS) or []
+        if not self._looking:
+            return bool(tracks)
+        st = self.get(keys.ROBOT_STATE) or self.c.robot.state()  # type: ignore[union-attr]
+        return any(tr.xy is None or math.hypot(tr.xy[0] - st.x, tr.xy[1] - st.y) <= self.REACH_M for tr in tracks)
+
+    def _head_yaw(self, now: float, found: bool) -> float:
+        """Straight ahead until touched; then, while looking, each of LOOK_YAWS in turn (held
+        where it is the tick someone is found, so that the person stays in the image)."""
+        if self._touched_t is None or not self._looking:
             return 0.0
-        if self.get(keys.TRACKS):
+        if found:
             st = self.get(keys.ROBOT_STATE) or self.c.robot.state()  # type: ignore[union-attr]
             return float(st.head_yaw)
         lim = self.c.profile.limits  # type: ignore[union-attr]
@@ -357,16 +371,31 @@ class WaitForHeadTouch(Leaf):
 
 
 class Retarget(Leaf):
-    """Take the most central person in view as the new target. [w] target_id"""
+    """Take the person who answered as the new target: the most central in view of those within
+    ``WaitForHeadTouch.REACH_M`` of the base (whoever touched the head), else the most central in
+    view (no depth to tell who is near).
 
+    [r] tracks, robot_state  [w] target_id
+    """
+
+    READS = (keys.TRACKS, keys.ROBOT_STATE)
     WRITES = (keys.TARGET_ID,)
 
     def update(self) -> Status:
-        assert self.c is not None
-        track = self.c.tracker.lock_most_central()
+        c = self.c
+        assert c is not None
+        st = self.get(keys.ROBOT_STATE) or c.robot.state()
+        near = [tr for tr in self.get(keys.TRACKS) or [] if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None
+                and math.hypot(tr.xy[0] - st.x, tr.xy[1] - st.y) <= WaitForHeadTouch.REACH_M]
+        if near:
+            pick = min(near, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
+            c.tracker.lock(pick.track_id)
+            track = pick
+        else:
+            track = c.tracker.lock_most_central()
         if track is None:
             self.feedback_message = "nobody in view"
             return Status.FAILURE
         self.bb.set(keys.TARGET_ID, track.track_id)
-        self.feedback_message = f"new target {track.track_id}"
+        self.feedback_message = f"new target {track.track_id}" + (" (within reach)" if near else "")
         return Status.SUCCESS
