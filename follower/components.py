@@ -34,7 +34,7 @@ class TrackerLike(Protocol):
         """The search's gaze has swept the circle: choose among everyone seen during the loss."""
         ...
     def asked_for_help(self) -> None:
-        """The robot is asking for help: people it cannot tell apart stay so until the head touch."""
+        """The robot is asking for help: nobody is taken on their own until the head touch."""
         ...
     def chosen_candidate(self) -> tuple[float, float] | None:
         """Odometry-frame position of whoever the look around chose, for the search to turn to."""

@@ -486,7 +486,6 @@ def test_a_late_newcomer_is_only_noted_until_the_robot_has_looked_around():
     tid = hist[5][0]
     assert all(h.get(1) != tid for h in hist), "taken on sight, without looking around first"
     assert trk.chosen_candidate() is None
-    trk.asked_for_help()  # asking with nobody in doubt (no ambiguity) does not stop the choice
     # the search reports a full sweep: the one person seen is chosen, and locked when seen again
     trk.looked_around()
     chosen = trk.chosen_candidate()
@@ -544,6 +543,25 @@ def test_after_asking_for_help_the_tracker_never_picks_between_the_same_people(s
     assert trk.target() is None and a is not None and "cannot tell" in a.reason
     new = trk.lock_most_central()  # the head touch: whoever stands in front is the target now
     assert new is not None and trk.target_id == new.track_id and trk.ambiguity() is None
+
+
+@needs_reid
+def test_after_asking_because_nobody_was_found_a_newcomer_waits_for_the_touch():
+    # the robot looked around, found nobody and asked; then one person in the target's clothes
+    # walks into view: judged alone, as weakly as in the look around, so left to the head touch
+    people, n = _late_twin_scene(second_twin=False)
+    people[1].path = [None] * n
+    _, trk = run(people, n, tracker=_cnn_tracker(), with_xy=True, looks=False)
+    trk.looked_around()
+    assert trk.ambiguity() is None and trk.chosen_candidate() is None
+    trk.asked_for_help()
+    people[1].path += linear(0.45, 0.2, 2.6, 2.6, 8) + [(0.2, 2.6)] * 22
+    people[0].path += [None] * 30
+    hist, trk = run(people[:2], 30, tracker=trk, with_xy=True, looks=False, start=n)
+    tid = trk.target_id
+    assert all(h.get(1) != tid for h in hist) and trk.target() is None
+    new = trk.lock_most_central()  # the head touch
+    assert new is not None and trk.target() is not None
 
 
 def test_a_frozen_loss_episode_chooses_nobody_even_after_a_better_look():

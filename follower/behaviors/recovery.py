@@ -275,8 +275,8 @@ class Speak(Leaf):
     [r] ambiguity (only for the feedback: asking because look-alikes cannot be told apart)
     [w] command
 
-    Tells the tracker it asked: if it asked because people cannot be told apart, the tracker no
-    longer picks one of them on its own (only the head touch does).
+    Tells the tracker it asked: from then on the tracker picks nobody on its own (only the head
+    touch does).
     """
 
     READS = (keys.AMBIGUITY,)
@@ -290,7 +290,7 @@ class Speak(Leaf):
         assert self.c is not None
         self.bb.set(keys.COMMAND, _hold_still(self.c.robot))
         self.c.robot.say(self.text)  # returns a handle at once; nobody waits on it
-        self.c.tracker.asked_for_help()  # people it cannot tell apart stay so until the head touch
+        self.c.tracker.asked_for_help()  # from now on only the head touch picks the target
         self.feedback_message = f'said "{self.text}"'
         _prefix_ambiguity(self, "asking")
         return Status.SUCCESS

@@ -235,10 +235,9 @@ class LossEpisode:
     Notes of one person (two tracks at the same place, e.g. before and after a head sweep) are
     merged by position: within ``same_m`` plus a slow walk between the two sightings, at most
     ``2 * same_m`` (a chosen person who walked further is not taken back on position alone).
-    Once the robot has asked for help because people could not be told apart, the episode
-    decides nothing more (:meth:`freeze`): while it waits for the head touch, notes merged by
-    position or a better look at one twin must not pick between the same people (a head touch or
-    a re-lock ends the episode).
+    Once the robot has asked for help, the episode decides nothing more (:meth:`freeze`): while
+    it waits for the head touch, notes merged by position or a better look at one twin must not
+    pick between the same people (a head touch or a re-lock ends the episode).
     """
 
     SLOW_WALK = 0.3  # m/s: how far one person plausibly moved between two notes
@@ -258,7 +257,7 @@ class LossEpisode:
         # undecided only because of views cut by the border (no ambiguity yet: the search looks closer)
         self.waiting_for_view = False
         self._split = 0  # keys (negative) of sightings a track left behind when it jumped to someone else
-        self.asked = False  # the robot asked for help because people could not be told apart
+        self.asked = False  # the robot asked for help: only the head touch picks now
 
     def note(self, uid: int, g: float, xy: tuple[float, float] | None, t: float, full_view: bool = True,
              cues: tuple[float, ...] | None = None, clothes: float | None = None) -> None:
@@ -320,8 +319,7 @@ class LossEpisode:
         self.decide()
 
     def freeze(self) -> None:
-        """The robot asked for help because people could not be told apart: decide nothing more
-        (only the head touch picks now)."""
+        """The robot asked for help: decide nothing more (only the head touch picks now)."""
         self.asked = True
         self.chosen = None
 

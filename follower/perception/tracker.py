@@ -290,7 +290,7 @@ class Tracker:
         self._ambiguity: Ambiguity | None = None
         self._ambiguity_last_t = -float("inf")
         self._episode: LossEpisode | None = None  # while the target is lost: who was seen
-        self._asked_ambiguity: Ambiguity | None = None  # why the robot asked for help (episode frozen)
+        self._asked_ambiguity: Ambiguity | None = None  # the ambiguity it asked for help over, if any
         self._contest: Contest | None = None  # while a look-alike overlaps the target: who is who
         self._frame_dt = 0.0  # time between the last two updates
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
@@ -368,14 +368,15 @@ class Tracker:
             self._episode.looked_around()
 
     def asked_for_help(self) -> None:
-        """The robot is asking for help (the second stage). If it asks because people noted during
-        the loss cannot be told apart, none of them is taken back on its own any more: only the
-        head touch (:meth:`lock_most_central`) or a re-lock picks the target. Asked because nobody
-        was found, a later sighting still decides."""
-        amb = self.ambiguity()
-        if self._episode is not None and amb is not None and not self._episode.asked:
+        """The robot is asking for help (the second stage): from now on nobody is taken back on
+        their own, only the head touch (:meth:`lock_most_central`, :meth:`lock`) picks the target.
+        Asked because people noted during the loss could not be told apart, a better look or
+        notes merged by position must not pick between them; asked because nobody was found, the
+        first person seen afterwards is judged alone, as weakly as in the look around, while the
+        helper is on the way (a look-alike walker was taken so, generated layout 3205)."""
+        if self._episode is not None and not self._episode.asked:
+            self._asked_ambiguity = self.ambiguity()
             self._episode.freeze()
-            self._asked_ambiguity = amb
 
     def chosen_candidate(self) -> tuple[float, float] | None:
         """Odometry-frame position of the person chosen after the look around, if any and known:
@@ -749,7 +750,7 @@ class Tracker:
             self._episode = LossEpisode(self._target_seen[0], self.cfg.xy_gate_m, self.cfg.candidate_ratio,
                                         self._colours.spread, self.cfg.clothes_margin)
         if self._episode is not None and self._episode.asked:
-            return  # asked for help because people could not be told apart: the head touch picks
+            return  # asked for help: the head touch picks
         best = self._reacquisition_candidate(fr, seen_now)
         if best is None:
             return
