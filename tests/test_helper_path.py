@@ -123,27 +123,30 @@ def test_a_walker_rejoins_its_path_round_the_wall_after_answering_the_robot():
     assert min(seg_distance(p, segs)[0].min() for p in track) >= PERSON_RADIUS
 
 
+def _ask_and_wait(w: SimWorld, prof, pid: int, seconds: float = 40.0) -> np.ndarray:
+    """The robot asks for help; step the world until its head is touched. The helper's track
+    (asserting that the touch came)."""
+    w.say(prof.recovery.speech_text)
+    track = []
+    for _ in range(int(seconds / prof.dt)):
+        w.step(prof.dt)
+        track.append(tuple(w.person(pid).xy))
+        if w.consume_head_touch():
+            return np.array(track)
+    raise AssertionError(f"the helper never arrived: at {track[-1]}")
+
+
 def test_helper_answers_the_call_from_behind_a_wall(prof):
     """In the world: the robot asks for help; the target, on the far side of a wall, walks round
     it (and round the table), stands in front of the robot facing it and touches its head."""
     with SimWorld(prof, WALLED, seed=0) as w:
         pid = w.spawn_person(-2.0, -1.5, 0.0, is_target=True)
         w.target_id = pid
-        w.say(prof.recovery.speech_text)
-        touched, track = False, []
-        for _ in range(int(40.0 / prof.dt)):
-            w.step(prof.dt)
-            st = w.person(pid).state
-            track.append((st.x, st.y))
-            if w.consume_head_touch():
-                touched = True
-                break
-        assert touched, f"the helper never arrived: at {track[-1]}"
+        track = _ask_and_wait(w, prof, pid)
         st = w.person(pid).state
         x, y, th = w.robot_pose()
         assert math.dist((st.x, st.y), (x + 0.95 * math.cos(th), y + 0.95 * math.sin(th))) < 0.1
         assert abs(math.remainder(st.yaw - (th + math.pi), 2 * math.pi)) < 0.2  # facing the robot
-        track = np.array(track)
         assert np.max(track[:, 1]) > 1.4  # went round the top of the wall
         d = np.array([seg_distance(p, w.segments)[0].min() for p in track])
         assert d.min() >= PERSON_RADIUS
@@ -152,14 +155,7 @@ def test_helper_answers_the_call_from_behind_a_wall(prof):
 def test_helper_stands_where_the_robot_can_see_it_when_the_robot_faces_a_wall(prof):
     with SimWorld(prof, dict(WALLED, robot={"x": 3.3, "y": 0.0, "theta": 0.0}), seed=0) as w:  # a wall 0.7 m ahead
         pid = w.spawn_person(-2.0, -1.5, 0.0, is_target=True)
-        w.say(prof.recovery.speech_text)
-        touched = False
-        for _ in range(int(40.0 / prof.dt)):
-            w.step(prof.dt)
-            if w.consume_head_touch():
-                touched = True
-                break
-        assert touched
+        _ask_and_wait(w, prof, pid)
         st = w.person(pid).state
         d, _ = seg_distance(np.array([st.x, st.y]), w.segments)
         assert d.min() >= PERSON_RADIUS
@@ -183,14 +179,7 @@ def test_helper_comes_where_it_can_reach_when_the_robot_blocks_the_door(prof):
     with SimWorld(prof, DOORWAY, seed=0) as w:
         pid = w.spawn_person(-2.0, -1.0, 0.0, is_target=True)
         w.target_id = pid
-        w.say(prof.recovery.speech_text)
-        touched = False
-        for _ in range(int(40.0 / prof.dt)):
-            w.step(prof.dt)
-            if w.consume_head_touch():
-                touched = True
-                break
-        assert touched, f"the helper never arrived: at {w.person(pid).xy}"
+        _ask_and_wait(w, prof, pid)
         st = w.person(pid).state
         x, y, th = w.robot_pose()
         assert math.dist((st.x, st.y), (x, y)) == pytest.approx(0.95, abs=0.1)

@@ -124,14 +124,21 @@ def test_long_loss_searches_toward_the_last_seen_side(side, head_first):
         app.shutdown()
 
 
+def _lose_until_asked(app):
+    """Follow 1 s, take the target away, tick 3.5 s: the search (2 s) fails and the robot asks."""
+    step(app, 1.0)
+    old = app.world.target_id
+    app.world.remove_person(old)
+    ran = step(app, 3.5)
+    assert app.world.spoken == [app.profile.recovery.speech_text]
+    return old, ran
+
+
 def test_search_timeout_speaks_without_blocking_and_touch_retargets_most_central():
     app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0"])
     try:
         world = app.world
-        step(app, 1.0)
-        old = world.target_id
-        world.remove_person(old)
-        ran = step(app, 3.5)
+        old, ran = _lose_until_asked(app)
         assert any(r.get("RotateSearch") == Status.FAILURE for r, *_ in ran)
         assert world.spoken == [app.profile.recovery.speech_text]
         spoke = [r for r, *_ in ran if r.get("Speak") == Status.SUCCESS]
@@ -159,10 +166,7 @@ def test_touched_by_someone_beside_it_the_robot_looks_around_and_takes_them():
     app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])  # depth: who is near
     try:
         world = app.world
-        step(app, 1.0)
-        world.remove_person(world.target_id)
-        step(app, 3.5)
-        assert world.spoken == [app.profile.recovery.speech_text]
+        _lose_until_asked(app)
         x, y, th = world.robot_pose()
         side = 1.75  # rad left of the base's heading: outside the camera's view with the head ahead
         helper = world.spawn_person(x + 0.9 * math.cos(th + side), y + 0.9 * math.sin(th + side), yaw=th + side + math.pi)
