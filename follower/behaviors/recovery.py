@@ -173,9 +173,7 @@ class RotateSearch(Leaf):
         )
 
     def _state(self) -> RobotState:
-        st = self.get(keys.ROBOT_STATE)
-        assert self.c is not None
-        return st if st is not None else self.c.robot.state()  # Track writes it first on every tick
+        return _robot_state(self)
 
     def initialise(self) -> None:
         c = self.c
@@ -262,6 +260,18 @@ class RotateSearch(Leaf):
             return
         if new_status != Status.SUCCESS and self._moving:
             self._stop()
+
+
+def _robot_state(leaf: Leaf) -> RobotState:
+    """The blackboard's robot state (Track writes it first on every tick), else the robot's."""
+    st = leaf.get(keys.ROBOT_STATE)
+    assert leaf.c is not None
+    return st if st is not None else leaf.c.robot.state()
+
+
+def _within_reach(xy: tuple[float, float], st: RobotState) -> bool:
+    """Whether an odometry-frame position is within arm's reach of the base (who touched it)."""
+    return math.hypot(xy[0] - st.x, xy[1] - st.y) <= WaitForHeadTouch.REACH_M
 
 
 def _hold_still(robot, head_yaw: float = 0.0) -> Command:
@@ -354,8 +364,8 @@ class WaitForHeadTouch(Leaf):
         tracks = self.get(keys.TRACKS) or []
         if not self._looking:
             return bool(tracks)
-        st = self.get(keys.ROBOT_STATE) or self.c.robot.state()  # type: ignore[union-attr]
-        return any(tr.xy is None or math.hypot(tr.xy[0] - st.x, tr.xy[1] - st.y) <= self.REACH_M for tr in tracks)
+        st = _robot_state(self)
+        return any(tr.xy is None or _within_reach(tr.xy, st) for tr in tracks)
 
     def _head_yaw(self, now: float, found: bool) -> float:
         """Straight ahead until touched; then, while looking, each of LOOK_YAWS in turn (held
@@ -363,8 +373,7 @@ class WaitForHeadTouch(Leaf):
         if self._touched_t is None or not self._looking:
             return 0.0
         if found:
-            st = self.get(keys.ROBOT_STATE) or self.c.robot.state()  # type: ignore[union-attr]
-            return float(st.head_yaw)
+            return float(_robot_state(self).head_yaw)
         lim = self.c.profile.limits  # type: ignore[union-attr]
         k = int((now - self._touched_t) / self.LOOK_HOLD_S) % len(self.LOOK_YAWS)
         return max(lim.head_yaw_min, min(lim.head_yaw_max, self.LOOK_YAWS[k]))
@@ -384,9 +393,9 @@ class Retarget(Leaf):
     def update(self) -> Status:
         c = self.c
         assert c is not None
-        st = self.get(keys.ROBOT_STATE) or c.robot.state()
-        near = [tr for tr in self.get(keys.TRACKS) or [] if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None
-                and math.hypot(tr.xy[0] - st.x, tr.xy[1] - st.y) <= WaitForHeadTouch.REACH_M]
+        st = _robot_state(self)
+        near = [tr for tr in self.get(keys.TRACKS) or []
+                if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None and _within_reach(tr.xy, st)]
         if near:
             pick = min(near, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
             c.tracker.lock(pick.track_id)
