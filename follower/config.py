@@ -183,7 +183,9 @@ class RecoveryConfig(_Section):
     search_speed: float = Field(0.6, gt=0.0, le=2.0)  # rad/s base rotation during the search
     search_timeout_s: float = Field(15.0, gt=0.0, le=600.0)
     head_first: bool = True
-    drive_to_last_seen: bool = False
+    # while the target is briefly lost, drive to where it was last seen (GoToLastSeen) rather than wait
+    go_to_last_seen: bool = True
+    drive_to_last_seen: bool = False  # the search's first step: drive to desired_m short of the last sighting
     speech_text: str = "I lost you. Please stand in front of me and touch my head."
     head_touch_timeout_s: float = Field(30.0, gt=0.0, le=3600.0)
     # target lost among look-alikes the tracker cannot tell apart: hold this long, then ask (no search)

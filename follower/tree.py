@@ -4,7 +4,9 @@
 
     Follower (Selector)
     ├── Follow (Sequence): Track → NoteSighting → EstimatePose → FollowTrail → PolicyStep
-    ├── HoldOn: EternalGuard(holding) → LookWhereLastSeen      # base still, eyes on the last sighting
+    ├── HoldOn: EternalGuard(holding) → Hold (Selector)
+    │   ├── GoToLastSeen           # drive to the last sighting (people vanish round corners), eyes on it
+    │   └── LookWhereLastSeen      # there, or look-alikes in view: base still, eyes on the last sighting
     ├── Recover: EternalGuard(not holding, target lost) → Search (Selector, memory)
     │   ├── SearchUnlessAmbiguous: EternalGuard(no ambiguity) → RotateSearch
     │   └── SpeakAndWaitForHeadTouch (Sequence, memory): Speak → WaitForHeadTouch → Retarget
@@ -34,6 +36,7 @@ from py_trees.decorators import EternalGuard
 from follower.behaviors import keys
 from follower.behaviors.follow import EstimatePose, PolicyStep, StopBase, Track
 from follower.behaviors.recovery import (
+    GoToLastSeen,
     LookWhereLastSeen,
     NoteSighting,
     Retarget,
@@ -49,7 +52,7 @@ AMBIGUITY_KEY = f"{keys.NAMESPACE}/{keys.AMBIGUITY}"
 AMBIGUOUS_FOR_KEY = f"{keys.NAMESPACE}/{keys.AMBIGUOUS_FOR_S}"
 GUARD_KEYS = [LOST_KEY, AMBIGUITY_KEY, AMBIGUOUS_FOR_KEY]
 LEAF_NAMES = (
-    "Track", "NoteSighting", "EstimatePose", "FollowTrail", "PolicyStep", "LookWhereLastSeen", "RotateSearch", "Speak",
+    "Track", "NoteSighting", "EstimatePose", "FollowTrail", "PolicyStep", "GoToLastSeen", "LookWhereLastSeen", "RotateSearch", "Speak",
     "WaitForHeadTouch", "Retarget",
 )
 
@@ -86,11 +89,12 @@ def holding(blackboard: Any, lost_timeout_s: float, ambiguity_timeout_s: float) 
 def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
     rec = profile.recovery
     lost_timeout, amb_timeout = rec.lost_timeout_s, rec.ambiguity_timeout_s
-    trail = FollowTrail(enabled=profile.controller.follow_trail)
+    trail = FollowTrail(enabled=profile.controller.follow_trail, max_gap_s=lost_timeout)
     follow = Sequence("Follow", memory=False, children=[Track(), NoteSighting(), EstimatePose(), trail, PolicyStep()])
+    look = LookWhereLastSeen("LookWhereLastSeen", reason="target briefly lost")
     hold = EternalGuard(
         name="HoldOn",
-        child=LookWhereLastSeen("LookWhereLastSeen", reason="target briefly lost"),
+        child=Selector("Hold", memory=False, children=[GoToLastSeen(), look]) if rec.go_to_last_seen else look,
         condition=lambda blackboard: holding(blackboard, lost_timeout, amb_timeout),
         blackboard_keys=GUARD_KEYS,
     )

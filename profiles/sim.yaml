@@ -80,7 +80,8 @@ recovery:
   search_speed: 0.6
   search_timeout_s: 15.0
   head_first: true
-  drive_to_last_seen: false
+  go_to_last_seen: true      # briefly lost: drive to the last sighting (people vanish round corners)
+  drive_to_last_seen: false  # the search's first step: drive to desired_m short of the last sighting
   speech_text: "I lost you. Please stand in front of me and touch my head."
   head_touch_timeout_s: 30.0
 

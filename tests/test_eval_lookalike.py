@@ -114,7 +114,9 @@ def _recovery_trial(monkeypatch, clothes):
     from follower.eval import recovery as R
 
     monkeypatch.setattr(R, "lookalike_clothes", lambda shirt, pants, rng: clothes(shirt, pants))
-    prof, _ = R.choose_perception(load_profile("sim", []), "camera")
+    # the hold stands still (no GoToLastSeen), so that the search starts where the robot lost the
+    # target and its sweep sees both; driven to the last sighting first, it saw only the target
+    prof, _ = R.choose_perception(load_profile("sim", ["recovery.go_to_last_seen=false"]), "camera")
     prof = prof.model_copy(update={"sim": prof.sim.model_copy(update={"touch_responder": True, "distractors": 0})})
     return R.run_trial(prof, 2, 12, 0, 1, True, "standing")
 

@@ -305,6 +305,46 @@ def test_a_wall_end_in_the_lasers_blind_gap_is_remembered(prof):
         assert w.contact_steps > 0
 
 
+@pytest.mark.parametrize("end_y, first_s", [(0.28, 2.5), (0.27, 3.0)])
+def test_a_wall_end_in_the_blind_gap_is_remembered_while_the_base_waits(prof, end_y, first_s):
+    """A door jamb's corner slides into the front-right gap, the base waits 4 s (the person it
+    follows stopped), then drives on: the corner, last seen by a laser 4-5 s before, still stops
+    the base's rim from running into it, and the base slides past (generated layout 1033: it was
+    forgotten after 3 s and touched, 388 contact steps). Also a point's angle is taken from the
+    laser that would see it, not from the base's centre: close by they differ by 30 deg."""
+    sc = {"walls": [[2.0, -end_y, 2.0, -3.0], [-1, -4, 5, -4], [5, -4, 5, 3.2], [5, 3.2, -1, 3.2], [-1, 3.2, -1, -4]],
+          "robot": {"x": 0.8, "y": 0.0, "theta": 0.0}}
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, sc, seed=0) as w:
+        _drive(w, filt, Command(0.3, 0.0, 0.0), first_s, prof.dt)
+        _drive(w, filt, Command(0.0, 0.0, 0.0), 4.0, prof.dt)
+        _drive(w, filt, Command(0.3, 0.0, 0.0), 3.0, prof.dt)
+        assert w.contact_steps == 0
+        assert w.robot_pose()[0] > 2.2  # past the jamb, not stopped against it
+
+
+def test_free_now_tells_seen_free_space_from_walls_people_and_the_unseen(prof):
+    """``free_now`` (what GoToLastSeen asks of the place a person was last seen): free only where a
+    laser's rays pass beyond the point; not at or behind a wall, not at a person's legs, not in
+    the lasers' blind gaps or behind the base."""
+    from follower.perception.echoes import free_now
+
+    with SimWorld(prof, ROOM, seed=0) as w:
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        w.set_robot_pose(0.0, 0.0, 0.0)  # the wall ahead is 2.95 m off (the front laser reaches 3 m)
+        st = w.robot_state()
+        pts = np.array([[1.0, 0.0], [2.0, 0.1], [2.96, 0.0], [3.3, 0.0], [0.3, 0.0], [0.0, 1.0], [0.0, -1.0],
+                        [0.45, 0.45], [-1.0, 0.0]])
+        assert free_now(st, pts).tolist() == [True, True, False, False, True, True, True, False, False]
+        pid = w.spawn_person(1.2, 0.0, math.pi)  # someone standing 1.2 m ahead: their legs cut the rays
+        w.step(prof.dt)
+        st = w.robot_state()
+        near_legs = np.array([[1.2 - 0.2, 0.0], [1.2, 0.0], [1.2 + 0.2, 0.0], [0.6, 0.0]])
+        assert free_now(st, near_legs).tolist() == [False, False, False, True]
+        w.remove_person(pid)
+
+
 def _violations(w: SimWorld, pid: int, min_m: float) -> list[float]:
     """Gaps (m) of the ticks the base moved toward the person closer than ``min_m`` (as eval suite counts)."""
     st = w.robot_state()

@@ -104,7 +104,7 @@ def test_recording_holds_what_happened_each_tick(recorded):
             assert s["truth"]["target_distance_m"] == pytest.approx(w["target_distance"], abs=1e-5)
         assert s["tick_ms"] is not None and s["tick_ms"] > 0
     # the run went through following, holding on and searching, and the recording says so
-    assert {("PolicyStep", "SUCCESS"), ("LookWhereLastSeen", "SUCCESS"), ("RotateSearch", "RUNNING")} <= leaves_seen
+    assert {("PolicyStep", "SUCCESS"), ("GoToLastSeen", "RUNNING"), ("RotateSearch", "RUNNING")} <= leaves_seen
     first, last = r.ticks[0], r.ticks[-1]
     assert first["leaf"] == "PolicyStep" and first["pose"]["valid"] and len(first["obs"]) == 8 and len(first["action"]) == 5
     assert first["tracks"][0][0] == first["target_id"]

@@ -56,9 +56,9 @@ def test_short_loss_holds_still_without_searching():
         assert step(app, 1.0)[-1][0].get("PolicyStep") == Status.SUCCESS
         yaw0 = world.robot_state().head_yaw
         world.remove_person(world.target_id)
-        ran = step(app, 2.0)  # < lost_timeout_s (3 s)
+        ran = step(app, 2.5)  # < lost_timeout_s (3 s): to where it was (GoToLastSeen), then still
         assert all("RotateSearch" not in r for r, *_ in ran)
-        assert ran[-1][0].get("LookWhereLastSeen") == Status.SUCCESS
+        assert ran[-1][0].get("GoToLastSeen") == Status.FAILURE and ran[-1][0].get("LookWhereLastSeen") == Status.SUCCESS
         st = world.robot_state()
         assert abs(st.vtheta) < 1e-6 and abs(st.vx) < 1e-6
         assert abs(st.head_yaw - yaw0) < 0.2  # no head sweep either
@@ -66,11 +66,12 @@ def test_short_loss_holds_still_without_searching():
         app.shutdown()
 
 
-@pytest.mark.parametrize("side", [1, -1])
-def test_brief_loss_looks_where_the_target_left_the_image(side):
+@pytest.mark.parametrize("side,go", [(1, False), (-1, False), (1, True), (-1, True)])
+def test_brief_loss_looks_where_the_target_left_the_image(side, go):
     """A person last seen at the image border who steps just outside it: the head turns after them
-    (the base stays put) and following resumes before any search; a held head would lose them."""
-    app = make_app()
+    and following resumes before any search; a held head would lose them. The base stays put, or
+    with GoToLastSeen turns toward where they were."""
+    app = make_app([f"recovery.go_to_last_seen={str(go).lower()}"])
     try:
         world = app.world
         tid = world.target_id
@@ -88,10 +89,14 @@ def test_brief_loss_looks_where_the_target_left_the_image(side):
         step(app, 1 / app.profile.control_rate_hz)
         at(side * (half_fov + 0.3))  # now outside the image the camera had
         ran = step(app, 2.0)  # < lost_timeout_s (3 s)
-        waits = [r for r in ran if r[0].get("LookWhereLastSeen") == Status.SUCCESS]
+        hold = "GoToLastSeen" if go else "LookWhereLastSeen"
+        waits = [r for r in ran if r[0].get(hold) in (Status.SUCCESS, Status.RUNNING)]
         assert waits, "the target was not lost at all: the test does not test the hold"
         assert all("RotateSearch" not in r for r, *_ in ran)
-        assert all(abs(cmd.vx) < 1e-9 and abs(cmd.vtheta) < 1e-9 for r, _, cmd, _ in waits)  # base still
+        if go:  # toward where they were: turning their way
+            assert all(side * cmd.vtheta > 0.1 for r, _, cmd, _ in waits)
+        else:
+            assert all(abs(cmd.vx) < 1e-9 and abs(cmd.vtheta) < 1e-9 for r, _, cmd, _ in waits)  # base still
         assert side * waits[-1][2].head_yaw > 0.3  # the head went after them
         assert ran[-1][0].get("PolicyStep") == Status.SUCCESS and ran[-1][3] == tid  # and found them
     finally:
@@ -223,7 +228,7 @@ def test_search_that_finds_another_person_does_not_lock_onto_them():
         for name in ("lock", "lock_most_central"):
             orig = getattr(tracker, name)
             setattr(tracker, name, lambda *a, _o=orig, _n=name: (locks.append(_n), _o(*a))[1])
-        ran = step(app, 4.0)
+        ran = step(app, 5.0)
         phases = [ph for r, ph, *_ in ran if "RotateSearch" in r]
         assert "dwell" in phases  # it stopped to look at the newcomer ...
         assert phases[-1] != "dwell" and ran[-1][0].get("RotateSearch") == Status.RUNNING  # ... and moved on
@@ -257,8 +262,10 @@ def test_drive_to_last_seen_approaches_through_the_safety_layer():
 def test_eval_recovery_writes_metrics_and_plot(tmp_path):
     from follower.eval.recovery import eval_recovery
 
+    # the hold stands still (no GoToLastSeen): turning toward the last sighting, the base sees the
+    # moved person and the trial never reaches the helper
     prof = load_profile("sim", ["perception=oracle", "controller.kind=proportional", "recovery.lost_timeout_s=0.5",
-                                "recovery.search_timeout_s=0.2", "sim.render_depth=false"])
+                                "recovery.search_timeout_s=0.2", "sim.render_depth=false", "recovery.go_to_last_seen=false"])
     m = eval_recovery(1, 3, tmp_path, prof, distractors=1, progress=False, perception="oracle")
     saved = json.loads((tmp_path / "metrics.json").read_text())
     for k in ("trials", "first_stage_success_rate", "wrong_person_rate", "median_time_to_reacquire_s",

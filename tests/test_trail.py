@@ -33,8 +33,10 @@ def _seg_dist(p, a, b) -> float:
 
 
 def _follow(trail: bool) -> dict:
+    # the hold stands still (no GoToLastSeen): driving on to the last sighting once the person is
+    # out of view, the robot without the trail also gets round the corner, later
     prof = load_profile("sim", ["perception=oracle", "controller.kind=proportional", "sim.touch_responder=false",
-                                f"controller.follow_trail={str(trail).lower()}"])
+                                f"controller.follow_trail={str(trail).lower()}", "recovery.go_to_last_seen=false"])
     app = FollowerApp(prof, scenario=L_CORRIDOR, seed=0)
     app.setup()
     out = {"via_trail": 0, "via_round_corner": 0, "corner": [], "contacts": 0, "path": []}
@@ -76,17 +78,18 @@ def test_robot_follows_the_trail_round_the_inner_corner_without_touching_a_wall(
     assert y > 2.5 and abs(x - 6.0) < 0.5  # round the corner, up the north leg, behind the person
 
 
-def test_without_the_trail_the_straight_line_pins_the_robot_at_the_corner(runs):
-    """The same walk going straight for the person: the base ends at the inner corner (what the
-    trail test would see if FollowTrail did nothing)."""
+def test_without_the_trail_the_base_slides_round_the_inner_corner(runs):
+    """The same walk going straight for the person: the straight line passes the inner corner
+    nearer than the base's radius plus the obstacle rule's clearance, and the rule slides the
+    base round it, nearer the corner than the trail takes it. (At 39ac565, before the obstacle
+    memory kept what the lasers saw longer and forgot only what they see through, the base
+    ended pinned there.)"""
     r = runs[False]
     assert r["via_trail"] == 0
-    x, y = r["path"][-1]
-    assert y < 1.5 and math.dist((x, y), INNER_CORNER) < 1.0
-    # the straight line to the person passed the inner corner nearer than the base's radius plus
-    # the obstacle rule's clearance: driving it, the rule stops the base at the corner
     assert sum(d < 0.25 + 0.15 for d in r["corner"]) > 10
-    assert r["metrics"]["in_range_fraction"] < runs[True]["metrics"]["in_range_fraction"] - 0.2
+    assert r["contacts"] == 0
+    closest = min(math.dist(p, INNER_CORNER) for p in r["path"])
+    assert closest < min(math.dist(p, INNER_CORNER) for p in runs[True]["path"]) - 0.1
 
 
 def test_goal_is_the_person_while_the_line_is_clear():
@@ -109,4 +112,95 @@ def test_goal_is_the_person_while_the_line_is_clear():
     goal = leaf.bb.get(keys.GOAL)
     assert isinstance(goal, Goal) and not goal.via_trail
     assert (goal.x, goal.y, goal.distance) == pytest.approx((2.0, 0.5, pose.distance))
+    keys.clear_namespace()
+
+
+# 1.2 m wide: the inner corner at (5.4, 0.6); from the east leg nothing up the north leg is in view
+NARROW_L = {
+    "name": "narrow L",
+    "corridors": [{"path": [[-1.5, 0], [6, 0], [6, 6]], "width": 1.2}],
+    "robot": {"x": 0, "y": 0, "theta": 0},
+    "target": {"path": [[1.0, 0.0], [6.0, 0.0], [6.0, 5.5]], "speed": 0.4, "start_delay_s": 1.0},
+}
+
+
+def _lose_round_the_corner(go: bool) -> dict:
+    """Follow until the person has turned the corner, then put them 2.5 m up the north leg (out
+    of view from the east leg) and watch 8 s: which leaves ran, and where the base went."""
+    from py_trees.common import Status
+
+    prof = load_profile("sim", ["perception=oracle", "controller.kind=proportional", "sim.touch_responder=false",
+                                f"recovery.go_to_last_seen={str(go).lower()}"])
+    app = FollowerApp(prof, scenario=NARROW_L, seed=0)
+    app.setup()
+    try:
+        w = app.world
+        tid = w.target_id
+        out: dict = {"ran": [], "path": [], "tid": []}
+        for _ in range(int(40 * prof.control_rate_hz)):
+            app.tick()
+            if out["ran"] or w.person(tid).xy[1] > 0.5:
+                if not out["ran"]:
+                    out["hidden_from"] = w.robot_pose()[:2]
+                    w.teleport_person(tid, 6.0, 3.0, math.pi / 2)
+                out["ran"].append({n for n, s in app.leaf_statuses().items() if s != Status.INVALID})
+                out["path"].append(w.robot_pose()[:2])
+                out["tid"].append(app.blackboard(keys.TARGET_ID))
+                if len(out["ran"]) > 8 * prof.control_rate_hz:
+                    break
+            app.robot.advance(prof.dt)
+        out["contacts"], out["target_id"] = w.contact_steps, tid
+        return out
+    finally:
+        app.shutdown()
+
+
+@pytest.mark.parametrize("go", [True, False])
+def test_target_lost_round_a_corner_is_found_by_going_where_it_was_last_seen(go):
+    """The person vanishes round the corner of a narrow L and walks on up the next leg. Going to
+    the last sighting (GoToLastSeen, looking on along their way) the robot sees up the leg and
+    follows again before any search; standing where it lost them (the hold without it) it turns
+    in place behind the wall and does not find them in 8 s."""
+    r = _lose_round_the_corner(go)
+    assert r["hidden_from"][0] < 5.2  # the base was still in the east leg when they vanished
+    assert "PolicyStep" not in r["ran"][1]  # the test's premise: they are out of view
+    searched = any("RotateSearch" in ran for ran in r["ran"])
+    if go:
+        back = next(i for i, ran in enumerate(r["ran"]) if i and "PolicyStep" in ran)
+        assert all("GoToLastSeen" in ran for ran in r["ran"][1:back])
+        assert back < 3 * 15 and not searched and "PolicyStep" in r["ran"][-1]
+        assert all(t == r["target_id"] for t in r["tid"])
+        assert r["path"][-1][1] > 2.0  # up the north leg behind them
+        assert r["contacts"] == 0
+        assert min(math.dist(p, (5.4, 0.6)) for p in r["path"]) > 0.25 + 0.05  # clear of the inner corner
+    else:
+        assert searched and not any("PolicyStep" in ran for ran in r["ran"][1:])
+
+
+def test_trail_survives_a_brief_loss_and_restarts_after_a_longer_one():
+    """Seen again within ``max_gap_s`` the trail goes on (round a corner the person is still on it);
+    seen again later (after a search), it starts afresh where they are now: the old one leads back
+    to where they were before."""
+    import py_trees
+    from py_trees.common import Access
+
+    from follower.types import ObstacleScan, RobotState, TargetPose
+
+    keys.clear_namespace()
+    leaf = FollowTrail(max_gap_s=3.0)
+    w = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    for k in (keys.ROBOT_STATE, keys.TARGET_POSE):
+        w.register_key(key=k, access=Access.WRITE)
+    empty = ObstacleScan(0.0, np.full((45, 2), np.nan), np.full(45, np.inf))
+
+    def see(t: float, x: float) -> list:
+        w.set(keys.ROBOT_STATE, RobotState(t, obstacles=ObstacleScan(t, empty.laser_points, empty.laser_ranges)))
+        w.set(keys.TARGET_POSE, TargetPose(True, distance=x, x=x, y=0.0))
+        leaf.tick_once()
+        return leaf.bb.get(keys.TRAIL)
+
+    for i in range(5):
+        see(0.1 * i, 1.0 + 0.2 * i)
+    assert len(see(2.5, 2.0)) == 6  # 2 s unseen: the same trail, one point more
+    assert see(6.0, 3.0) == [(3.0, 0.0)]  # 3.5 s unseen: a new trail
     keys.clear_namespace()

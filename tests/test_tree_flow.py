@@ -78,8 +78,10 @@ class UpdateLog:
 
 def test_view_after_seen_lost_seen_shows_only_this_ticks_statuses(tmp_path):
     """Seen, lost for 1 s (HoldOn looks where it was), seen again: from then on HoldOn and its leaf
-    show no status and no feedback, in the live snapshot, the recording and the replayed panel."""
-    app = make_app()
+    show no status and no feedback, in the live snapshot, the recording and the replayed panel.
+    The hold that stands still (no GoToLastSeen) ends each tick in SUCCESS, the status py_trees
+    keeps on a leaf not ticked again: the case the view must not copy."""
+    app = make_app(["recovery.go_to_last_seen=false"])
     try:
         world, tid = app.world, app.world.target_id
         rec = Recorder(tmp_path / "rec", app.profile).attach(app)

@@ -1,5 +1,5 @@
-"""Recovery leaves: NoteSighting (in Follow), LookWhereLastSeen, RotateSearch, then Speak ->
-WaitForHeadTouch -> Retarget.
+"""Recovery leaves: NoteSighting (in Follow), GoToLastSeen or LookWhereLastSeen, RotateSearch, then
+Speak -> WaitForHeadTouch -> Retarget.
 
 Time limits use the robot's clock (``robot.now()``), not py_trees' ``Timeout`` decorator, which
 reads the wall clock: in simulation time is stepped by the program, and a run must behave the
@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 from py_trees.common import Status
 
 from follower.behaviors import keys
@@ -21,13 +22,16 @@ from follower.behaviors.search import (
     SearchLimits,
     SearchPlanner,
     Sighting,
+    drive_toward,
     fallback_sighting,
     image_angles,
 )
-from follower.geometry import world_to_base, wrap_angle
+from follower.behaviors.trail import newest_in_reach, not_passed
+from follower.geometry import BASE_RADIUS, world_to_base, wrap_angle
+from follower.perception.echoes import free_now
 from follower.types import Command, RobotState, TargetPose
 
-__all__ = ["LookWhereLastSeen", "NoteSighting", "Retarget", "RotateSearch", "Sighting", "Speak", "WaitForHeadTouch"]
+__all__ = ["GoToLastSeen", "LookWhereLastSeen", "NoteSighting", "Retarget", "RotateSearch", "Sighting", "Speak", "WaitForHeadTouch"]
 
 
 def ambiguity_note(ambiguity: Any, what: str) -> str:
@@ -117,6 +121,144 @@ class LookWhereLastSeen(StopBase):
         lim = c.profile.limits
         yaw = max(lim.head_yaw_min, min(lim.head_yaw_max, float(wrap_angle(s.bearing + lead - state.theta))))
         return yaw, f", looking where it was last seen (head yaw {yaw:+.2f})"
+
+
+class GoToLastSeen(LookWhereLastSeen):
+    """Brief loss: drive to where the target was last seen, the head looking on along their way.
+
+    People drop out of view round corners and through doorways: in a corridor the robot, 1 m
+    behind, loses the person at every turn, and a base held still where it lost them (as
+    LookWhereLastSeen holds it) never sees past the corner again; the search that follows turns
+    in place behind the wall and ends in a call for help (generated corridor, seed 1030: nine
+    calls, the person walked back each time and was lost at the next turn). So while the loss is
+    brief the base drives to the last sighting's odometry position, along the person's trail
+    where the straight line is blocked (the newest trail point in straight reach, as FollowTrail
+    steers while they are seen).
+
+    How near: the person may be standing there unseen (the detector misses people, close ones
+    most). Only if the lasers see free space at the spot and just beyond it (``_spot_clear``: a
+    person there would cut their rays with their legs) does the base drive on to the spot itself
+    (``SPOT_GAP_M`` from its rim); otherwise it stops ``distances.min_m`` short, and the safety
+    layer takes the spot for a person standing there (the approach rule and slow zone). Stopped
+    short of a spot at a corner it would still see only the wall (1030 again: the helper, who had
+    come back, walked on round the corner and was lost at once).
+
+    FAILURE, and the hold falls back to LookWhereLastSeen, when there is nowhere to go: the
+    tracker reports an ambiguity (look-alikes: the base waits), the sighting has no position or is
+    not this loss's, or the base has arrived.
+
+    [r] target, sighting, last_seen, ambiguity, robot_state, others, perception_age_s, trail, walls
+    [w] command, safety_rules
+    """
+
+    READS = (
+        keys.TARGET, keys.SIGHTING, keys.LAST_SEEN, keys.AMBIGUITY, keys.ROBOT_STATE, keys.OTHERS, keys.PERCEPTION_AGE_S,
+        keys.TRAIL, keys.WALLS,
+    )
+    WRITES = (keys.COMMAND, keys.SAFETY_RULES)
+    SAME_LOSS_S = 0.5  # a sighting this much older than the tracker's last sighting is an earlier loss's
+    ARRIVED_M = 0.15  # the drive (slowing as it nears its end) ends this near it
+    SPOT_GAP_M = 0.1  # to a spot the lasers see free, the base's rim goes this near
+    BEHIND_M = 0.25  # ... and free also this far beyond it (a person's legs stand behind their front)
+    HEADING_M = 0.4  # the person's heading: from the trail point this far before the last sighting
+    LOOK_AHEAD_M = 1.0  # the head looks this far beyond the last sighting along that heading
+
+    def __init__(self, name: str = "GoToLastSeen") -> None:
+        super().__init__(name, reason="target briefly lost")
+        self._moving = False
+
+    def initialise(self) -> None:
+        self._moving = False
+
+    def update(self) -> Status:
+        c = self.c
+        assert c is not None
+        st = _robot_state(self)
+        s: Sighting | None = self.get(keys.SIGHTING)
+        last = self.get(keys.LAST_SEEN)
+        why = None
+        if self.get(keys.AMBIGUITY) is not None:
+            why = "look-alikes in view: waiting"
+        elif s is None or s.xy is None or last is None or abs(s.t - last[0]) > self.SAME_LOSS_S:
+            why = "no position of the last sighting"
+        if why is None:
+            assert s is not None and s.xy is not None
+            clear = self._spot_clear(st, s.xy)
+            short = BASE_RADIUS + self.SPOT_GAP_M if clear else c.profile.distances.min_m
+            goal, final = self._goal(st, s.xy)
+            lim = c.profile.limits
+            vx, vth, togo, _ = drive_toward(goal, st, short if final else 0.0, lim.max_vtheta, lim.max_vx)
+            if math.dist((st.x, st.y), s.xy) < short + self.ARRIVED_M or (final and togo < self.ARRIVED_M):
+                why = "at the last sighting"
+        if why is not None:
+            self._stop()
+            self.feedback_message = why
+            return Status.FAILURE
+        yaw = self._look_ahead_yaw(st, s.xy)
+        where = None
+        if not clear:  # someone may stand there: a person for the safety layer
+            bx, by = world_to_base(s.xy[0] - st.x, s.xy[1] - st.y, st.theta)
+            where = TargetPose(True, math.hypot(bx, by), bx, by)
+        safe = c.safety.filter(Command(vx, 0.0, vth, yaw, st.head_pitch), st, where, self.get(keys.PERCEPTION_AGE_S, math.inf),
+                               self.get(keys.OTHERS) or [])
+        sent = c.robot.send(safe.command)
+        self._moving = sent.moving
+        self.bb.set(keys.COMMAND, sent)
+        self.bb.set(keys.SAFETY_RULES, safe.rules)
+        rules = f" [{', '.join(safe.rules)}]" if safe.rules else ""
+        there = "free" if clear else "may be occupied"
+        self.feedback_message = f"target briefly lost: driving to where it was last seen ({togo:.1f} m, {there}){rules}"
+        return Status.RUNNING
+
+    def _spot_clear(self, st: RobotState, spot: tuple[float, float]) -> bool:
+        """The lasers see free space at the last sighting and ``BEHIND_M`` beyond it (seen from here)."""
+        bx, by = world_to_base(spot[0] - st.x, spot[1] - st.y, st.theta)
+        d = math.hypot(bx, by)
+        if d < 1e-6:
+            return False
+        ux, uy = bx / d, by / d
+        pts = np.array([[bx + ux * k, by + uy * k] for k in (0.0, self.BEHIND_M / 2, self.BEHIND_M)])
+        return bool(free_now(st, pts).all())
+
+    def _goal(self, st: RobotState, spot: tuple[float, float]) -> tuple[tuple[float, float], bool]:
+        """Where to drive now, and whether it is the spot itself: the newest point of the person's
+        trail (FollowTrail's, ending at the spot) the base reaches in a straight line."""
+        trail = self.get(keys.TRAIL)
+        walls = self.get(keys.WALLS)
+        if not trail or walls is None or not len(walls):
+            return spot, True
+        pts = [np.asarray(p, dtype=np.float64) for p in not_passed([*trail, spot], st.x, st.y)]
+        i = newest_in_reach(np.array([st.x, st.y]), pts, walls)
+        if i is None or i == len(pts) - 1:
+            return spot, True
+        return (float(pts[i][0]), float(pts[i][1])), False
+
+    def _look_ahead_yaw(self, st: RobotState, spot: tuple[float, float]) -> float:
+        """Head yaw toward ``LOOK_AHEAD_M`` beyond the last sighting the way the person was walking
+        (their trail's last ``HEADING_M``): round a corner they are up the next leg, which a
+        gaze on the spot itself leaves outside the image once the base is near it. Without a
+        trail, the last sighting's bearing and rate (LookWhereLastSeen)."""
+        trail = self.get(keys.TRAIL) or []
+        back = next((p for p in reversed(trail) if math.dist(p, spot) >= self.HEADING_M), None)
+        if back is None:
+            return self.head_yaw(st)[0]
+        d = math.dist(back, spot)
+        ax = spot[0] + (spot[0] - back[0]) / d * self.LOOK_AHEAD_M
+        ay = spot[1] + (spot[1] - back[1]) / d * self.LOOK_AHEAD_M
+        lim = self.c.profile.limits  # type: ignore[union-attr]
+        return max(lim.head_yaw_min, min(lim.head_yaw_max, math.atan2(*reversed(world_to_base(ax - st.x, ay - st.y, st.theta)))))
+
+    def _stop(self) -> None:
+        if self._moving and self.c is not None:
+            self.c.robot.stop()
+        self._moving = False
+
+    def terminate(self, new_status: Status) -> None:
+        # pre-empted because the target is back: Follow already sent its command this tick
+        if new_status == Status.INVALID and self.get(keys.TARGET) is not None:
+            self._moving = False
+            return
+        self._stop()
 
 
 class RotateSearch(Leaf):

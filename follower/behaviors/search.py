@@ -117,6 +117,20 @@ class GazeCoverage:
         return sum(self.seen) / self.BINS
 
 
+def drive_toward(
+    goal_xy: tuple[float, float], st: RobotState, stop_short_m: float, max_vth: float, max_vx: float
+) -> tuple[float, float, float, float]:
+    """Forward speed and turn rate that bring the base to ``stop_short_m`` before an odometry-frame
+    point, turning first (no forward motion while it is more than 0.6 rad off the nose); also the
+    distance still to go and the point's base-frame bearing."""
+    bx, by = world_to_base(goal_xy[0] - st.x, goal_xy[1] - st.y, st.theta)
+    bearing = math.atan2(by, bx)
+    togo = math.hypot(bx, by) - stop_short_m
+    vth = max(-max_vth, min(max_vth, 1.5 * bearing))
+    vx = min(max_vx, 0.8 * togo) * max(0.0, math.cos(bearing)) if abs(bearing) < 0.6 and togo > 0.0 else 0.0
+    return vx, vth, togo, bearing
+
+
 @dataclass(frozen=True)
 class SearchLimits:
     """What the planner needs of the profile."""
@@ -313,14 +327,9 @@ class SearchPlanner:
     def _drive_command(self, now: float, st: RobotState) -> tuple[Command, bool, str]:
         """Toward the last known position, stopping short of it by the desired following distance."""
         assert self.goal_xy is not None
-        bx, by = world_to_base(self.goal_xy[0] - st.x, self.goal_xy[1] - st.y, st.theta)
-        dist = math.hypot(bx, by)
-        bearing = math.atan2(by, bx)
-        togo = dist - self.lim.desired_m
+        vx, vth, togo, bearing = drive_toward(self.goal_xy, st, self.lim.desired_m, self.lim.speed, self.lim.max_vx)
         if togo < 0.1 or now - self._step_t0 > self.DRIVE_MAX_S:
             return Command(0.0, 0.0, 0.0, self._clip_yaw(bearing), 0.0), True, "at the last known position"
-        vth = max(-self.lim.speed, min(self.lim.speed, 1.5 * bearing))
-        vx = min(self.lim.max_vx, 0.8 * togo) * max(0.0, math.cos(bearing)) if abs(bearing) < 0.6 else 0.0
         return Command(vx, 0.0, vth, self._clip_yaw(bearing), 0.0), False, f"driving to the last known position ({togo:.1f} m)"
 
     def _clip_yaw(self, yaw: float) -> float:

@@ -72,20 +72,60 @@ def _seg_point_distances(a: np.ndarray, b: np.ndarray, pts: np.ndarray) -> np.nd
     return np.hypot(pts[:, 0] - c[:, 0], pts[:, 1] - c[:, 1])
 
 
+def blocked(a: np.ndarray, b: np.ndarray, obst: np.ndarray, short: float = 0.0, clearance: float = CLEARANCE_M) -> bool:
+    """Whether the base, driving straight from ``a`` to ``short`` before ``b``, would pass
+    nearer a laser point than ``BASE_RADIUS + clearance``, or nearer than it is now if it is
+    already that near (along a wall it slides by, any path would count as blocked)."""
+    d = float(np.linalg.norm(b - a))
+    if d <= short + 1e-6:
+        return False
+    end = a + (b - a) * (d - short) / d
+    near = obst[np.hypot(obst[:, 0] - a[0], obst[:, 1] - a[1]) < d + BASE_RADIUS + clearance]
+    if not len(near):
+        return False
+    now = float(np.hypot(near[:, 0] - a[0], near[:, 1] - a[1]).min())
+    keep = min(BASE_RADIUS + clearance, now - 0.002)
+    return float(_seg_point_distances(a, end, near).min()) < keep
+
+
+def newest_in_reach(robot: np.ndarray, pts: list[np.ndarray], obst: np.ndarray) -> int | None:
+    """Index of the newest of ``pts`` (odometry frame, oldest first) the base reaches in a straight
+    line. A point whose line clears the walls by ``GOAL_MARGIN_M`` more is preferred: the base
+    does not drive the line exactly (it turns as it goes), and a goal grazing the corner at the
+    clearance, moved on every tick, draws it onto the corner."""
+    for clearance in (CLEARANCE_M + GOAL_MARGIN_M, CLEARANCE_M):
+        for i in range(len(pts) - 1, -1, -1):
+            if not blocked(robot, pts[i], obst, clearance=clearance):
+                return i
+    return None
+
+
+def not_passed(trail: list[tuple[float, float]], rx: float, ry: float) -> list[tuple[float, float]]:
+    """The trail less its points up to the last one the base came ``PASSED_M`` near (behind it)."""
+    near = [i for i, (x, y) in enumerate(trail[:-1]) if math.hypot(x - rx, y - ry) < PASSED_M]
+    return trail[near[-1] + 1:] if near else list(trail)
+
+
 class FollowTrail(Leaf):
     """Pick the point the base heads for: the person, or the farthest trail point in straight reach.
 
-    [r] robot_state, target_pose, others  [w] goal, trail.
+    The trail survives a brief loss (the person round a corner for a second is still on it) but
+    not a longer one (``max_gap_s``, the tree passes ``recovery.lost_timeout_s``): after a search
+    the person is seen again elsewhere, and the old trail leads back to where they were before.
+
+    [r] robot_state, target_pose, others  [w] goal, trail, walls.
     SUCCESS whenever the target pose is valid (FAILURE otherwise: nothing to follow).
     """
 
     READS = (keys.ROBOT_STATE, keys.TARGET_POSE, keys.OTHERS)
-    WRITES = (keys.GOAL, keys.TRAIL)
+    WRITES = (keys.GOAL, keys.TRAIL, keys.WALLS)
 
-    def __init__(self, name: str = "FollowTrail", enabled: bool = True) -> None:
+    def __init__(self, name: str = "FollowTrail", enabled: bool = True, max_gap_s: float = math.inf) -> None:
         super().__init__(name)
         self.enabled = enabled
+        self.max_gap_s = max_gap_s
         self._trail: list[tuple[float, float, float]] = []  # (t, x, y) odometry frame, oldest first
+        self._noted_t: float | None = None
         self._cells: dict[tuple[int, int], tuple[float, float, float]] = {}  # laser memory: cell -> (t, x, y)
         self._scan_t: float | None = None
         self._echoes = EchoSorter()
@@ -114,14 +154,14 @@ class FollowTrail(Leaf):
 
     def _note_person(self, t: float, px: float, py: float, rx: float, ry: float) -> None:
         tr = self._trail
+        if self._noted_t is not None and t - self._noted_t > self.max_gap_s:
+            tr.clear()  # seen again after a search: the old trail leads to where they were before it
+        self._noted_t = t
         if not tr or math.hypot(px - tr[-1][1], py - tr[-1][2]) >= TRAIL_SPACING_M:
             tr.append((t, px, py))
         while tr and t - tr[0][0] > TRAIL_S:
             tr.pop(0)
-        # points up to the last one the base came close to are behind it
-        near = [i for i, (_t, x, y) in enumerate(tr[:-1]) if math.hypot(x - rx, y - ry) < PASSED_M]
-        if near:
-            del tr[: near[-1] + 1]
+        del tr[: len(tr) - len(not_passed([(x, y) for _t, x, y in tr], rx, ry))]
 
     def update(self) -> Status:
         state = self.get(keys.ROBOT_STATE)
@@ -134,6 +174,7 @@ class FollowTrail(Leaf):
         if not self.enabled or state.obstacles is None:
             self.bb.set(keys.GOAL, straight)
             self.bb.set(keys.TRAIL, None)
+            self.bb.set(keys.WALLS, None)
             self.feedback_message = "straight to the person"
             return Status.SUCCESS
         self._remember(state, (float(pose.x), float(pose.y)), list(self.get(keys.OTHERS) or []))
@@ -143,8 +184,9 @@ class FollowTrail(Leaf):
         self._note_person(state.t, float(person[0]), float(person[1]), state.x, state.y)
         self.bb.set(keys.TRAIL, [(x, y) for _t, x, y in self._trail])
         obst = self.obstacles()
+        self.bb.set(keys.WALLS, obst)
         goal = straight
-        if len(obst) and self._blocked(robot, person, obst, short=SHORT_OF_PERSON_M):
+        if len(obst) and blocked(robot, person, obst, short=SHORT_OF_PERSON_M):
             goal = self._trail_goal(robot, person, obst, state.theta) or straight
         self.bb.set(keys.GOAL, goal)
         if goal.via_trail:
@@ -152,22 +194,6 @@ class FollowTrail(Leaf):
         else:
             self.feedback_message = "straight to the person"
         return Status.SUCCESS
-
-    @staticmethod
-    def _blocked(a: np.ndarray, b: np.ndarray, obst: np.ndarray, short: float = 0.0, clearance: float = CLEARANCE_M) -> bool:
-        """Whether the base, driving straight from ``a`` to ``short`` before ``b``, would pass
-        nearer a laser point than ``BASE_RADIUS + clearance``, or nearer than it is now if it is
-        already that near (along a wall it slides by, any path would count as blocked)."""
-        d = float(np.linalg.norm(b - a))
-        if d <= short + 1e-6:
-            return False
-        end = a + (b - a) * (d - short) / d
-        near = obst[np.hypot(obst[:, 0] - a[0], obst[:, 1] - a[1]) < d + BASE_RADIUS + clearance]
-        if not len(near):
-            return False
-        now = float(np.hypot(near[:, 0] - a[0], near[:, 1] - a[1]).min())
-        keep = min(BASE_RADIUS + clearance, now - 0.002)
-        return float(_seg_point_distances(a, end, near).min()) < keep
 
     def _trail_goal(self, robot: np.ndarray, person: np.ndarray, obst: np.ndarray, theta: float) -> Goal | None:
         """The newest trail point the base reaches in a straight line, and the walk left from it."""
@@ -181,12 +207,8 @@ class FollowTrail(Leaf):
             rest[i] = acc
             if i:
                 acc += float(np.linalg.norm(pts[i] - pts[i - 1]))
-        # a goal whose line clears the walls by a margin first: the base does not drive the line
-        # exactly (it turns as it goes), and a goal grazing the corner at the clearance, moved
-        # on every tick, draws it onto the corner
-        for clearance in (CLEARANCE_M + GOAL_MARGIN_M, CLEARANCE_M):
-            for i in range(len(pts) - 1, -1, -1):
-                if not self._blocked(robot, pts[i], obst, clearance=clearance):
-                    gx, gy = world_to_base(float(pts[i][0] - robot[0]), float(pts[i][1] - robot[1]), theta)
-                    return Goal(gx, gy, float(math.hypot(gx, gy) + rest[i]), True)
-        return None
+        i = newest_in_reach(robot, pts, obst)
+        if i is None:
+            return None
+        gx, gy = world_to_base(float(pts[i][0] - robot[0]), float(pts[i][1] - robot[1]), theta)
+        return Goal(gx, gy, float(math.hypot(gx, gy) + rest[i]), True)

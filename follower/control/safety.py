@@ -36,10 +36,9 @@ import numpy as np
 
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
 from follower.geometry import BASE_RADIUS
-from follower.perception.echoes import EchoSorter, near
+from follower.perception.echoes import EchoSorter, free_now, near
 from follower.types import (
     BUMPERS,
-    LASER_FOV,
     LASERS,
     SONAR_CONE,
     SONARS,
@@ -47,10 +46,12 @@ from follower.types import (
     ObstacleScan,
     RobotState,
     TargetPose,
+    laser_segment_angles,
 )
 
 MARGIN_M = 0.05
-MEMORY_S = 3.0  # laser points are remembered this long (odometry frame) for the sensors' blind gaps
+LASER_RAYS_HALF_SPAN = float(np.abs(laser_segment_angles()).max())  # a laser's outermost rays, either side of its axis
+MEMORY_S = 8.0  # laser points are remembered this long (odometry frame) for the sensors' blind gaps (3 s forgot a jamb while the base waited)
 MEMORY_RANGE_M = 1.5  # ... and only this close to the base
 WALL_MEMORY_S, WALL_MEMORY_RANGE_M = 10.0, 2.5  # what explains an echo behind the base (see SafetyFilter._remembered)
 PEOPLE_MEMORY_S = 2.0  # other people's last places are kept this long after the camera lost them
@@ -146,8 +147,8 @@ class SafetyFilter:
         out of the front laser's view as the base drove past is still there. ``walls``: all points
         of the last ``WALL_MEMORY_S`` within ``WALL_MEMORY_RANGE_M``, which tell a wall behind the
         base from someone there (a robot that waited a while still knows the corridor's walls).
-        Only the points ``still`` (not people's: their old places say nothing of where they are)
-        are remembered."""
+        Only the points ``still`` are remembered (not people's: their old places say nothing of
+        where they are), and a remembered point the lasers now see through is forgotten."""
         c, s_ = np.cos(state.theta), np.sin(state.theta)
         if not self._memory or scan.t > self._memory[-1][0] + 1e-9:
             pts = scan.laser_points[still]
@@ -158,14 +159,23 @@ class SafetyFilter:
         if not self._memory:
             return np.zeros((0, 2)), np.zeros((0, 2))
         world = np.concatenate([w for _t, w in self._memory], axis=0)
-        recent = np.concatenate([np.full(len(w), t >= scan.t - MEMORY_S) for t, w in self._memory])
         dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
         base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
+        # what the lasers now see through is gone (someone who stood there walked on)
+        keep = ~free_now(state, base)
+        if not keep.all():
+            bounds = np.cumsum([0] + [len(w) for _t, w in self._memory])
+            self._memory = [(t, w[keep[a:b]]) for (t, w), a, b in zip(self._memory, bounds[:-1], bounds[1:])]
+            world, base = world[keep], base[keep]
+        recent = np.concatenate([np.full(len(w), t >= scan.t - MEMORY_S) for t, w in self._memory])
         r = np.hypot(base[:, 0], base[:, 1])
-        ang = np.arctan2(base[:, 1], base[:, 0])
         seen = np.zeros(len(base), dtype=bool)
-        for _ox, _oy, _z, yaw in LASERS.values():  # inside a laser's view now: its current reading stands
-            seen |= np.abs((ang - yaw + np.pi) % (2 * np.pi) - np.pi) < LASER_FOV / 2
+        for ox, oy, _z, yaw in LASERS.values():  # inside a laser's view now: its current reading stands
+            # seen from the laser itself, not the base's centre: a door jamb 0.26 m from the centre
+            # at -71 deg is at -41 deg from the right laser (mounted 0.13 m off the centre), in the
+            # front-right gap (generated layout 1033: forgotten there, touched, 388 contact steps)
+            ang = np.arctan2(base[:, 1] - oy, base[:, 0] - ox)
+            seen |= np.abs((ang - yaw + np.pi) % (2 * np.pi) - np.pi) <= LASER_RAYS_HALF_SPAN
         return base[recent & ~seen & (r < MEMORY_RANGE_M)], base[r < WALL_MEMORY_RANGE_M]
 
     def _remembered_echoes(self, state: RobotState, now: np.ndarray, target: tuple[float, float] | None) -> np.ndarray:
@@ -279,8 +289,12 @@ class SafetyFilter:
         echoes: np.ndarray = np.zeros((0, 2))  # echoes that may be people (base frame)
         points = np.zeros((0, 2))
         if scan is not None:
-            _at_target, person, still = self._echoes.split(state, (target.x, target.y) if seen_target else None, others)
-            remembered, walls = self._remembered(state, scan, still)
+            at_target, person, still = self._echoes.split(state, (target.x, target.y) if seen_target else None, others)
+            # a static echo near the target is remembered too: a door jamb it walks past is in the
+            # lasers' view only while the target is near it (generated layout 1046: the jamb, never
+            # remembered, was touched in the gap; 3252 contact steps); its legs while it stands
+            # are cleared from the memory once a ray passes through their place
+            remembered, walls = self._remembered(state, scan, still | (at_target & ~self._echoes.moving(state)))
             points = np.concatenate([obstacle_points(scan), remembered])
             echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls]))])
             echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)

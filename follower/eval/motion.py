@@ -13,7 +13,7 @@ from follower.behaviors import keys
 from follower.config import Profile
 
 STUCK_S = 10.0
-RECOVERY_LEAVES = ("RotateSearch", "Speak", "WaitForHeadTouch", "Retarget", "GoToLastSeen", "Search")
+RECOVERY_LEAVES = ("RotateSearch", "Speak", "WaitForHeadTouch", "Retarget", "Search")  # not the hold (GoToLastSeen, LookWhereLastSeen)
 
 
 class SuiteLog:

@@ -111,6 +111,17 @@ class MovingEchoes:
         return free
 
 
+def free_now(state: RobotState, points: np.ndarray) -> np.ndarray:
+    """Whether each base-frame point is free space in the current scan: inside a laser's field,
+    both rays that bracket it reaching ``FREE_MARGIN_M`` beyond it, no echo near it. Out of the
+    lasers' fields (their gaps, beyond their reach) a point is not known to be free."""
+    scan = state.obstacles
+    if scan is None or not len(points):
+        return np.zeros(len(points), dtype=bool)
+    ref = (scan.t, state.x, state.y, state.theta, np.asarray(scan.laser_ranges, dtype=np.float64))
+    return MovingEchoes._free_then(state, np.asarray(points, dtype=np.float64), ref)
+
+
 class EchoSorter:
     """Sorts each scan's laser points: the target's, other people's, and the rest (walls, furniture).
 
@@ -122,6 +133,10 @@ class EchoSorter:
 
     def __init__(self) -> None:
         self._moving = MovingEchoes()
+
+    def moving(self, state: RobotState) -> np.ndarray:
+        """Mask of ``state.obstacles.laser_points`` that moved (see :class:`MovingEchoes`; per scan, cached)."""
+        return self._moving.moving(state)
 
     def split(
         self, state: RobotState, target: tuple[float, float] | None, others: list[tuple[float, float]]
