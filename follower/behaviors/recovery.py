@@ -123,7 +123,27 @@ class LookWhereLastSeen(StopBase):
         return yaw, f", looking where it was last seen (head yaw {yaw:+.2f})"
 
 
-class GoToLastSeen(LookWhereLastSeen):
+class _DrivesBase:
+    """For a leaf that drives the base itself: the base stops when the leaf stops, unless Follow
+    pre-empted it because the target is back (Follow already sent its command this tick)."""
+
+    c: Any
+    _moving = False
+
+    def _stop(self) -> None:
+        if self.c is not None:
+            self.c.robot.stop()
+        self._moving = False
+
+    def terminate(self, new_status: Status) -> None:
+        if new_status == Status.INVALID and self.get(keys.TARGET) is not None:  # type: ignore[attr-defined]
+            self._moving = False
+            return
+        if new_status != Status.SUCCESS and self._moving:
+            self._stop()
+
+
+class GoToLastSeen(_DrivesBase, LookWhereLastSeen):
     """Brief loss: drive to where the target was last seen, the head looking on along their way.
 
     People drop out of view round corners and through doorways: in a corridor the robot, 1 m
@@ -191,7 +211,8 @@ class GoToLastSeen(LookWhereLastSeen):
             if math.dist((st.x, st.y), s.xy) < short + self.ARRIVED_M or (final and togo < self.ARRIVED_M):
                 why = "at the last sighting"
         if why is not None:
-            self._stop()
+            if self._moving:
+                self._stop()
             self.feedback_message = why
             return Status.FAILURE
         yaw = self._look_ahead_yaw(st, s.xy)
@@ -248,20 +269,9 @@ class GoToLastSeen(LookWhereLastSeen):
         lim = self.c.profile.limits  # type: ignore[union-attr]
         return max(lim.head_yaw_min, min(lim.head_yaw_max, math.atan2(*reversed(world_to_base(ax - st.x, ay - st.y, st.theta)))))
 
-    def _stop(self) -> None:
-        if self._moving and self.c is not None:
-            self.c.robot.stop()
-        self._moving = False
-
-    def terminate(self, new_status: Status) -> None:
-        # pre-empted because the target is back: Follow already sent its command this tick
-        if new_status == Status.INVALID and self.get(keys.TARGET) is not None:
-            self._moving = False
-            return
-        self._stop()
 
 
-class RotateSearch(Leaf):
+class RotateSearch(_DrivesBase, Leaf):
     """Look where the target was last seen (head first, then base), then sweep the whole circle.
 
     A thin adapter over :class:`follower.behaviors.search.SearchPlanner`: it hands the planner
@@ -390,18 +400,6 @@ class RotateSearch(Leaf):
         self._moving = sent.moving
         return sent
 
-    def _stop(self) -> None:
-        if self.c is not None:
-            self.c.robot.stop()
-        self._moving = False
-
-    def terminate(self, new_status: Status) -> None:
-        # pre-empted because the target is back: Follow already sent its command this tick
-        if new_status == Status.INVALID and self.get(keys.TARGET) is not None:
-            self._moving = False
-            return
-        if new_status != Status.SUCCESS and self._moving:
-            self._stop()
 
 
 def _robot_state(leaf: Leaf) -> RobotState:
