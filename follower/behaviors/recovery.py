@@ -185,7 +185,6 @@ class GoToLastSeen(_DrivesBase, LookWhereLastSeen):
 
     def __init__(self, name: str = "GoToLastSeen") -> None:
         super().__init__(name, reason="target briefly lost")
-        self._moving = False
 
     def initialise(self) -> None:
         self._moving = False
@@ -266,9 +265,9 @@ class GoToLastSeen(_DrivesBase, LookWhereLastSeen):
         d = math.dist(back, spot)
         ax = spot[0] + (spot[0] - back[0]) / d * self.LOOK_AHEAD_M
         ay = spot[1] + (spot[1] - back[1]) / d * self.LOOK_AHEAD_M
+        bx, by = world_to_base(ax - st.x, ay - st.y, st.theta)
         lim = self.c.profile.limits  # type: ignore[union-attr]
-        return max(lim.head_yaw_min, min(lim.head_yaw_max, math.atan2(*reversed(world_to_base(ax - st.x, ay - st.y, st.theta)))))
-
+        return max(lim.head_yaw_min, min(lim.head_yaw_max, math.atan2(by, bx)))
 
 
 class RotateSearch(_DrivesBase, Leaf):

@@ -150,7 +150,8 @@ class SafetyFilter:
         Only the points ``still`` are remembered (not people's: their old places say nothing of
         where they are), and a remembered point the lasers now see through is forgotten."""
         c, s_ = np.cos(state.theta), np.sin(state.theta)
-        if not self._memory or scan.t > self._memory[-1][0] + 1e-9:
+        fresh = not self._memory or scan.t > self._memory[-1][0] + 1e-9
+        if fresh:
             pts = scan.laser_points[still]
             pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < WALL_MEMORY_RANGE_M]
             world = np.stack([state.x + c * pts[:, 0] - s_ * pts[:, 1], state.y + s_ * pts[:, 0] + c * pts[:, 1]], axis=1)
@@ -161,8 +162,9 @@ class SafetyFilter:
         world = np.concatenate([w for _t, w in self._memory], axis=0)
         dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
         base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
-        # what the lasers now see through is gone (someone who stood there walked on)
-        keep = ~free_now(state, base)
+        # what the lasers now see through is gone (someone who stood there walked on); once per
+        # new scan: the same scan again sees through nothing new
+        keep = ~free_now(state, base) if fresh else np.ones(len(base), dtype=bool)
         if not keep.all():
             bounds = np.cumsum([0] + [len(w) for _t, w in self._memory])
             self._memory = [(t, w[keep[a:b]]) for (t, w), a, b in zip(self._memory, bounds[:-1], bounds[1:])]
