@@ -191,6 +191,7 @@ class Track:
     time_since_update: int = 0  # frames since last matched detection (0 = seen this frame)
     velocity: tuple[float, float] = (0.0, 0.0)  # box centre velocity, px per second
     xy: tuple[float, float] | None = None  # odometry-frame position of the matched detection, m
+    xy_velocity: tuple[float, float] | None = None  # odometry-frame velocity from depth, m/s (None: too few fixes)
 
     @property
     def center(self) -> tuple[float, float]:

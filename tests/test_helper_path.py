@@ -93,9 +93,13 @@ def test_a_straight_walker_sticks_where_the_planned_one_arrives(layout, start, g
     assert np.linalg.norm(np.diff(track, axis=0), axis=1).sum() < 16.0
 
 
-def test_a_walker_rejoins_its_path_round_the_wall_after_answering_the_robot():
+@pytest.mark.parametrize("rejoin", [True, False])
+def test_a_walker_rejoins_its_path_round_the_wall_after_answering_the_robot(rejoin, monkeypatch):
     """The helper was the target: after the touch it goes back to its walk, from the far side of
-    the wall; straight to its next waypoint it would stay pressed on the wall for ever."""
+    the wall; straight to its next waypoint it would stay pressed on the wall for ever. ``rejoin``
+    plans the way back at once; without it (someone who stepped aside off the straight way, 1014)
+    the walker finds the wall in its way within ``RECHECK_S`` and plans round it. The control:
+    without a plan it stays on the wall."""
     from follower.sim.scenario import load_scenario
 
     segs = load_scenario(WALLED).segments()
@@ -116,11 +120,14 @@ def test_a_walker_rejoins_its_path_round_the_wall_after_answering_the_robot():
                 break
         return w, np.array(track)
 
-    stuck, _ = walk(rejoin=False)
-    assert not stuck.done
-    w, track = walk(rejoin=True)
+    w, track = walk(rejoin)
     assert w.done and np.max(track[:, 1]) > 1.4  # round the top of the wall, to the end of its walk
     assert min(seg_distance(p, segs)[0].min() for p in track) >= PERSON_RADIUS
+    import follower.sim.people as people
+
+    monkeypatch.setattr(people, "plan_path", lambda *a, **k: None)  # no way round: straight at the wall
+    stuck, _ = walk(rejoin=False)
+    assert not stuck.done
 
 
 def _ask_and_wait(w: SimWorld, prof, pid: int, seconds: float = 40.0) -> np.ndarray:
@@ -150,6 +157,26 @@ def test_helper_answers_the_call_from_behind_a_wall(prof):
         assert np.max(track[:, 1]) > 1.4  # went round the top of the wall
         d = np.array([seg_distance(p, w.segments)[0].min() for p in track])
         assert d.min() >= PERSON_RADIUS
+
+
+@pytest.mark.parametrize("again_after_s", [0.5, 3.0])
+def test_asked_again_on_its_way_the_helper_still_goes_back_to_its_walk(prof, again_after_s):
+    """The robot asks a second time while the helper is still coming (before or after it set
+    off): after the touch the helper walks on to the end of its path, not stands for good."""
+    with SimWorld(prof, WALLED, seed=0) as w:
+        walk = WaypointWalker([(-2.0, -1.5), (-2.0, -2.2), (-3.0, -2.2)], speed=0.5)
+        pid = w.spawn_person(-2.0, -1.5, 0.0, is_target=True, behaviour=walk)
+        w.target_id = pid
+        w.say(prof.recovery.speech_text)
+        for _ in range(int(again_after_s / prof.dt)):
+            w.step(prof.dt)
+        _ask_and_wait(w, prof, pid)
+        assert w.person(pid).behaviour is walk
+        for _ in range(int(40.0 / prof.dt)):
+            w.step(prof.dt)
+            if walk.done:
+                break
+        assert walk.done and math.dist(w.person(pid).xy, (-3.0, -2.2)) < 0.2
 
 
 def test_helper_stands_where_the_robot_can_see_it_when_the_robot_faces_a_wall(prof):

@@ -188,6 +188,33 @@ def test_touched_by_someone_beside_it_the_robot_looks_around_and_takes_them():
         app.shutdown()
 
 
+@pytest.mark.parametrize("walker_speed", [0.4, 0.7])
+def test_a_person_walking_past_in_front_is_not_taken_for_the_one_who_touched(walker_speed):
+    """The helper touches the head standing beside the robot while someone walks to and fro
+    0.7 m in front of it (within reach, most central): whoever answered stands still, so the
+    head looks round for a standing person within reach and the helper becomes the target."""
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
+    try:
+        from follower.sim.people import WaypointWalker
+
+        world = app.world
+        _lose_until_asked(app)
+        x, y, th = world.robot_pose()
+        fwd, left = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])
+        side = 1.75
+        helper = world.spawn_person(x + 0.9 * math.cos(th + side), y + 0.9 * math.sin(th + side), yaw=th + side + math.pi)
+        ends = [tuple(np.array([x, y]) + 0.7 * fwd + s * left) for s in (0.8, -0.8)]
+        walker = world.spawn_person(*ends[0], yaw=th - math.pi / 2, behaviour=WaypointWalker(ends, walker_speed, loop=True, turn_pause_s=0.0))
+        step(app, 1.5)
+        assert app.blackboard(keys.TARGET) is None
+        world.touch_head()
+        ran = step(app, 8.0)
+        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+        assert app.blackboard(keys.TARGET_ID) == helper != walker
+    finally:
+        app.shutdown()
+
+
 def test_a_touch_before_the_request_is_no_answer_to_it():
     """A head touch latched while the robot was still searching (someone brushing past) does not
     count once it asks: whoever stands in front is taken only after a touch that follows it."""

@@ -770,4 +770,83 @@ def test_contest_gives_the_target_to_whoever_its_motion_carried_there():
     assert c.decide(t, {7: (0.95, 0.02), 8: (-0.95, 0.0)}) == ("target", 7)
     assert c.decide(t, {8: (-0.95, 0.0)}) == ("gone", None)
     assert c.decide(t, {7: (0.05, 0.0), 8: (-0.1, 0.0)})[0] == "unsure"  # both near where they met
+    # the target stood when they met; 3 s on, one stands 0.8 m from that spot, the other 2 m: the
+    # prediction "still there" is 3 s old (either may have started or stopped): unsure. 1 s after
+    # the meeting the same picture decides.
+    still = PlanarMotion()
+    for k in range(10):
+        still.add(0.1 * k, (0.0, 0.0))
+    c = Contest.start(0.9, still, 1, {2: walker(-0.5)})
+    seen = {7: (0.0, -2.0), 8: (0.8, 0.0)}
+    assert c.decide(3.9, seen)[0] == "unsure"
+    assert Contest.start(0.9, still, 1, {2: walker(-0.5)}).decide(1.9, {7: (0.0, -1.2), 8: (0.3, 0.0)}) == ("target", 8)
     assert c.decide(0.9 + CONTEST_DECIDE_S + 0.1, {7: (2.5, 0.0)})[0] == "unsure"
+
+
+def _relock_twin_scene(n=110):
+    # a twin in identical clothes stands beside the target (frames 0-19) and walks off; the
+    # target is locked again at frame 30 (a head touch: nobody else in view), walks out at 35-50;
+    # at 65 the twin walks in from where the target left, alone in the image
+    tgt: list = [(0.0, 2.5)] * 35 + linear(0.0, -0.7, 2.5, 2.5, 16) + [None] * (n - 51)
+    twin: list = [(0.45, 2.8)] * 20 + [None] * 45 + linear(-0.75, -0.2, 2.6, 2.6, 20) + [(-0.2, 2.6)] * (n - 85)
+    return [Person(RED, BLUE, tgt), Person(RED, BLUE, twin)], n
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_a_relock_keeps_the_twin_seen_beside_the_target(keep, monkeypatch):
+    """A head-touch re-lock starts the target's gallery afresh but keeps the negatives: the twin
+    seen beside the target before it is still someone else, so when it later comes back alone the
+    tracker asks (an ambiguity) instead of taking it. ``keep=False``: negatives cleared on the
+    re-lock (the old rule), and the same scene hands the twin the target's id."""
+    from follower.perception.target_identity import Galleries
+
+    if not keep:
+        monkeypatch.setattr(Galleries, "relock", lambda self, owner: self.clear())
+    people, n = _relock_twin_scene()
+    ambiguous = []
+
+    def relock(k, trk, ids):
+        if k == 30:
+            trk.lock(trk.target_id)
+        ambiguous.append(trk.ambiguity() is not None)
+
+    hist, trk = run(people, n, with_xy=True, on_frame=relock)
+    tid = hist[5][0]
+    assert hist[5].get(1) not in (None, tid), "the twin is seen beside the target"
+    taken = [k for k in range(n) if hist[k].get(1) == tid]
+    if keep:
+        assert not taken, f"frames {taken[:3]}...: the twin took the target's id"
+        assert any(ambiguous[70:]), "the lone twin is not reported"
+    else:
+        assert taken, "the scene does not test the rule"
+
+
+def _twin_behind_scene(side, hide, n=80):
+    # the target stands; a twin in identical clothes walks in behind it from one side, stays
+    # hidden behind it for ``hide`` frames and walks out to the other side
+    tgt = [(0.0, 2.5)] * n
+    twin = [None] * 10 + linear(0.45 * side, 0.0, 3.1, 3.1, 10) + [(0.0, 3.1)] * hide + linear(0.0, -0.6 * side, 3.1, 3.0, 20)
+    twin += [(-0.6 * side, 3.0)] * (n - len(twin))
+    return [Person(RED, BLUE, tgt), Person(RED, BLUE, twin)], n
+
+
+@pytest.mark.parametrize("hide", [4, 8, 12])
+@pytest.mark.parametrize("side,seed", [(1, 0), (-1, 1)])
+def test_a_twin_hidden_behind_the_target_is_never_followed(side, seed, hide):
+    """A look-alike that vanishes behind the target before it comes near still makes a contest:
+    while it is hidden the target's box is contested and the tracks may swap people; the target
+    is withheld until they part and then goes to whoever stands where the target's motion says.
+    (The old rule made contests only with people seen a frame ago: in (1, 0) the twin walked out
+    with the target's id and was followed.)"""
+    people, n = _twin_behind_scene(side, hide)
+    followed = []
+    hist, trk = run(people, n, seed=seed, with_xy=True, on_frame=lambda k, t, ids: followed.append(t.target()))
+    tid = hist[5][0]
+    for k, tg in enumerate(followed):
+        if tg is None or tg.xy is None or people[1].path[k] is None:
+            continue
+        b, d = people[1].path[k]
+        twin_xy = np.array([d * np.cos(b), d * np.sin(b)])
+        assert np.hypot(*(np.asarray(tg.xy) - twin_xy)) > 0.3, f"frame {k}: the twin is followed"
+    assert all(h.get(0) == tid for h in hist[60:]), "the target did not get its id back once they parted"
+    assert trk.target() is not None and trk.target().track_id == tid

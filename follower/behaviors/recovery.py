@@ -413,6 +413,22 @@ def _within_reach(xy: tuple[float, float], st: RobotState) -> bool:
     return math.hypot(xy[0] - st.x, xy[1] - st.y) <= WaitForHeadTouch.REACH_M
 
 
+STANDING_MPS = 0.2  # slower than this (depth fixes over the last 0.6 s) stands still: a walker does 0.3+
+
+
+def _answerers(tracks: list, st: RobotState) -> list:
+    """The people in view who may have touched the head: within reach and standing (a person
+    walking past within reach did not; 1003: a walker looping 0.6 m in front was taken for the
+    helper beside the robot). Without depth nobody can be ruled out."""
+    out = []
+    for tr in tracks:
+        if tr.xy is None:
+            out.append(tr)
+        elif _within_reach(tr.xy, st) and (tr.xy_velocity is None or math.hypot(*tr.xy_velocity) < STANDING_MPS):
+            out.append(tr)
+    return out
+
+
 def _hold_still(robot, head_yaw: float = 0.0) -> Command:
     """Base stopped, head straight ahead (where a helper is asked to stand) unless told otherwise."""
     return robot.send(Command(0.0, 0.0, 0.0, head_yaw, 0.0))
@@ -448,10 +464,12 @@ class Speak(Leaf):
 class WaitForHeadTouch(Leaf):
     """Wait, base stopped and head forward, until the head is touched and someone is in view.
 
-    Whoever touched the head stands within arm's reach, but not necessarily in front (beside the
-    robot where it blocks a doorway, say): touched with nobody in view, the head looks to either
-    side in turn (:data:`LOOK_YAWS`, each held ``LOOK_HOLD_S``) until someone within ``REACH_M``
-    is seen, so that Retarget can take them. FAILURE after ``timeout_s``.
+    Whoever touched the head stands still within arm's reach, but not necessarily in front (beside
+    the robot where it blocks a doorway, say; someone else may be walking past in front): touched
+    with nobody standing within reach in view, the head looks to either side in turn
+    (:data:`LOOK_YAWS`, each held ``LOOK_HOLD_S``) until such a person is seen, so that Retarget
+    can take them; after a whole round without one, anyone in view will do (as without depth).
+    FAILURE after ``timeout_s``.
 
     [r] tracks, ambiguity (feedback only), robot_state  [w] command
     """
@@ -482,7 +500,8 @@ class WaitForHeadTouch(Leaf):
         now = c.robot.now()
         if self._touched_t is None and c.robot.head_touched():
             self._touched_t = now
-            self._looking = not self.get(keys.TRACKS)  # nobody in front: whoever touched is beside
+            # nobody standing within reach in front: whoever touched is beside
+            self._looking = not _answerers(self.get(keys.TRACKS) or [], _robot_state(self))
         waited = now - self._t0
         found = self._touched_t is not None and self._someone_to_take()
         self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now, found)))
@@ -498,13 +517,14 @@ class WaitForHeadTouch(Leaf):
         return Status.RUNNING
 
     def _someone_to_take(self) -> bool:
-        """Someone in view; while looking around, someone within ``REACH_M`` of the base (who
-        touched it), not whoever the turned head sees first across the room."""
+        """Someone in view; while looking around (for one round), someone standing within
+        ``REACH_M`` of the base (who touched it), not whoever the turned head sees first across
+        the room or walks past."""
         tracks = self.get(keys.TRACKS) or []
-        if not self._looking:
+        assert self._touched_t is not None
+        if not self._looking or self.c.robot.now() - self._touched_t >= self.LOOK_HOLD_S * len(self.LOOK_YAWS):  # type: ignore[union-attr]
             return bool(tracks)
-        st = _robot_state(self)
-        return any(tr.xy is None or _within_reach(tr.xy, st) for tr in tracks)
+        return bool(_answerers(tracks, _robot_state(self)))
 
     def _head_yaw(self, now: float, found: bool) -> float:
         """Straight ahead until touched; then, while looking, each of LOOK_YAWS in turn (held
@@ -519,9 +539,9 @@ class WaitForHeadTouch(Leaf):
 
 
 class Retarget(Leaf):
-    """Take the person who answered as the new target: the most central in view of those within
-    ``WaitForHeadTouch.REACH_M`` of the base (whoever touched the head), else the most central in
-    view (no depth to tell who is near).
+    """Take the person who answered as the new target: the most central in view of those standing
+    within ``WaitForHeadTouch.REACH_M`` of the base (whoever touched the head), else of those
+    within reach, else the most central in view (no depth to tell who is near).
 
     [r] tracks, robot_state  [w] target_id
     """
@@ -536,7 +556,8 @@ class Retarget(Leaf):
         near = [tr for tr in self.get(keys.TRACKS) or []
                 if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None and _within_reach(tr.xy, st)]
         if near:
-            pick = min(near, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
+            pool = _answerers(near, st) or near
+            pick = min(pool, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
             c.tracker.lock(pick.track_id)
             track = pick
         else:

@@ -8,6 +8,7 @@ nobody else takes over the target's identity.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -26,6 +27,7 @@ class OracleTracker:
         self._seen: dict[int, Track] = {}
         self._target_seen: tuple[float, tuple, tuple] | None = None
         self._prev_center: dict[int, tuple[float, float, float]] = {}
+        self._fixes: dict[int, deque[tuple[float, float, float]]] = {}  # person -> (t, x, y), last 0.6 s
         self.last_truth: list[PersonTruth] = []
 
     def update(self, detections: list[Detection], image: np.ndarray, t: float, ego=None) -> list[Track]:
@@ -40,7 +42,7 @@ class OracleTracker:
             if prev is not None and t > prev[2]:
                 vel = ((c[0] - prev[0]) / (t - prev[2]), (c[1] - prev[1]) / (t - prev[2]))
             self._prev_center[pt.person_id] = (c[0], c[1], t)
-            tracks.append(Track(pt.person_id, pt.box, 1.0, True, 0, vel))
+            tracks.append(Track(pt.person_id, pt.box, 1.0, True, 0, vel, xy_velocity=self._xy_velocity(pt, t)))
         self._seen = {tr.track_id: tr for tr in tracks}
         if self.target_id is None and tracks:
             self.lock_most_central()
@@ -48,6 +50,18 @@ class OracleTracker:
             tr = self._seen[self.target_id]
             self._target_seen = (t, tr.box, tr.velocity)
         return tracks
+
+    def _xy_velocity(self, pt: PersonTruth, t: float) -> tuple[float, float] | None:
+        """The person's true velocity over the last 0.6 s, as the tracker's from depth fixes
+        (None until 0.15 s of them)."""
+        fixes = self._fixes.setdefault(pt.person_id, deque())
+        fixes.append((t, pt.x, pt.y))
+        while t - fixes[0][0] > 0.6:
+            fixes.popleft()
+        t0, x0, y0 = fixes[0]
+        if t - t0 < 0.15:
+            return None
+        return ((pt.x - x0) / (t - t0), (pt.y - y0) / (t - t0))
 
     def tracks(self, include_lost: bool = False, include_tentative: bool = False) -> list[Track]:
         return list(self._seen.values())

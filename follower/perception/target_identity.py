@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import copy
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,6 +46,7 @@ class PlanarMotion:
         self.max_speed = max_speed
         self._fixes: deque[tuple[float, float, float]] = deque(maxlen=32)
         self.velocity = np.zeros(2)
+        self.fitted = False  # the velocity was fitted to fixes (not zero for want of them)
 
     def __bool__(self) -> bool:
         return bool(self._fixes)
@@ -65,7 +66,8 @@ class PlanarMotion:
         while len(self._fixes) > 2 and t - self._fixes[0][0] > self.window_s:
             self._fixes.popleft()
         a = np.asarray(self._fixes)
-        if len(a) < 3 or a[-1, 0] - a[0, 0] < 0.15:
+        self.fitted = len(a) >= 3 and a[-1, 0] - a[0, 0] >= 0.15
+        if not self.fitted:
             self.velocity = np.zeros(2)
             return
         tt = a[:, 0] - a[:, 0].mean()
@@ -76,10 +78,12 @@ class PlanarMotion:
     def copy_from(self, other: PlanarMotion) -> None:
         self._fixes = deque(other._fixes, maxlen=other._fixes.maxlen)
         self.velocity = other.velocity.copy()
+        self.fitted = other.fitted
 
     def clear(self) -> None:
         self._fixes.clear()
         self.velocity = np.zeros(2)
+        self.fitted = False
 
     def region(self, t: float, margin: float, coast_s: float, grace_s: float = 0.0) -> tuple[np.ndarray, float] | None:
         """``(centre, radius)`` of where the person can be at ``t``; ``None`` without a fix.
@@ -117,6 +121,15 @@ class Galleries:
     def clear(self) -> None:
         self.target.clear()
         self.negatives.clear()
+        self._tmat = self._nmat = self._nown = None
+
+    def relock(self, owner: int) -> None:
+        """A new target (a head-touch re-lock): its gallery starts afresh, the negatives stay but
+        the new target's own (``owner``): a twin seen beside the last target is still around, and a
+        lone person like it must keep the robot asking, not be taken (1001: a re-lock forgot the
+        twin, and the search took it as the only candidate)."""
+        self.target.clear()
+        self.negatives = deque(((o, f) for o, f in self.negatives if o != owner), maxlen=self.negatives.maxlen)
         self._tmat = self._nmat = self._nown = None
 
     def add_target(self, f: np.ndarray) -> None:
@@ -401,7 +414,10 @@ class LossEpisode:
 CONTEST_M = 0.7  # a look-alike whose box overlaps the target's, this near it (m), makes a contest
 PARTED_M = 0.9  # ... that lasts until everyone involved is this far apart and no boxes overlap
 CONTEST_PREDICT_S = 2.0  # how far ahead the motions before the contest are carried
-CONTEST_MARGIN_M = 0.35  # the target's heir is this much nearer its prediction than anyone else
+CONTEST_MARGIN_M = 0.35  # the target's heir is this much nearer its prediction than anyone else ...
+CONTEST_DRIFT_MPS = 0.3  # ... plus this per second since the contest began: how far a walk may depart
+# from the steady one it was (a stop, a start, a turn); 5004: the target stood at a turn when a twin
+# reached it and walked on 2 m during the contest; the twin, looping, was nearer where it had stood
 CONTEST_MAX_S = 8.0  # together longer than this (walking side by side): motion is no guide
 CONTEST_DECIDE_S = 4.0  # ... nor is it this long after the contest began (a looping walker comes back)
 
@@ -420,10 +436,32 @@ class Contest:
     rivals: dict[int, PlanarMotion]
     uids: set[int]
     parted_t: float | None = None
+    # uid -> (t, xy, velocity) of each member's latest sighting: a member unseen now (hidden behind
+    # another, its track perhaps already deleted) is still somewhere near there
+    last: dict[int, tuple[float, np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     @classmethod
     def start(cls, t: float, target: PlanarMotion, target_uid: int, rivals: dict[int, PlanarMotion]) -> Contest:
         return cls(t, copy.deepcopy(target), {u: copy.deepcopy(m) for u, m in rivals.items()}, {target_uid, *rivals})
+
+    def saw(self, uid: int, m: PlanarMotion) -> None:
+        """Note a member's latest fix (and velocity)."""
+        last = m.last
+        if last is not None:
+            self.last[uid] = (last[0], last[1], m.velocity.copy())
+
+    def hidden_near(self, t: float, seen: dict[int, tuple[float, float]], within_s: float) -> bool:
+        """Whether a member seen during the contest but not now, for at most ``within_s``, may be
+        right beside someone seen now (within ``PARTED_M`` of where its motion carried it): hidden
+        behind them, so not parted. 1014: the twin, hidden behind the target for a moment, was
+        taken for gone; when it stepped out beside the target, the target's track took its box."""
+        for uid, (t_last, xy, v) in self.last.items():
+            if uid in seen or t - t_last > within_s:
+                continue
+            p = xy + v * min(max(0.0, t - t_last), CONTEST_PREDICT_S)
+            if any(float(np.hypot(*(np.asarray(s) - p))) < PARTED_M for s in seen.values()):
+                return True
+        return False
 
     @staticmethod
     def predict(m: PlanarMotion, t: float) -> np.ndarray | None:
@@ -436,8 +474,9 @@ class Contest:
     def decide(self, t: float, seen: dict[int, tuple[float, float]]) -> tuple[str, int | None]:
         """``seen``: uid -> xy of the people involved seen now, all apart. Returns ``("target",
         uid)`` for the target's heir, ``("gone", None)`` when everyone seen is clearly a rival (the
-        target is elsewhere), or ``("unsure", None)`` (always, ``CONTEST_DECIDE_S`` after the start:
-        the motions before say nothing of where anyone is by then)."""
+        target is elsewhere), or ``("unsure", None)``. "Clearly" is a margin that grows with the
+        time since the contest began (the motions before say less and less of where anyone is);
+        ``CONTEST_DECIDE_S`` after the start they say nothing: always unsure."""
         p_t = self.predict(self.target, t)
         p_r = [p for p in (self.predict(m, t) for m in self.rivals.values()) if p is not None]
         if p_t is None or not seen or t - self.t0 > CONTEST_DECIDE_S:
@@ -446,8 +485,9 @@ class Contest:
         d_r = {u: min((float(np.hypot(*(np.asarray(xy) - p))) for p in p_r), default=float("inf")) for u, xy in seen.items()}
         best = min(d_t, key=d_t.__getitem__)
         others_t = [d for u, d in d_t.items() if u != best]
-        if d_t[best] + CONTEST_MARGIN_M < d_r[best] and all(d > d_t[best] + CONTEST_MARGIN_M for d in others_t):
+        margin = CONTEST_MARGIN_M + CONTEST_DRIFT_MPS * (t - self.t0)
+        if d_t[best] + margin < d_r[best] and all(d > d_t[best] + margin for d in others_t):
             return "target", best
-        if all(d_r[u] + CONTEST_MARGIN_M < d_t[u] for u in seen):
+        if all(d_r[u] + margin < d_t[u] for u in seen):
             return "gone", None
         return "unsure", None

@@ -195,6 +195,7 @@ class _Track:
             time_since_update=int(self.time_since_update),
             velocity=(float(self.kf.x[4, 0]), float(self.kf.x[5, 0])),
             xy=self.det_xy if seen else None,
+            xy_velocity=(float(self.motion.velocity[0]), float(self.motion.velocity[1])) if self.motion.fitted else None,
         )
 
     def add_feature(self, f: np.ndarray, alpha: float, frame: int) -> None:
@@ -400,12 +401,12 @@ class Tracker:
 
     def lock(self, track_id: int) -> None:
         """Follow ``track_id`` from now on; its recent features start a fresh gallery, and those
-        of the people in view beside it the negatives."""
+        of the people in view beside it join the negatives."""
         tr = self._find(track_id)
         if tr is None:
             raise KeyError(f"no live track {track_id}")
         self.target_id = track_id
-        self._galleries.clear()
+        self._galleries.relock(tr.uid)
         for f in tr.recent_features:
             self._galleries.add_target(f)
         if tr.feature is not None:
@@ -1038,6 +1039,9 @@ class Tracker:
             rivals = {o.uid: o.motion for o in self._tracks if o is not target and self._overlaps_alike(fr, o, target)}
             if rivals:
                 self._contest = Contest.start(fr.t, self._target_motion, target.uid, rivals)
+                for o in self._tracks:  # where each was last seen (a rival may be hidden already)
+                    if o.uid in self._contest.uids:
+                        self._contest.saw(o.uid, o.motion)
                 self._set_ambiguity(fr.t, fr.t, 1 + len(rivals), "a look-alike overlaps the target: waiting for them to part")
             return
         centre = Contest.predict(c.target, fr.t)
@@ -1047,7 +1051,10 @@ class Tracker:
                 c.uids.add(tr.uid)
         members = [tr for tr in self._tracks if tr.uid in c.uids]
         seen = [m for m in members if m.time_since_update == 0 and m.det_xy is not None]
-        together = not seen or any(self._together(a, b) for a, b in itertools.combinations(seen, 2))
+        for m in seen:
+            c.saw(m.uid, m.motion)
+        together = (not seen or any(self._together(a, b) for a, b in itertools.combinations(seen, 2))
+                    or c.hidden_near(fr.t, {m.uid: m.det_xy for m in seen if m.det_xy is not None}, self.cfg.coast_s))
         if together and fr.t - c.t0 <= CONTEST_MAX_S:
             c.parted_t = None
             self._set_ambiguity(fr.t, fr.t, max(2, len(seen)), "a look-alike overlaps the target: waiting for them to part")
@@ -1082,10 +1089,13 @@ class Tracker:
         self._set_ambiguity(fr.t, c.parted_t, max(2, len(seen)), "a look-alike crossed the target: cannot tell who is who")
 
     def _overlaps_alike(self, fr: _Frame, o: _Track, target: _Track) -> bool:
-        """Whether ``o`` (seen now or a frame ago) is someone else (seen beside the target, clearly
-        apart from it: not a second track on the target), looks like the target, stands within
-        ``CONTEST_M`` of it and its box overlaps the target's (one in front of the other)."""
-        if o.time_since_update > 1 or not o.motion or target.det_xy is None or o.state != CONFIRMED or not o.apart_from_target:
+        """Whether ``o`` is someone else (seen beside the target, clearly apart from it: not a
+        second track on the target), looks like the target, stands within ``CONTEST_M`` of it and
+        its box overlaps the target's (one in front of the other). ``o`` may be unseen now for up
+        to ``coast_s`` (then where its motion carried it): a look-alike walking behind the target
+        vanishes before it comes near, and when the target's box is contested next, the
+        look-alike's track may take it and the target's track the look-alike's."""
+        if fr.t - o.last_t > self.cfg.coast_s or not o.motion or target.det_xy is None or not o.apart_from_target:
             return False
         if o.time_since_update == 0 and o.det_xy is not None:
             xy = np.asarray(o.det_xy)

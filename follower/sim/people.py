@@ -77,8 +77,11 @@ def _turn_towards(yaw: float, desired: float, max_rate: float, dt: float) -> flo
 class WaypointWalker(Behaviour):
     """Walks a path at a set speed; optionally back again (``out_and_back``) or forever (``loop``).
 
-    Like a real person it steps aside to pass the robot when the robot stands in its way.
+    Like a real person it steps aside to pass the robot when the robot stands in its way, and
+    finds its way round a wall again when a step aside has taken it off the straight way.
     """
+
+    RECHECK_S = 1.0  # how often the straight way to the next point is checked for walls
 
     def __init__(
         self,
@@ -101,6 +104,7 @@ class WaypointWalker(Behaviour):
         self._pause = 0.0
         self.done = len(self.path) == 0
         self._detour: list[np.ndarray] = []  # corners back to the path (after answering the robot)
+        self._checked_t = -np.inf  # when the way ahead was last checked for walls
 
     def rejoin(self, pos: np.ndarray, segments: np.ndarray, pause_s: float = 2.0) -> None:
         """Back to the walk after a detour (the helper answering the robot's call): it stands
@@ -127,6 +131,14 @@ class WaypointWalker(Behaviour):
             if self.done or self._pause > 0.0:
                 return 0.0, s.yaw
             goal = self.path[self.index]
+        if ctx.t - self._checked_t >= self.RECHECK_S:
+            self._checked_t = ctx.t
+            if segment_blocked(pos, goal, ctx.segments, PERSON_RADIUS):
+                # stepped aside (past the robot) off the straight way: round the corner again,
+                # not into it (1014: the returning helper stood pressed on a wall corner for 5 min)
+                p = plan_path(pos, self.path[self.index], ctx.segments, PERSON_RADIUS)
+                self._detour = [np.asarray(c, dtype=np.float64) for c in p[1:-1]] if p else []
+                goal = self._detour[0] if self._detour else self.path[self.index]
         desired = float(np.arctan2(goal[1] - pos[1], goal[0] - pos[0]))
         desired = self._around_robot(pos, desired, ctx)
         yaw = _turn_towards(s.yaw, desired, 3.0, dt)

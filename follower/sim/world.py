@@ -446,9 +446,14 @@ class SimWorld:
             return
         person = next((p for p in candidates if p.is_target), candidates[0])
         goal, face = self._responder_spot(person.xy)
+        old = person.behaviour
+        if self._responder is not None and self._responder["id"] == person.person_id:
+            # asked again before the last answer was over: what to go back to is still the walk
+            # (5004: the helper, on its way, took its GoTo for its walk and stood for good after)
+            old = self._responder["old"]
         self._responder = {
             "id": person.person_id,
-            "old": person.behaviour,
+            "old": old,
             "start_t": self.t + delay_s,
             "goal": goal,
             "face": face,
