@@ -850,3 +850,40 @@ def test_a_twin_hidden_behind_the_target_is_never_followed(side, seed, hide):
         assert np.hypot(*(np.asarray(tg.xy) - twin_xy)) > 0.3, f"frame {k}: the twin is followed"
     assert all(h.get(0) == tid for h in hist[60:]), "the target did not get its id back once they parted"
     assert trk.target() is not None and trk.target().track_id == tid
+
+
+@pytest.mark.parametrize("sticky", [True, False])
+def test_a_twin_as_like_a_negative_once_stays_so_for_the_loss(sticky, monkeypatch):
+    """A twin seen beside the target comes back alone after the target left. Its views fail the
+    test against the negatives, except on a few frames (noise: here forced on frame 75 and 85-90).
+    Once it failed in this loss it stays failed: never noted, never chosen, never taken, and
+    reported as an ambiguity. ``sticky=False`` (the old rule, each frame judged alone): the one
+    passing frame notes it, the look around chooses it and the run of passes hands it the id."""
+    import follower.perception.tracker as tracker_mod
+
+    people, n = _relock_twin_scene()
+    passing = {75, *range(85, 91)}
+    real = tracker_mod.Galleries.negative_margin
+
+    def noisy(self, f, exclude=frozenset()):
+        g, neg = real(self, f, exclude)
+        return (g, float("inf")) if noisy.frame in passing else (g, neg)
+
+    noisy.frame = 0
+    monkeypatch.setattr(tracker_mod.Galleries, "negative_margin", noisy)
+    if not sticky:
+        monkeypatch.setattr(tracker_mod._Track, "like_a_negative_t", property(lambda self: -float("inf"), lambda self, v: None), raising=False)
+    ambiguous = []
+
+    def on_frame(k, trk, ids):
+        noisy.frame = k + 1  # the next update's frame
+        ambiguous.append(trk.ambiguity() is not None)
+
+    hist, trk = run(people, n, with_xy=True, on_frame=on_frame)
+    tid = hist[5][0]
+    taken = [k for k in range(n) if hist[k].get(1) == tid]
+    if sticky:
+        assert not taken, f"frames {taken[:3]}...: the twin took the target's id"
+        assert any(ambiguous[70:]), "the lone twin is not reported"
+    else:
+        assert taken, f"the scene does not test the rule: {hist[5]} {hist[88]}"

@@ -164,6 +164,7 @@ class _Track:
         self.gallery_distances: deque[float] = deque(maxlen=5)
         self.reacquire_streak = 0  # consecutive frames passing every re-acquisition test
         self.negative_frame = -(10**9)  # last frame a feature went into the negatives
+        self.like_a_negative_t = -float("inf")  # last time, while the target was lost, it looked as like a negative as the target
         self.det_box: np.ndarray | None = None
         self.det_xy: tuple[float, float] | None = None
         self.first_fix: tuple[float, tuple[float, float]] | None = None  # (t, xy) of its first depth fix
@@ -822,7 +823,15 @@ class Tracker:
             g_k, neg = self._galleries.negative_margin(f, elsewhere)
             if self._where_target_should_be(tr, fr.t):
                 neg = float("inf")  # the target stepping out of an occlusion, where its motion said
-            cands.append((self._galleries.target_distance(f), neg if ratio_ok(g_k, neg, self.cfg.negative_ratio) else -1.0, tr))
+            unlike_negatives = ratio_ok(g_k, neg, self.cfg.negative_ratio)
+            if not unlike_negatives:
+                tr.like_a_negative_t = fr.t
+            elif self._target_seen is not None and tr.like_a_negative_t > self._target_seen[0]:
+                # as like someone seen beside the target once in this loss: so it stays (a twin's
+                # views pass the test now and then on noise; 5004: one passing frame noted it, the
+                # look around chose it, three more made the streak)
+                unlike_negatives = False
+            cands.append((self._galleries.target_distance(f), neg if unlike_negatives else -1.0, tr))
         if not cands:
             return None
         cands.sort(key=lambda c: c[0])
@@ -839,6 +848,8 @@ class Tracker:
                     ep.note_unjudged(other.uid, other.det_xy, fr.t, other.fresh_clothes_d(fr.frame))
                 else:
                     ep.judged(other.uid)
+                    if g_c <= self.cfg.reacquire_distance:  # like the target, and as like someone else
+                        self._note_ambiguity(fr, 1, "1 candidate, as like someone seen beside the target")
         # the person the look around chose (on the clothes' colours too) is judged, not the one
         # nearest the gallery now, and the comparison with the others has been made
         chosen = [c for c in cands if ep is not None and ep.is_chosen(c[2].uid, c[2].det_xy, fr.t)]
