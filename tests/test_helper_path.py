@@ -78,19 +78,59 @@ def _walk(goto: GoTo, start, segs, robot_xy, seconds: float, dt: float = 1 / 15)
     return s, np.array(track)
 
 
-@pytest.mark.parametrize("layout, start, goal", [(WALLED, (-2.0, -1.5), (2.45, -1.5)), (L_CORRIDOR, (0.0, 0.0), (5.0, 3.55))])
-def test_a_straight_walker_sticks_where_the_planned_one_arrives(layout, start, goal):
+@pytest.mark.parametrize("layout, start, goal, straight_sticks",
+                         [(WALLED, (-2.0, -1.5), (2.45, -1.5), True), (L_CORRIDOR, (0.0, 0.0), (5.0, 3.55), False)])
+def test_a_straight_walker_sticks_where_the_planned_one_arrives(layout, start, goal, straight_sticks):
+    """Walking straight at the goal, the old script was pinned on the wall it met head on; round
+    the L's inner corner a straight walker now slides along the walls (``advance``) and gets
+    there too, the planned walk in a shorter way."""
     from follower.sim.scenario import load_scenario
 
     segs = load_scenario(layout).segments()
     robot = (layout["robot"]["x"], layout["robot"]["y"])
-    stuck, _ = _walk(GoTo(goal, 0.0, speed=0.8, plan=False), start, segs, robot, 40.0)
-    assert math.dist((stuck.x, stuck.y), goal) > 1.0  # the old script: pinned at the wall / inner corner
+    stuck, straight = _walk(GoTo(goal, 0.0, speed=0.8, plan=False), start, segs, robot, 40.0)
+    if straight_sticks:
+        assert math.dist((stuck.x, stuck.y), goal) > 1.0  # pinned at the wall
     s, track = _walk(GoTo(goal, 0.0, speed=0.8), start, segs, robot, 40.0)
     assert math.dist((s.x, s.y), goal) < 0.06
     d = np.array([seg_distance(p, segs)[0].min() for p in track])
     assert d.min() >= PERSON_RADIUS  # never pressed into a wall (advance() would have frozen it there)
     assert np.linalg.norm(np.diff(track, axis=0), axis=1).sum() < 16.0
+    if not straight_sticks:
+        assert math.dist((stuck.x, stuck.y), goal) < 0.06 and len(track) < len(straight)  # there too, but slower
+
+
+@pytest.mark.parametrize("slide", [True, False])
+def test_a_walk_grazing_an_inner_corner_slides_past_it(slide, monkeypatch):
+    """The helper's planned leg passes a centimetre inside its radius of an inner corner (the grid's
+    clearance is the radius, the leg between two cells cuts it): it slides past the corner and
+    arrives (dev layout 5002, to a centimetre). ``slide=False``: a step that comes too near a
+    wall is refused whole, as before, and the helper stands on the corner for good."""
+    import follower.sim.people as people
+
+    if not slide:
+        def refuse(s, speed, yaw, dt, segments):
+            nxt = np.array([s.x + speed * dt * math.cos(yaw), s.y + speed * dt * math.sin(yaw)])
+            if seg_distance(nxt, segments)[0].min() < PERSON_RADIUS:
+                return PersonState(s.x, s.y, yaw, 0.0, s.phase)
+            return PersonState(float(nxt[0]), float(nxt[1]), yaw, speed, s.phase)
+
+        monkeypatch.setattr(people, "advance", refuse)
+    segs = np.array([[0.0, 0.0, 3.0, 0.0], [0.0, -5.0, 0.0, 0.0]])  # the corner at the origin, walls east and south
+    goal = (-1.64, -1.54)
+    goto = GoTo(goal, 0.0)
+    goto.path = [np.array([-1.33, -0.84]), np.array(goal)]  # the plan's corners, as A* gave them
+    s = PersonState(0.0025, 0.2645, math.atan2(-0.21, -0.24))
+    for k in range(int(20 / (1 / 15))):
+        speed, yaw = goto.step(s, 1 / 15, StepContext(k / 15, segs, np.array([-1.9, -2.45])))
+        s = people.advance(s, speed, yaw, 1 / 15, segs)
+        assert seg_distance(np.array([s.x, s.y]), segs)[0].min() >= PERSON_RADIUS
+        if goto.done:
+            break
+    if slide:
+        assert goto.done and math.dist((s.x, s.y), goal) < 0.06
+    else:
+        assert not goto.done and math.dist((s.x, s.y), (0.0, 0.0)) < 0.25, "the scene does not test the slide"
 
 
 @pytest.mark.parametrize("rejoin", [True, False])

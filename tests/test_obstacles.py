@@ -176,7 +176,12 @@ def test_rule_is_inactive_without_sensors_and_when_clear(prof):
     assert r.rules == () and r.command.vy == pytest.approx(0.1)
 
 
-def test_rule_geometry(prof):
+def test_rule_geometry(prof, monkeypatch):
+    """The rule's geometry on synthetic scans: one scan each, so no floor was ever seen free and
+    the unseen-floor rule (tested in a pybullet world below) is left out."""
+    from follower.perception.free_space import FreeSpace
+
+    monkeypatch.setattr(FreeSpace, "unseen_near", lambda self, state, walls: np.zeros((0, 2)))
     filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
     c = prof.safety.obstacle_clearance_m
 
@@ -321,6 +326,71 @@ def test_a_wall_end_in_the_blind_gap_is_remembered_while_the_base_waits(prof, en
         _drive(w, filt, Command(0.3, 0.0, 0.0), 3.0, prof.dt)
         assert w.contact_steps == 0
         assert w.robot_pose()[0] > 2.2  # past the jamb, not stopped against it
+
+
+def test_unseen_floor_counts_as_wall_only_beside_walls(prof):
+    """``FreeSpace`` in a room: before a ray crossed anything, unseen floor beside the wall ahead
+    counts as wall, open unseen floor (nothing echoed near) does not; after a turn in place, whose
+    rays crossed all the floor round the base, what still counts lies in the wall or on its face
+    (its first cell), never on the floor in front of it."""
+    from follower.perception.free_space import CELL_M, QUERY_M, FreeSpace
+
+    with SimWorld(prof, ROOM, seed=0) as w:
+        w.set_robot_pose(2.35, 0.0, 0.5)  # 0.6 m from the wall's face at x = 2.95, at 29 deg to it
+        fs = FreeSpace()
+        st = w.robot_state()
+        walls = obstacle_points(st.obstacles)
+        assert not len(fs.unseen_near(st, walls))  # nothing marked yet
+        fs.update(st)
+        first = fs.unseen_near(st, walls)
+        assert len(first)  # the floor by the wall, in the front-right gap, not yet crossed
+        assert not len(fs.unseen_near(st, np.zeros((0, 2))))  # no echo near: open floor is free
+        for _ in range(int(2 * math.pi / 0.5 / prof.dt) + 10):
+            w.set_command(Command(0.0, 0.0, 0.5))
+            w.step(prof.dt)
+            st = w.robot_state()
+            fs.update(st)
+        pts = fs.unseen_near(st, obstacle_points(st.obstacles))
+        c, s = math.cos(st.theta), math.sin(st.theta)
+        x = st.x + c * pts[:, 0] - s * pts[:, 1]
+        assert len(pts) and np.all(x > 3.0 - HALF_WALL - 1.5 * CELL_M), x.min()
+        assert np.all(np.hypot(pts[:, 0], pts[:, 1]) <= QUERY_M)
+
+
+@pytest.mark.parametrize("aged_by", ["travel", "time"])
+def test_a_base_waiting_in_a_doorway_drives_on_through_it(prof, aged_by, monkeypatch):
+    """The base stops in a 0.9 m doorway (the person it follows stopped beyond it), waits 12 s,
+    then drives on: it goes through without touching the jambs. The floor beside it, which lies
+    in the lasers' blind gaps, was seen free on the way in and stays so while the base stands
+    (aged by travel). ``time``: the floor's sightings aged by the clock instead, as if the base
+    drove on at 0.5 m/s; the unseen floor beside the jambs then counts as wall and the base,
+    walled in, never leaves the doorway."""
+    from follower.perception import free_space
+
+    if aged_by == "time":
+        real = free_space.FreeSpace.update
+
+        def by_time(self, state):
+            fresh = state.obstacles is not None and (self._t is None or state.obstacles.t > self._t)
+            real(self, state)
+            self._travel += 0.5 * prof.dt if fresh else 0.0
+
+        monkeypatch.setattr(free_space.FreeSpace, "update", by_time)
+    door = 0.45  # half the doorway, between the jambs' centre lines
+    sc = {"walls": [[2.0, door, 2.0, 3.0], [2.0, -door, 2.0, -3.0], [-1, -3, 5, -3], [5, -3, 5, 3], [5, 3, -1, 3], [-1, 3, -1, -3]],
+          "robot": {"x": 0.8, "y": 0.0, "theta": 0.0}}
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, sc, seed=0) as w:
+        _drive(w, filt, Command(0.3, 0.0, 0.0), 3.8, prof.dt)
+        assert 1.7 < w.robot_pose()[0] < 2.2, w.robot_pose()  # in the doorway
+        _drive(w, filt, Command(0.0, 0.0, 0.0), 12.0, prof.dt)
+        _drive(w, filt, Command(0.3, 0.0, 0.0), 4.0, prof.dt)
+        x = w.robot_pose()[0]
+        assert w.contact_steps == 0
+    if aged_by == "travel":
+        assert x > 2.6, x  # through the doorway
+    else:
+        assert x < 2.3, f"the scene does not test the rule: the base drove on to x = {x:.2f}"
 
 
 def test_free_now_tells_seen_free_space_from_walls_people_and_the_unseen(prof):

@@ -852,38 +852,93 @@ def test_a_twin_hidden_behind_the_target_is_never_followed(side, seed, hide):
     assert trk.target() is not None and trk.target().track_id == tid
 
 
-@pytest.mark.parametrize("sticky", [True, False])
-def test_a_twin_as_like_a_negative_once_stays_so_for_the_loss(sticky, monkeypatch):
-    """A twin seen beside the target comes back alone after the target left. Its views fail the
-    test against the negatives, except on a few frames (noise: here forced on frame 75 and 85-90).
-    Once it failed in this loss it stays failed: never noted, never chosen, never taken, and
-    reported as an ambiguity. ``sticky=False`` (the old rule, each frame judged alone): the one
-    passing frame notes it, the look around chooses it and the run of passes hands it the id."""
+def _forced_negative_test(monkeypatch, frames, result, after=None, first=0):
+    """``Galleries.negative_margin`` with its verdict forced on ``frames`` and on its ``first``
+    calls from frame ``after`` on (``result`` "pass": no negative near; "fail": a negative as near
+    as the target's gallery). Returns the function; the scene's ``on_frame`` sets its ``frame``."""
     import follower.perception.tracker as tracker_mod
 
-    people, n = _relock_twin_scene()
-    passing = {75, *range(85, 91)}
     real = tracker_mod.Galleries.negative_margin
 
-    def noisy(self, f, exclude=frozenset()):
+    def forced(self, f, exclude=frozenset()):
         g, neg = real(self, f, exclude)
-        return (g, float("inf")) if noisy.frame in passing else (g, neg)
+        early = after is not None and forced.frame >= after and forced.calls < first
+        forced.calls += after is not None and forced.frame >= after
+        if forced.frame not in frames and not early:
+            return g, neg
+        return (g, float("inf")) if result == "pass" else (g, g)
 
-    noisy.frame = 0
-    monkeypatch.setattr(tracker_mod.Galleries, "negative_margin", noisy)
-    if not sticky:
-        monkeypatch.setattr(tracker_mod._Track, "like_a_negative_t", property(lambda self: -float("inf"), lambda self, v: None), raising=False)
+    forced.frame = forced.calls = 0
+    monkeypatch.setattr(tracker_mod.Galleries, "negative_margin", forced)
+    return forced
+
+
+def _judge_by(monkeypatch, rule):
+    """The tracker's rule for a candidate's negative test over a loss: "majority" (the shipped
+    one), "per_frame" (each frame alone) or "sticky" (failed once, failed for the loss)."""
+    import follower.perception.tracker as tracker_mod
+
+    if rule == "majority":
+        return
+    real = tracker_mod.Tracker._vote_unlike_negatives
+
+    def judge(self, tr, passed):
+        real(self, tr, passed)
+        return passed if rule == "per_frame" else tr.negative_votes[2] == 0
+
+    monkeypatch.setattr(tracker_mod.Tracker, "_vote_unlike_negatives", judge)
+
+
+@pytest.mark.parametrize("rule", ["majority", "per_frame"])
+def test_a_twin_mostly_as_like_a_negative_is_never_taken(rule, monkeypatch):
+    """A twin seen beside the target comes back alone after the target left. Its views fail the
+    test against the negatives, except on a few frames (noise: here forced on frame 75 and 85-90).
+    Judged over the loss's frames it stays failed: never noted, never chosen, never taken, and
+    reported as an ambiguity. ``per_frame`` (each frame judged alone): the one passing frame notes
+    it, the look around chooses it and the run of passes hands it the id."""
+    _judge_by(monkeypatch, rule)
+    people, n = _relock_twin_scene()
+    forced = _forced_negative_test(monkeypatch, {75, *range(85, 91)}, "pass")
     ambiguous = []
 
     def on_frame(k, trk, ids):
-        noisy.frame = k + 1  # the next update's frame
+        forced.frame = k + 1  # the next update's frame
         ambiguous.append(trk.ambiguity() is not None)
 
     hist, trk = run(people, n, with_xy=True, on_frame=on_frame)
     tid = hist[5][0]
     taken = [k for k in range(n) if hist[k].get(1) == tid]
-    if sticky:
+    if rule == "majority":
         assert not taken, f"frames {taken[:3]}...: the twin took the target's id"
         assert any(ambiguous[70:]), "the lone twin is not reported"
     else:
         assert taken, f"the scene does not test the rule: {hist[5]} {hist[88]}"
+
+
+@pytest.mark.parametrize("rule", ["majority", "sticky"])
+def test_the_target_failing_the_negative_test_on_a_few_frames_is_given_back(rule, monkeypatch):
+    """Someone in other clothes stands beside the target (a negative); the target walks out of
+    view and back in alone. Its first two judged frames back fail the test against the negatives (noise,
+    forced), the rest pass: most of the loss's frames say it is the target, and it gets its id
+    back. ``sticky`` (failed once, failed for the loss: the rule before): it is never given back
+    and the robot would have to ask."""
+    _judge_by(monkeypatch, rule)
+    n = 110
+    tgt: list = [(0.0, 2.5)] * 25 + linear(0.0, -0.7, 2.5, 2.5, 16) + [None] * 24 + linear(-0.75, 0.0, 2.5, 2.5, 16)
+    tgt += [(0.0, 2.5)] * (n - len(tgt))
+    other: list = [(0.5, 2.8)] * 20 + [None] * (n - 20)
+    people = [Person(RED, BLUE, tgt), Person(GREEN, BLACK, other)]
+    forced = _forced_negative_test(monkeypatch, set(), "fail", after=45, first=2)
+
+    def on_frame(k, trk, ids):
+        forced.frame = k + 1
+
+    hist, trk = run(people, n, with_xy=True, on_frame=on_frame)
+    tid = hist[5][0]
+    assert hist[5].get(1) not in (None, tid), "the other is seen beside the target"
+    assert all(h.get(0) != tid for h in hist[45:65]), "the target is out of view"
+    back = [k for k in range(65, n) if hist[k].get(0) == tid]
+    if rule == "majority":
+        assert back, "the target is never given back"
+    else:
+        assert not back, f"the scene does not test the rule (given back at {back[:3]})"

@@ -16,6 +16,8 @@ Whatever a controller asks for, the command that reaches the robot
   points dead ahead; less for points off to the side, down to ``SIDE_CLEARANCE_M`` abeam, so
   doorways stay passable), braking at ``limits.max_acc`` after ``safety.obstacle_latency_s``.
   Only the closing components are taken away, so a command into a wall slides along it.
+  Floor near the base that no laser ray crossed lately and that lies beside a wall's echo counts
+  as wall (:mod:`follower.perception.free_space`: a jamb's far corner no ray ever hits).
   Backends without range sensors (``obstacles`` None) are not limited by this rule.
 * treats an echo that may be a person as one (the minimum distance, not the walls' clearance):
   a laser point near someone the camera sees, or one that moved
@@ -37,6 +39,7 @@ import numpy as np
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
 from follower.geometry import BASE_RADIUS
 from follower.perception.echoes import EchoSorter, free_now, near
+from follower.perception.free_space import FreeSpace
 from follower.types import (
     BUMPERS,
     LASERS,
@@ -109,6 +112,7 @@ class SafetyFilter:
         self._people: list[tuple[float, float, float, bool]] = []
         self._echoes = EchoSorter()
         self._echo_memory: list[tuple[float, np.ndarray]] = []  # (time, (N, 2) odometry-frame points)
+        self._free = FreeSpace()  # where the lasers saw free floor: the unseen floor beside walls counts as wall
 
     def _remembered_people(
         self, state: RobotState, others: list[tuple[float, float]], target: TargetPose | None
@@ -297,7 +301,8 @@ class SafetyFilter:
             # remembered, was touched in the gap; 3252 contact steps); its legs while it stands
             # are cleared from the memory once a ray passes through their place
             remembered, walls = self._remembered(state, scan, still | (at_target & ~self._echoes.moving(state)))
-            points = np.concatenate([obstacle_points(scan), remembered])
+            self._free.update(state)
+            points = np.concatenate([obstacle_points(scan), remembered, self._free.unseen_near(state, walls)])
             echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls]))])
             echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)
         limited = self._obstacle_limit(v, points, slide=True)

@@ -8,12 +8,12 @@ nobody else takes over the target's identity.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
 from follower.geometry import BODY_HALF_DEPTH, MIN_VISIBLE_PIXELS
+from follower.perception.target_identity import PlanarMotion
 from follower.types import Detection, PersonTruth, TargetPose, Track
 
 
@@ -27,7 +27,7 @@ class OracleTracker:
         self._seen: dict[int, Track] = {}
         self._target_seen: tuple[float, tuple, tuple] | None = None
         self._prev_center: dict[int, tuple[float, float, float]] = {}
-        self._fixes: dict[int, deque[tuple[float, float, float]]] = {}  # person -> (t, x, y), last 0.6 s
+        self._motion: dict[int, PlanarMotion] = {}  # person -> true positions, last 0.6 s
         self.last_truth: list[PersonTruth] = []
 
     def update(self, detections: list[Detection], image: np.ndarray, t: float, ego=None) -> list[Track]:
@@ -52,16 +52,11 @@ class OracleTracker:
         return tracks
 
     def _xy_velocity(self, pt: PersonTruth, t: float) -> tuple[float, float] | None:
-        """The person's true velocity over the last 0.6 s, as the tracker's from depth fixes
-        (None until 0.15 s of them)."""
-        fixes = self._fixes.setdefault(pt.person_id, deque())
-        fixes.append((t, pt.x, pt.y))
-        while t - fixes[0][0] > 0.6:
-            fixes.popleft()
-        t0, x0, y0 = fixes[0]
-        if t - t0 < 0.15:
-            return None
-        return ((pt.x - x0) / (t - t0), (pt.y - y0) / (t - t0))
+        """The person's true velocity over the last 0.6 s, fitted as the tracker fits its depth
+        fixes (None until 0.15 s of them)."""
+        m = self._motion.setdefault(pt.person_id, PlanarMotion())
+        m.add(t, (pt.x, pt.y))
+        return (float(m.velocity[0]), float(m.velocity[1])) if m.fitted else None
 
     def tracks(self, include_lost: bool = False, include_tentative: bool = False) -> list[Track]:
         return list(self._seen.values())

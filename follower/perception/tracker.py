@@ -164,7 +164,9 @@ class _Track:
         self.gallery_distances: deque[float] = deque(maxlen=5)
         self.reacquire_streak = 0  # consecutive frames passing every re-acquisition test
         self.negative_frame = -(10**9)  # last frame a feature went into the negatives
-        self.like_a_negative_t = -float("inf")  # last time, while the target was lost, it looked as like a negative as the target
+        # frames of the current loss (keyed by the time the target was last seen) in which it was
+        # clearly unlike / as like someone seen beside the target
+        self.negative_votes: tuple[float | None, int, int] = (None, 0, 0)
         self.det_box: np.ndarray | None = None
         self.det_xy: tuple[float, float] | None = None
         self.first_fix: tuple[float, tuple[float, float]] | None = None  # (t, xy) of its first depth fix
@@ -823,14 +825,7 @@ class Tracker:
             g_k, neg = self._galleries.negative_margin(f, elsewhere)
             if self._where_target_should_be(tr, fr.t):
                 neg = float("inf")  # the target stepping out of an occlusion, where its motion said
-            unlike_negatives = ratio_ok(g_k, neg, self.cfg.negative_ratio)
-            if not unlike_negatives:
-                tr.like_a_negative_t = fr.t
-            elif self._target_seen is not None and tr.like_a_negative_t > self._target_seen[0]:
-                # as like someone seen beside the target once in this loss: so it stays (a twin's
-                # views pass the test now and then on noise; 5004: one passing frame noted it, the
-                # look around chose it, three more made the streak)
-                unlike_negatives = False
+            unlike_negatives = self._vote_unlike_negatives(tr, ratio_ok(g_k, neg, self.cfg.negative_ratio))
             cands.append((self._galleries.target_distance(f), neg if unlike_negatives else -1.0, tr))
         if not cands:
             return None
@@ -888,6 +883,20 @@ class Tracker:
         if float(np.mean(tr.gallery_distances)) > self.cfg.reacquire_distance:
             return None
         return tr
+
+    def _vote_unlike_negatives(self, tr: _Track, passed: bool) -> bool:
+        """Whether ``tr`` is clearly unlike the negatives in most of this loss's frames, this one
+        included. A twin's views pass the test now and then on noise (5004: one passing frame
+        noted it, the look around chose it, three more made the streak), and the target's own
+        views fail it now and then; judged frame by frame either is taken for the other, judged
+        "failed once, failed for good" the target is never given back and the robot asks."""
+        loss_t = self._target_seen[0] if self._target_seen is not None else None
+        key, passes, fails = tr.negative_votes
+        if key != loss_t:
+            passes = fails = 0
+        passes, fails = passes + passed, fails + (not passed)
+        tr.negative_votes = (loss_t, passes, fails)
+        return passes > fails
 
     def _cut_by_border(self, tr: _Track, margin: float = 2.0) -> bool:
         """Whether the track's box touches the image's side (a partial body, too poor to judge).

@@ -461,12 +461,23 @@ def reachable(start, points, segments: np.ndarray, radius: float = PERSON_RADIUS
 
 
 def advance(s: PersonState, speed: float, yaw: float, dt: float, segments: np.ndarray) -> PersonState:
-    """Move a person, never into a wall; the gait phase advances with the distance walked."""
-    nx = s.x + speed * dt * np.cos(yaw)
-    ny = s.y + speed * dt * np.sin(yaw)
-    d, _ = seg_distance(np.array([nx, ny]), segments)
+    """Move a person, never into a wall: a step that would come within ``PERSON_RADIUS`` of one
+    slides along it instead (its part toward the wall's nearest point taken away), else the person
+    stands. Without the slide a walk that grazes an inner corner stops there for good (dev layout
+    5002: the target, walking to the robot round a corner its planned path cut by a centimetre,
+    stood on it to the end of the run). The gait phase advances with the distance walked."""
+    here = np.array([s.x, s.y])
+    step = speed * dt * np.array([np.cos(yaw), np.sin(yaw)])
+    d, _ = seg_distance(here + step, segments)
     if len(d) and d.min() < PERSON_RADIUS:
-        nx, ny, speed = s.x, s.y, 0.0
+        dn, near = seg_distance(here, segments)
+        n = near[int(np.argmin(dn))] - here
+        n /= max(float(np.linalg.norm(n)), 1e-9)
+        step = step - max(float(step @ n), 0.0) * n
+        if seg_distance(here + step, segments)[0].min() < PERSON_RADIUS:
+            step = np.zeros(2)
+    nx, ny = here + step
+    speed = float(np.linalg.norm(step)) / dt if dt > 0 else 0.0
     phase = (s.phase + speed * dt / 0.35 * np.pi) % (2 * np.pi)
     return PersonState(float(nx), float(ny), float(yaw), float(speed), float(phase))
 
