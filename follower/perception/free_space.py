@@ -38,6 +38,12 @@ _RAY_STEPS = np.arange(0.0, LASER_RANGE_M[1], CELL_M / 4)  # samples along a ray
 SHORT_OF_ECHO_M = 0.01  # a ray marks the floor up to this short of its echo
 
 
+def _square(half_m: float) -> np.ndarray:
+    """Integer cell offsets (N, 2) of the square of cells reaching ``half_m`` from a centre cell."""
+    r = int(math.ceil(half_m / CELL_M))
+    return np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij"), axis=-1).reshape(-1, 2)
+
+
 class FreeSpace:
     """Odometry-frame grid of the base's travel when each cell was last seen free; feed every state once."""
 
@@ -47,11 +53,8 @@ class FreeSpace:
         self._t: float | None = None
         self._anchor: tuple[float, float, float] | None = None  # odometry pose travel was last counted from
         self._travel = 0.0  # metres driven plus turns at TURN_M_PER_RAD, since the first scan
-        r = int(math.ceil(QUERY_M / CELL_M))
-        ij = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij"), axis=-1).reshape(-1, 2)
-        self._offsets = ij  # cell offsets around the base's cell
-        fr = int(math.ceil(BASE_RADIUS / CELL_M))
-        fp = np.stack(np.meshgrid(np.arange(-fr, fr + 1), np.arange(-fr, fr + 1), indexing="ij"), axis=-1).reshape(-1, 2) * CELL_M
+        self._offsets = _square(QUERY_M)  # cell offsets around the base's cell
+        fp = _square(BASE_RADIUS) * CELL_M
         self._footprint = fp[np.hypot(fp[:, 0], fp[:, 1]) <= BASE_RADIUS - CELL_M]  # odometry offsets the base covers
 
     def _recentre(self, xy: np.ndarray) -> None:

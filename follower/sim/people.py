@@ -476,10 +476,9 @@ def advance(s: PersonState, speed: float, yaw: float, dt: float, segments: np.nd
         step = step - max(float(step @ n), 0.0) * n
         if seg_distance(here + step, segments)[0].min() < PERSON_RADIUS:
             step = np.zeros(2)
-    nx, ny = here + step
-    speed = float(np.linalg.norm(step)) / dt if dt > 0 else 0.0
-    phase = (s.phase + speed * dt / 0.35 * np.pi) % (2 * np.pi)
-    return PersonState(float(nx), float(ny), float(yaw), float(speed), float(phase))
+    walked = float(np.linalg.norm(step))
+    phase = (s.phase + walked / 0.35 * np.pi) % (2 * np.pi)
+    return PersonState(float(here[0] + step[0]), float(here[1] + step[1]), float(yaw), walked / dt if dt > 0 else 0.0, float(phase))
 
 
 # ---------------------------------------------------------------------------- clothes
