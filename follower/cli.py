@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
@@ -285,6 +286,8 @@ def tree(
 
 
 OutDir = Annotated[Path, typer.Option("--out", help="Output directory (metrics.json and plots).")]
+TraceOpt = Annotated[bool, typer.Option("--trace", help="Also write each run's trace.jsonl: truth, whom the followed box covers, leaves, "
+                                        "command, tracker events per tick (read it with `follower eval trace`).")]
 
 
 def _print_metrics(metrics: dict, keys: tuple[str, ...], out: Path) -> None:
@@ -443,13 +446,42 @@ def eval_follow_cmd(
     out: OutDir = Path("out/eval/follow"),
     profile: ProfileOpt = "sim",
     set_: SetOpt = None,
+    trace: TraceOpt = False,
 ) -> None:
     """The paper's following experiment: the person walks the scenario out and back; the full loop runs."""
     from follower.eval.follow import eval_follow  # lazy: per command
 
-    m = eval_follow(scenario, controller, seed, out, _profile(profile, set_))
+    m = eval_follow(scenario, controller, seed, out, _profile(profile, set_), trace=trace)
     _print_metrics(m, ("completed", "in_range_fraction", "mean_abs_distance_error_m", "min_distance_m", "max_distance_m", "lost_events",
                        "target_id_switches", "wrong_person_ticks", "wrong_person_s", "hijacks"), out)
+
+
+@eval_app.command("trace")
+def eval_trace_cmd(
+    file: Annotated[Path, typer.Argument(help="A trace.jsonl written by `eval follow --trace` or `eval suite --trace`.")],
+    out: Annotated[Optional[Path], typer.Option("--out", help="Also write the summary as JSON here.")] = None,
+) -> None:
+    """Each wrong-person episode of a traced run: when, whom, how it began (re-acquisition, head-touch
+    lock, contest, drift of the target's own track) and what the tree was doing."""
+    from rich.table import Table  # lazy: per command
+
+    from follower.eval.trace import summarise  # lazy: per command
+
+    m = summarise(file)
+    console = Console(highlight=False)
+    console.print(f"{file}: {m['ticks']} ticks, {m['sim_time_s']:.1f} s; labels {m['labels']}; "
+                  f"wrong-person ticks by cause {m['wrong_ticks_by_cause'] or 'none'}")
+    if m["episodes"]:
+        table = Table("start s", "end s", "ticks", "covers", "cause", "before", "d target m", "d covered m", "ambiguity", "leaves")
+        for e in m["episodes"]:
+            cause = e["cause"] + (f" ({e['event']['detail']})" if e["event"] and e["event"]["detail"] else "")
+            table.add_row(f"{e['t_start']:.1f}", f"{e['t_end']:.1f}", str(e["ticks"]), ",".join(map(str, e["people"])), cause, e["before"],
+                          str(e["robot_to_target_m"]), str(e["robot_to_covered_m"]), e["ambiguity"] or "", " ".join(e["leaves"]))
+        console.print(table)
+    if out is not None:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(m, indent=2) + "\n")
+        console.print(f"written to {out}")
 
 
 @eval_app.command("suite")
@@ -461,12 +493,13 @@ def eval_suite_cmd(
     max_sim_s: Annotated[Optional[float], typer.Option(help="Stop a run after this much simulated time (it counts as not completed).")] = None,
     profile: ProfileOpt = "sim",
     set_: SetOpt = None,
+    trace: TraceOpt = False,
 ) -> None:
     """Following in generated layouts: metrics.json (completed_rate, in_range_median/p10, wall_contacts,
     person distance, wrong person, stuck, recoveries, bearing, lateral share), table.md, thumbnails.png."""
     from follower.eval.suite import eval_suite  # lazy: per command
 
-    m = eval_suite(scenarios, seed, controller, out, _profile(profile, set_), max_sim_s=max_sim_s)
+    m = eval_suite(scenarios, seed, controller, out, _profile(profile, set_), max_sim_s=max_sim_s, trace=trace)
     _print_metrics(m, ("scenarios", "completed_rate", "in_range_median", "in_range_p10", "error_median_m", "wall_contacts",
                        "min_person_distance_m", "person_distance_violations", "wrong_person_ticks", "stuck_episodes", "recoveries",
                        "mean_abs_base_bearing_deg", "lateral_fraction"), out)

@@ -253,3 +253,18 @@ def test_helper_comes_where_it_can_reach_when_the_robot_blocks_the_door(prof):
         assert not segment_blocked(np.array([x, y]), np.array([st.x, st.y]), w.segments, 0.05)
         bearing = math.remainder(math.atan2(st.y - y, st.x - x) - th, 2 * math.pi)
         assert 0.5 < abs(bearing) <= 1.8 + math.radians(28)  # beside: out of a straight head's view, in the look's
+
+
+def test_helper_never_stands_behind_a_bystander_in_front_of_the_robot(prof):
+    """1005: a bystander stood 0.6 m in front of the robot and the helper touched from 0.95 m,
+    straight behind them: hidden from camera and lasers, reaching through someone. The helper
+    stands where nobody is between them and the robot, in view of its camera or its look round."""
+    with SimWorld(prof, dict(WALLED, robot={"x": 2.0, "y": -1.5, "theta": 0.0}), seed=0) as w:
+        bystander = w.spawn_person(2.62, -1.5, math.pi)
+        pid = w.spawn_person(3.6, 1.5, 0.0, is_target=True)
+        w.target_id = pid
+        _ask_and_wait(w, prof, pid)
+        st, by = w.person(pid).state, w.person(bystander).state
+        d, _ = seg_distance(np.array([by.x, by.y]), np.array([[2.0, -1.5, st.x, st.y]]))
+        assert d[0] >= 2 * PERSON_RADIUS  # nobody between them and the robot
+        assert math.dist((st.x, st.y), (2.0, -1.5)) <= 1.25  # within reach all the same

@@ -215,6 +215,87 @@ def test_a_person_walking_past_in_front_is_not_taken_for_the_one_who_touched(wal
         app.shutdown()
 
 
+def _walk_up_touch_and_leave(app, helper, spot, face, leave_to):
+    """The helper walks to ``spot``, stands 1 s, touches the head and walks off to ``leave_to``
+    (the sim's scripted helper does the same); ticks through it all, then 6 s more."""
+    from follower.sim.people import GoTo
+
+    world = app.world
+    walk = GoTo(spot, face, speed=0.8)
+    world.person(helper).behaviour = walk
+    ran = []
+    for _ in range(40):
+        ran += step(app, 0.5)
+        if walk.done:
+            break
+    assert walk.done, "the helper never got there: the test does not test the touch"
+    ran += step(app, 1.0)
+    world.touch_head()
+    world.person(helper).behaviour = GoTo(leave_to, 0.0, speed=0.5)
+    return ran + step(app, 6.0)
+
+
+@pytest.mark.parametrize("case", ["bystander_beside_the_helper", "bystander_behind_the_other_way", "helper_hidden_behind_a_bystander"])
+def test_the_one_who_walked_up_and_touched_is_taken_not_a_bystander_standing_near(case):
+    """Nobody in view at the touch; a bystander stands within reach, still, all along, and the
+    helper walks up beside the robot, touches and walks off. 1006: the bystander 0.3 m from the
+    helper was taken (standing, within reach, seen first); 1010: the look round turned left first
+    and took a bystander behind-left while the helper had come from the right; 1005: the helper
+    stood behind a bystander standing in front, hidden from camera and lasers alike. The lasers
+    saw the helper walk up: the head follows their legs and the helper is taken."""
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
+    try:
+        world = app.world
+        _lose_until_asked(app)
+        x, y, th = world.robot_pose()
+
+        def at(bearing, dist):
+            return x + dist * math.cos(th + bearing), y + dist * math.sin(th + bearing)
+
+        if case == "bystander_beside_the_helper":
+            stand, spot, start = (0.9, 0.7), (1.2, 1.0), (0.5, 3.5)
+        elif case == "bystander_behind_the_other_way":
+            stand, spot, start = (2.3, 1.2), (-1.1, 0.9), (-0.6, 3.5)
+        else:  # 1005: the bystander stands 0.6 m in front, the helper touches from behind them
+            stand, spot, start = (0.0, 0.62), (0.08, 0.95), (0.4, 3.5)
+        bystander = world.spawn_person(*at(*stand), yaw=th + stand[0] + math.pi)
+        helper = world.spawn_person(*at(*start), yaw=th + start[0] + math.pi)
+        step(app, 0.5)
+        sx, sy = at(*spot)
+        ran = _walk_up_touch_and_leave(app, helper, (sx, sy), math.atan2(y - sy, x - sx), at(spot[0] + 0.3, 3.0))
+        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+        assert app.blackboard(keys.TARGET_ID) == helper != bystander
+    finally:
+        app.shutdown()
+
+
+def test_legs_that_walked_past_before_the_touch_are_not_the_helper():
+    """HelperLegs on the real lasers: someone who walked past within reach and went on is not
+    where the touch came from (their echoes are gone), a bystander who never moved is not either;
+    with nobody else walking up, no place is given and the look round decides."""
+    from follower.perception.echoes import HelperLegs
+    from follower.sim.people import GoTo
+
+    app = make_app(["sim.render_depth=false"])
+    try:
+        world = app.world
+        world.remove_person(world.target_id)
+        x, y, th = world.robot_pose()
+        world.spawn_person(x + 0.8 * math.cos(th + 1.3), y + 0.8 * math.sin(th + 1.3))  # stands all along
+        passer = world.spawn_person(x + 1.0 * math.cos(th) - 2.0 * math.sin(th), y + 1.0 * math.sin(th) + 2.0 * math.cos(th))
+        world.person(passer).behaviour = GoTo((x + 1.0 * math.cos(th) + 3.0 * math.sin(th), y + 1.0 * math.sin(th) - 3.0 * math.cos(th)), 0.0, speed=0.8)
+        legs = HelperLegs(1.5)
+        seen_walking = False
+        for _ in range(int(8.0 / app.profile.dt)):
+            legs.feed(world.robot_state())
+            seen_walking |= bool(legs._walked)
+            app.robot.advance(app.profile.dt)
+        assert seen_walking, "the passer's legs were never seen moving: the test does not test them"
+        assert legs.touched(world.robot_state()) is None and legs.place is None
+    finally:
+        app.shutdown()
+
+
 def test_a_touch_before_the_request_is_no_answer_to_it():
     """A head touch latched while the robot was still searching (someone brushing past) does not
     count once it asks: whoever stands in front is taken only after a touch that follows it."""

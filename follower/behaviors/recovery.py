@@ -10,6 +10,8 @@ leaf only feeds it the blackboard and sends what it asks through the safety laye
 from __future__ import annotations
 
 import math
+from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -28,10 +30,10 @@ from follower.behaviors.search import (
 )
 from follower.behaviors.trail import newest_in_reach, not_passed
 from follower.geometry import BASE_RADIUS, world_to_base, wrap_angle
-from follower.perception.echoes import free_now
+from follower.perception.echoes import APPROACH_S, HelperLegs, free_now
 from follower.types import Command, RobotState, TargetPose
 
-__all__ = ["GoToLastSeen", "LookWhereLastSeen", "NoteSighting", "Retarget", "RotateSearch", "Sighting", "Speak", "WaitForHeadTouch"]
+__all__ = ["Answer", "GoToLastSeen", "LookWhereLastSeen", "NoteSighting", "Retarget", "RotateSearch", "Sighting", "Speak", "WaitForHeadTouch"]
 
 
 def ambiguity_note(ambiguity: Any, what: str) -> str:
@@ -429,6 +431,65 @@ def _answerers(tracks: list, st: RobotState) -> list:
     return out
 
 
+APPROACHED_M = 0.4  # a track this much nearer the base than in the APPROACH_S before the touch walked up to it
+
+
+@dataclass(frozen=True)
+class Answer:
+    """What WaitForHeadTouch knows of whoever touched the head: ``place``, their legs by the
+    lasers (odometry frame, followed as they move; None when the lasers did not see them walk
+    up), and ``walked_up``, the tracks the camera saw walk up to the base before the touch."""
+
+    place: tuple[float, float] | None = None
+    walked_up: tuple[int, ...] = ()
+
+
+class _Approaches:
+    """Per track seen, its distance to the base over the last ``APPROACH_S`` (camera and depth)."""
+
+    def __init__(self) -> None:
+        self._d: dict[int, deque[tuple[float, float]]] = {}
+
+    def feed(self, tracks: list, st: RobotState, now: float) -> None:
+        for tr in tracks:
+            if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None:
+                self._d.setdefault(tr.track_id, deque()).append((now, math.hypot(tr.xy[0] - st.x, tr.xy[1] - st.y)))
+        for tid in list(self._d):
+            dq = self._d[tid]
+            while dq and dq[0][0] < now - APPROACH_S:
+                dq.popleft()
+            if not dq:
+                del self._d[tid]
+
+    def walked_up(self, tracks: list, st: RobotState) -> tuple[int, ...]:
+        """Tracks seen now that came ``APPROACHED_M`` nearer in the window and stand within reach
+        (stopped to touch; 1005: a walker passing near the base had come nearer too)."""
+        standing = {tr.track_id for tr in _answerers(tracks, st) if tr.xy is not None}
+        out = []
+        for tr in tracks:
+            dq = self._d.get(tr.track_id)
+            if dq and tr.track_id in standing and max(d for _, d in dq) - dq[-1][1] >= APPROACHED_M:
+                out.append(tr.track_id)
+        return tuple(out)
+
+
+HELPER_MATCH_M = 0.4  # a track this near the helper's legs is the helper ...
+HELPER_APART_M = 0.15  # ... if everyone else seen is this much further from them (legs and depth disagree by about that)
+
+
+def _helper_track(tracks: list, place: tuple[float, float] | None):
+    """The track seen now at the helper's legs (:class:`~follower.perception.echoes.HelperLegs`):
+    the nearest within ``HELPER_MATCH_M``, if nobody else is within ``HELPER_APART_M`` more of it
+    (a bystander standing beside the helper is not taken for them; the look waits until they part)."""
+    if place is None:
+        return None
+    d = sorted((math.hypot(tr.xy[0] - place[0], tr.xy[1] - place[1]), i) for i, tr in enumerate(tracks)
+               if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None)
+    if not d or d[0][0] > HELPER_MATCH_M or (len(d) > 1 and d[1][0] < d[0][0] + HELPER_APART_M):
+        return None
+    return tracks[d[0][1]]
+
+
 def _hold_still(robot, head_yaw: float = 0.0) -> Command:
     """Base stopped, head straight ahead (where a helper is asked to stand) unless told otherwise."""
     return robot.send(Command(0.0, 0.0, 0.0, head_yaw, 0.0))
@@ -464,21 +525,28 @@ class Speak(Leaf):
 class WaitForHeadTouch(Leaf):
     """Wait, base stopped and head forward, until the head is touched and someone is in view.
 
-    Whoever touched the head stands still within arm's reach, but not necessarily in front (beside
-    the robot where it blocks a doorway, say; someone else may be walking past in front): touched
-    with nobody standing within reach in view, the head looks to either side in turn
-    (:data:`LOOK_YAWS`, each held ``LOOK_HOLD_S``) until such a person is seen, so that Retarget
-    can take them; after a whole round without one, anyone in view will do (as without depth).
-    FAILURE after ``timeout_s``.
+    Whoever touched the head walked up to the base and stands within arm's reach, but not
+    necessarily in front (beside the robot where it blocks a doorway, say; a bystander may stand
+    beside it, someone else may be walking past in front). The lasers saw them walk up
+    (:class:`~follower.perception.echoes.HelperLegs`): the head turns to their legs, followed as
+    they stand or walk off, until a track is seen there and nobody else beside them (for
+    ``HELPER_LOOK_S``). The camera may have seen them walk up too (a track that came nearer and
+    stands within reach at the touch; Retarget prefers them). Without either, touched with nobody
+    standing within reach in view, the head looks to either side in turn (:data:`LOOK_YAWS`, each
+    held ``LOOK_HOLD_S``) until such a person is seen; after a whole round without one, anyone in
+    view will do (as without depth). Retarget takes whom this found (``helper``: an
+    :class:`Answer`). FAILURE after ``timeout_s``.
 
-    [r] tracks, ambiguity (feedback only), robot_state  [w] command
+    [r] tracks, ambiguity (feedback only), robot_state  [w] command, helper
     """
 
     READS = (keys.TRACKS, keys.AMBIGUITY, keys.ROBOT_STATE)
-    WRITES = (keys.COMMAND,)
+    WRITES = (keys.COMMAND, keys.HELPER)
     LOOK_YAWS = (0.9, 1.8, -0.9, -1.8, 0.0)  # rad: the camera's 56 deg at each covers +-2.3 rad
     LOOK_HOLD_S = 1.5
     REACH_M = 1.5  # whoever touched the head stands this near the base's centre
+    HELPER_LOOK_S = 4.0  # how long the head stays on the helper's legs before the look round
+    IN_VIEW_MARGIN_RAD = 0.15  # the helper's place this far inside the image's edge before judging who is there
 
     def __init__(self, name: str = "WaitForHeadTouch", timeout_s: float = 30.0) -> None:
         super().__init__(name)
@@ -486,22 +554,38 @@ class WaitForHeadTouch(Leaf):
         self._t0 = 0.0
         self._touched_t: float | None = None
         self._looking = False  # touched with nobody in view: the head looks to either side
+        self._legs = HelperLegs(self.REACH_M)
+        self._approaches = _Approaches()
+        self._walked_up: tuple[int, ...] = ()
 
     def initialise(self) -> None:
         assert self.c is not None
         self._t0 = self.c.robot.now()
         self._touched_t = None
         self._looking = False
+        self._legs = HelperLegs(self.REACH_M)
+        self._approaches = _Approaches()
+        self._walked_up = ()
+        self.bb.set(keys.HELPER, None)
         self.c.robot.head_touched()  # a touch latched before the request is no answer to it
 
     def update(self) -> Status:
         c = self.c
         assert c is not None
         now = c.robot.now()
+        st = _robot_state(self)
+        tracks = self.get(keys.TRACKS) or []
+        self._legs.feed(st)
+        if self._touched_t is None:
+            self._approaches.feed(tracks, st, now)
         if self._touched_t is None and c.robot.head_touched():
             self._touched_t = now
-            # nobody standing within reach in front: whoever touched is beside
-            self._looking = not _answerers(self.get(keys.TRACKS) or [], _robot_state(self))
+            self._legs.touched(st)
+            self._walked_up = self._approaches.walked_up(tracks, st)
+            # nobody who walked up or stands within reach in front: whoever touched is beside
+            self._looking = not (self._walked_up or _answerers(tracks, st))
+        helper = self._helper_place(now)
+        self.bb.set(keys.HELPER, Answer(helper, self._walked_up) if self._touched_t is not None else None)
         waited = now - self._t0
         found = self._touched_t is not None and self._someone_to_take()
         self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now, found)))
@@ -511,7 +595,8 @@ class WaitForHeadTouch(Leaf):
         if waited > self.timeout_s:
             self.feedback_message = f"no touch in {self.timeout_s:.0f} s"
             return Status.FAILURE
-        what = "touched, looking for a person" if self._touched_t is not None else "waiting for a head touch"
+        what = ("touched, looking at whoever walked up" if helper is not None else "touched, looking for a person") if self._touched_t is not None \
+            else "waiting for a head touch"
         self.feedback_message = f"{what} ({waited:.0f}/{self.timeout_s:.0f} s)"
         _prefix_ambiguity(self, "asking")
         return Status.RUNNING
@@ -522,41 +607,75 @@ class WaitForHeadTouch(Leaf):
         the room or walks past."""
         tracks = self.get(keys.TRACKS) or []
         assert self._touched_t is not None
+        helper = self._helper_place(self.c.robot.now())  # type: ignore[union-attr]
+        if helper is not None:  # judged once their place is well inside the image: whoever stands beside them is in view too
+            half = math.radians(self.c.profile.camera.rgb_hfov_deg) / 2.0  # type: ignore[union-attr]
+            if abs(wrap_angle(self._bearing(helper) - _robot_state(self).head_yaw)) > half - self.IN_VIEW_MARGIN_RAD:
+                return False
+            return _helper_track(tracks, helper) is not None
         if not self._looking or self.c.robot.now() - self._touched_t >= self.LOOK_HOLD_S * len(self.LOOK_YAWS):  # type: ignore[union-attr]
             return bool(tracks)
         return bool(_answerers(tracks, _robot_state(self)))
 
+    def _helper_place(self, now: float) -> tuple[float, float] | None:
+        """Where the lasers put whoever touched the head, for ``HELPER_LOOK_S`` after the touch."""
+        p = self._legs.place
+        if p is None or self._touched_t is None or now - self._touched_t > self.HELPER_LOOK_S:
+            return None
+        return float(p[0]), float(p[1])
+
+    def _bearing(self, xy: tuple[float, float]) -> float:
+        """Bearing of an odometry-frame place from the base's heading (rad, + left)."""
+        st = _robot_state(self)
+        bx, by = world_to_base(xy[0] - st.x, xy[1] - st.y, st.theta)
+        return math.atan2(by, bx)
+
     def _head_yaw(self, now: float, found: bool) -> float:
         """Straight ahead until touched; then, while looking, each of LOOK_YAWS in turn (held
         where it is the tick someone is found, so that the person stays in the image)."""
-        if self._touched_t is None or not self._looking:
+        if self._touched_t is None:
+            return 0.0
+        lim = self.c.profile.limits  # type: ignore[union-attr]
+        helper = self._helper_place(now)
+        if helper is not None:  # at their legs, wherever they walk
+            return max(lim.head_yaw_min, min(lim.head_yaw_max, self._bearing(helper)))
+        if not self._looking:
             return 0.0
         if found:
             return float(_robot_state(self).head_yaw)
-        lim = self.c.profile.limits  # type: ignore[union-attr]
-        k = int((now - self._touched_t) / self.LOOK_HOLD_S) % len(self.LOOK_YAWS)
+        since = self._touched_t + (self.HELPER_LOOK_S if self._legs.place is not None else 0.0)
+        k = int(max(0.0, now - since) / self.LOOK_HOLD_S) % len(self.LOOK_YAWS)
         return max(lim.head_yaw_min, min(lim.head_yaw_max, self.LOOK_YAWS[k]))
 
 
 class Retarget(Leaf):
-    """Take the person who answered as the new target: the most central in view of those standing
-    within ``WaitForHeadTouch.REACH_M`` of the base (whoever touched the head), else of those
-    within reach, else the most central in view (no depth to tell who is near).
+    """Take the person who answered as the new target: the one at the legs the lasers saw walk
+    up and touch (WaitForHeadTouch's ``helper``), else the most central in view of those within
+    ``WaitForHeadTouch.REACH_M`` of the base whom the camera saw walk up, else of those standing
+    within reach, else of those within reach, else the most central in view (no depth to tell
+    who is near).
 
-    [r] tracks, robot_state  [w] target_id
+    [r] tracks, robot_state, helper  [w] target_id
     """
 
-    READS = (keys.TRACKS, keys.ROBOT_STATE)
+    READS = (keys.TRACKS, keys.ROBOT_STATE, keys.HELPER)
     WRITES = (keys.TARGET_ID,)
 
     def update(self) -> Status:
         c = self.c
         assert c is not None
+        answer = self.get(keys.HELPER) or Answer()
+        helper = _helper_track(self.get(keys.TRACKS) or [], answer.place)
+        if helper is not None:
+            c.tracker.lock(helper.track_id)
+            self.bb.set(keys.TARGET_ID, helper.track_id)
+            self.feedback_message = f"new target {helper.track_id} (walked up and touched)"
+            return Status.SUCCESS
         st = _robot_state(self)
         near = [tr for tr in self.get(keys.TRACKS) or []
                 if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None and _within_reach(tr.xy, st)]
         if near:
-            pool = _answerers(near, st) or near
+            pool = [tr for tr in near if tr.track_id in answer.walked_up] or _answerers(near, st) or near
             pick = min(pool, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
             c.tracker.lock(pick.track_id)
             track = pick

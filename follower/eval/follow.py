@@ -38,9 +38,11 @@ def eval_follow(
     max_sim_s: float = MAX_SIM_S,
     progress: bool = True,
     hooks: list[Any] | None = None,
+    trace: bool = False,
 ) -> dict[str, Any]:
     """``hooks``: more callables(app) run after every tick (``eval suite``'s logs); one with a
-    ``summary()`` adds its figures to the result."""
+    ``summary()`` adds its figures to the result. ``trace``: also write ``out/trace.jsonl``
+    (:mod:`follower.eval.trace`)."""
     if controller not in ("ppo", "proportional"):
         raise ConfigError(f"--controller must be ppo or proportional, got '{controller}'")
     out = Path(out)
@@ -66,6 +68,10 @@ def eval_follow(
     hooks = list(hooks or [])
     if not any(isinstance(h, SuiteLog) for h in hooks):
         hooks.append(SuiteLog(profile))  # bearing, lateral share, walls, stuck spells: every run
+    if trace:
+        from follower.eval.trace import TRACE_FILE, TraceLog  # lazy: only when asked
+
+        hooks.append(TraceLog(out / TRACE_FILE))
     app.on_tick.extend(hooks)
     bar = None
     if progress:
@@ -88,6 +94,9 @@ def eval_follow(
     finally:
         if bar is not None:
             bar.stop()
+        for h in hooks:
+            if hasattr(h, "close"):
+                h.close()
     if m.extra.get("ended") == "signal" and not timed_out:  # a real signal: the evaluation stops too
         name = str(m.extra.get("signal") or "SIGINT")
         raise Interrupted(f"stopped by {name} during {scenario} after {m.sim_time_s:.1f} s robot time: nothing written for it",

@@ -78,6 +78,7 @@ def eval_suite(
     profile: Profile,
     max_sim_s: float | None = None,
     progress: bool = True,
+    trace: bool = False,
 ) -> dict[str, Any]:
     if scenarios < 1:
         raise ConfigError(f"--scenarios must be at least 1, got {scenarios}")
@@ -94,7 +95,7 @@ def eval_suite(
             gen = write(s, layout, max_target_speed=profile.limits.max_vx)["generator"]
             log = SuiteLog(profile)
             r = eval_follow(str(layout), controller, s, out / "runs" / f"layout_{s}", profile, max_sim_s=max_sim_s or MAX_SIM_S,
-                            progress=progress, hooks=[log])
+                            progress=progress, hooks=[log], trace=trace)
             rows.append({"layout_seed": s, "kind": gen["kind"], **r})
             logs.append(log)
             # after every layout, so that a long suite stopped part-way keeps what it measured

@@ -151,3 +151,97 @@ class EchoSorter:
         at_target = ok & near(safe, [target] if target is not None else [])
         person = ok & ~at_target & (self._moving.moving(state) | near(safe, others))
         return at_target, person, ok & ~at_target & ~person
+
+
+APPROACH_S = 3.0  # the helper's walk up to the base is looked for in this many seconds before the touch
+STOOD_S = 0.4  # ... and where nothing has moved for this long (the helper stopped to touch; a walker did not)
+LEGS_M = 0.4  # echoes this near the nearest one are the same person's legs
+STAY_M = 0.2  # after the touch: an echo that does not move this near the helper's place is them, standing
+STEP_M = 0.25  # ... else the moving echoes this near it (plus LEG_STEP_MPS per second) are them, walking off
+LEG_STEP_MPS = 2.0
+
+
+def _to_odom(state: RobotState, pts: np.ndarray) -> np.ndarray:
+    c, s = math.cos(state.theta), math.sin(state.theta)
+    return np.column_stack([state.x + c * pts[:, 0] - s * pts[:, 1], state.y + s * pts[:, 0] + c * pts[:, 1]])
+
+
+def _to_base(state: RobotState, pts: np.ndarray) -> np.ndarray:
+    c, s = math.cos(state.theta), math.sin(state.theta)
+    dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+
+
+class HelperLegs:
+    """Where the person who touched the head is, from the base's lasers (odometry frame).
+
+    Whoever touched the head walked up to the base and stopped within reach; a bystander standing
+    near it all along never moved, and someone walking past did not stop. So, while the robot
+    waits (base still), the echoes that moved (:class:`MovingEchoes`) within ``reach_m`` are kept
+    for ``APPROACH_S``; at the touch, the helper is where the newest of them, at least ``STOOD_S``
+    old, is not free space now (an echo, or hidden behind someone nearer: 1005, the helper behind
+    a bystander) and nothing has moved since (``touched``). After it, their legs are followed scan
+    by scan (``feed``): kept where they are while an echo there stays still (standing), else to
+    the moving echoes near where they were (walking off), else where they were last (in a gap
+    between the lasers' fields). ``place`` is None until the touch, and stays None when
+    the lasers saw nobody walk up (the helper came along a gap, or the lasers are absent).
+    """
+
+    def __init__(self, reach_m: float) -> None:
+        self.reach_m = reach_m
+        self._moving = MovingEchoes()
+        self._walked: deque[tuple[float, np.ndarray]] = deque()  # (t, odometry-frame moving points within reach)
+        self._t: float | None = None
+        self.place: np.ndarray | None = None
+
+    def feed(self, state: RobotState) -> None:
+        scan = state.obstacles
+        if scan is None or scan.t == self._t:
+            return
+        dt = 0.0 if self._t is None else scan.t - self._t
+        self._t = scan.t
+        pts = scan.laser_points
+        ok = np.all(np.isfinite(pts), axis=1)
+        moved = self._moving.moving(state) & ok
+        if self.place is None:
+            near = moved & (np.hypot(np.where(ok, pts[:, 0], np.inf), np.where(ok, pts[:, 1], np.inf)) <= self.reach_m)
+            if near.any():
+                self._walked.append((scan.t, _to_odom(state, pts[near])))
+            while self._walked and self._walked[0][0] < scan.t - APPROACH_S:
+                self._walked.popleft()
+            return
+        odom = _to_odom(state, np.where(ok[:, None], pts, 0.0))
+        d = np.where(ok, np.hypot(odom[:, 0] - self.place[0], odom[:, 1] - self.place[1]), np.inf)
+        if (~moved & (d <= STAY_M)).any():
+            return  # standing where they touched (someone else walking past is not them)
+        step = moved & (d <= STEP_M + LEG_STEP_MPS * dt)
+        if step.any():
+            self.place = self._legs(odom[step], odom[step][int(np.argmin(d[step]))])
+
+    def touched(self, state: RobotState) -> np.ndarray | None:
+        """The helper's place at the touch (see the class doc), or None; following starts."""
+        scan = state.obstacles
+        if scan is None:
+            return None
+        recent = [w for t, w in self._walked if scan.t - t < STOOD_S]
+        moving_now = np.vstack(recent) if recent else np.zeros((0, 2))
+        for t, walked in reversed(self._walked):
+            if scan.t - t < STOOD_S:
+                continue
+            # still there: not free space now (an echo there, or hidden behind someone nearer;
+            # the lasers saw it, so it is inside their fields). Someone who walked on left it free.
+            still = walked[~free_now(state, _to_base(state, walked))]
+            if len(still) and len(moving_now):
+                d_moving = np.hypot(still[:, None, 0] - moving_now[None, :, 0], still[:, None, 1] - moving_now[None, :, 1]).min(axis=1)
+                still = still[d_moving > LEGS_M]
+            if len(still):
+                base = np.array([state.x, state.y])
+                nearest = still[int(np.argmin(np.hypot(*(still - base).T)))]
+                self.place = self._legs(still, nearest)
+                return self.place
+        return None
+
+    @staticmethod
+    def _legs(points: np.ndarray, nearest: np.ndarray) -> np.ndarray:
+        legs = points[np.hypot(*(points - nearest).T) <= LEGS_M]
+        return legs.mean(axis=0)

@@ -89,7 +89,7 @@ from follower.perception.target_identity import (
 )
 from follower.types import CameraInfo, Detection, Track
 
-__all__ = ["Ambiguity", "EgoMotion", "Tracker", "covered_fraction", "iou_matrix"]
+__all__ = ["Ambiguity", "EgoMotion", "Tracker", "TrackerEvent", "covered_fraction", "iou_matrix"]
 
 CHI2_95_4DOF = 9.4877
 _INF = 1e5
@@ -100,6 +100,19 @@ _SHIFT8 = np.eye(8, k=4)  # position += dt * velocity
 # DeepSORT's process noise per frame at 30 fps: position 1/20 of the size, velocity 1/160 (in
 # px/frame, so x30 for px/s), squared
 _Q_WEIGHTS = np.array([(1 / 20) ** 2] * 4 + [(30 / 160) ** 2] * 4)
+
+
+@dataclass(frozen=True)
+class TrackerEvent:
+    """A change of whom the tracker follows: ``lock`` (a new target, e.g. the head touch),
+    ``release``, ``reacquire`` (a lost target given to a track), ``contest`` (a look-alike
+    overlaps the target), ``contest_target`` / ``contest_gone`` (how the contest ended)."""
+
+    t: float
+    kind: str
+    track_id: int | None  # the track given the target (before it took the target's id)
+    uid: int | None
+    detail: str
 
 
 @dataclass(frozen=True)
@@ -274,6 +287,7 @@ class Tracker:
     GALLERY_EVERY = 2  # add a clean target (or negative) feature to its gallery every N frames
     DUPLICATE_IOU = 0.8  # a lost track this close to a matched one is the same person
     AMBIGUITY_HOLD_S = 0.5  # an ambiguity missing for one or two frames is the same ambiguity
+    EVENTS_KEPT = 64
 
     def __init__(self, cfg: TrackerConfig, embedder: Embedder, camera: CameraInfo, auto_lock: bool = True) -> None:
         self.cfg = cfg
@@ -298,6 +312,8 @@ class Tracker:
         self._contest: Contest | None = None  # while a look-alike overlaps the target: who is who
         self._frame_dt = 0.0  # time between the last two updates
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
+        # what changed whom it follows, newest last (``eval follow --trace`` reads it)
+        self.events: deque[TrackerEvent] = deque(maxlen=self.EVENTS_KEPT)
 
     # ------------------------------------------------------------------ public API
 
@@ -409,6 +425,7 @@ class Tracker:
         if tr is None:
             raise KeyError(f"no live track {track_id}")
         self.target_id = track_id
+        self._event("lock", tr, "")
         self._galleries.relock(tr.uid)
         for f in tr.recent_features:
             self._galleries.add_target(f)
@@ -450,6 +467,7 @@ class Tracker:
 
     def release(self) -> None:
         """Forget the target and its galleries (with ``auto_lock`` the next update locks the most central)."""
+        self._event("release", None, "")
         self.target_id = None
         self._galleries.clear()
         self._colours.clear()
@@ -758,6 +776,8 @@ class Tracker:
         best = self._reacquisition_candidate(fr, seen_now)
         if best is None:
             return
+        chosen = self._episode is not None and self._episode.is_chosen(best.uid, best.det_xy, fr.t)
+        self._event("reacquire", best, "chosen by the look around" if chosen else "passed every test")
         if target is not None:
             self._tracks.remove(target)
         best.track_id = self.target_id
@@ -1059,6 +1079,7 @@ class Tracker:
             rivals = {o.uid: o.motion for o in self._tracks if o is not target and self._overlaps_alike(fr, o, target)}
             if rivals:
                 self._contest = Contest.start(fr.t, self._target_motion, target.uid, rivals)
+                self._event("contest", target, f"{len(rivals)} look-alike(s) overlap")
                 for o in self._tracks:  # where each was last seen (a rival may be hidden already)
                     if o.uid in self._contest.uids:
                         self._contest.saw(o.uid, o.motion)
@@ -1084,6 +1105,7 @@ class Tracker:
         verdict, uid = c.decide(fr.t, {m.uid: m.det_xy for m in seen if m.det_xy is not None})
         if verdict == "target":
             heir = next(m for m in seen if m.uid == uid)
+            self._event("contest_target", heir, "its motion continues the target's")
             if heir.track_id != self.target_id:
                 if target is not None and target.time_since_update > 0:
                     self._tracks.remove(target)  # the target's old track, coasting: the heir is that person
@@ -1098,6 +1120,7 @@ class Tracker:
             self._clear_ambiguity()
             return
         if verdict == "gone":  # everyone seen is where the look-alikes went: the target is elsewhere
+            self._event("contest_gone", None, "everyone seen is where the look-alikes went")
             for m in seen:
                 m.coexisted_with_target = True
                 if m.track_id == self.target_id:
@@ -1171,6 +1194,10 @@ class Tracker:
 
     # ------------------------------------------------------------------ internals
 
+    def _event(self, kind: str, tr: _Track | None, detail: str) -> None:
+        t = self._last_t if self._last_t is not None else 0.0
+        self.events.append(TrackerEvent(t, kind, None if tr is None else tr.track_id, None if tr is None else tr.uid, detail))
+
     def _find(self, track_id: int | None) -> _Track | None:
         if track_id is None:
             return None
@@ -1242,7 +1269,9 @@ class Tracker:
         when it sits on the matched one (IoU, or same centre and height) and looks the same.
 
         The matched track keeps its id, except that the older id survives when both are not the
-        target; a lost *target* is never merged into another track (that is re-acquisition's job).
+        target; a lost *target* is never merged into another track (that is re-acquisition's job),
+        nor is anyone once seen clearly apart from the target merged into it (a look-alike walking
+        behind the target is not the target's second track: it makes a contest when it steps out).
         """
         conf = [tr for tr in self._tracks if tr.state == CONFIRMED]
         matched = [tr for tr in conf if tr.time_since_update == 0]
@@ -1262,6 +1291,8 @@ class Tracker:
                 same_place = abs(zl[0] - zm[0]) < 0.25 * h and abs(zl[1] - zm[1]) < 0.1 * h and abs(zl[3] - zm[3]) < 0.15 * h
                 if not (iou[a, b] > self.DUPLICATE_IOU or same_place):
                     continue
+                if keep.track_id == self.target_id and other.apart_from_target:
+                    continue  # seen beside the target, clearly apart: someone else, hidden behind it now (1036)
                 if other.feature is not None and keep.feature is not None:
                     if 1.0 - float(other.feature @ keep.feature) > 0.5 * self.cfg.max_appearance_distance:
                         continue

@@ -462,11 +462,15 @@ class SimWorld:
 
     def _responder_spot(self, helper: tuple[float, float] | None = None, reach: float = 0.95) -> tuple[tuple[float, float], float]:
         """Where the helper stands: ``reach`` in front of the robot, facing it, where the camera
-        sees them; if a wall or furniture is there (a robot facing a wall) or the helper cannot
-        walk there from ``helper`` (the robot itself blocks the doorway between them), a spot a
-        little nearer or further, or a little to the side, still in view; failing those, the free
-        spot nearest in angle from which the robot is in plain sight."""
+        sees them; if a wall, furniture or another person is there (a robot facing a wall, a
+        bystander in front) or the helper cannot walk there from ``helper`` (the robot itself
+        blocks the doorway between them), a spot a little nearer or further, or a little to the
+        side, still in view; failing those, the free spot nearest in angle from which the robot is
+        in plain sight. Nobody stands between the spot and the robot: a hand cannot reach a head
+        past someone else (1005: the helper stood 0.3 m behind a bystander, hidden from camera and
+        lasers, and touched through them)."""
         x, y, th = self._pose
+        others = [p.xy for p in self.people if p.present and (helper is None or np.linalg.norm(p.xy - np.asarray(helper)) > 1e-6)]
         front = [(r, a) for a in (0, 15, -15) for r in (reach, 0.8, 1.2)]  # all inside the camera's 56 deg
         around = [(reach, a) for a in (30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180)]
         spots = []
@@ -478,6 +482,9 @@ class SimWorld:
                 continue
             if len(self.segments) and segment_blocked(np.array([x, y]), p, self.segments, 0.06):
                 continue
+            line = np.array([[x, y, p[0], p[1]]])
+            if any(seg_distance(np.asarray(q), line)[0][0] < 2 * PERSON_RADIUS for q in others):
+                continue  # someone stands there, or between it and the robot
             spots.append((p, a))
         if spots and helper is not None:
             ok = reachable(helper, [p for p, _a in spots], self.segments, discs=[(np.array([x, y]), ROBOT_RADIUS)])

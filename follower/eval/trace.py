@@ -1,0 +1,225 @@
+"""A tick-by-tick record of a simulated run, and what it says about each wrong-person episode.
+
+``eval follow --trace`` (and ``eval suite --trace``) write ``trace.jsonl`` beside the run's
+metrics: one JSON object per tick with the world's truth (robot pose, every person), whom the
+followed box covers (:mod:`follower.eval.identity`'s rule), whom every confirmed track covers,
+the leaves ticked, the command sent and the safety rules that shaped it, the tracker's ambiguity
+and events (:class:`~follower.perception.tracker.TrackerEvent`), and after a head touch whom
+the sensors say touched it. ``follower eval trace FILE`` reads it back: each wrong-person
+episode with how it began (a re-acquisition, a head-touch lock, a contest, or the target's own
+track drifting onto someone else) and what the tree was doing. Kept in the project so that
+tracing a failure is one flag, not a script rebuilt each time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from follower.behaviors import keys
+from follower.errors import ConfigError
+from follower.eval.identity import ABSENT, MAX_GAP_S, RIGHT, WRONG, classify, truth_boxes
+
+TRACE_FILE = "trace.jsonl"
+CONTEXT_S = 3.0  # how far before an episode its cause is looked for
+
+
+class TraceLog:
+    """An ``eval follow`` hook writing one JSON line per tick to ``path``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = self.path.open("w")
+        self._events_seen = 0
+        self._tracker_events = None
+
+    def __call__(self, app) -> None:
+        w = app.world
+        x, y, th = w.robot_pose()
+        ids, boxes = truth_boxes(w.truth())  # cached render: the same frame the tick used
+        target = app.blackboard(keys.TARGET)
+        label, who = classify(getattr(target, "box", None), ids, boxes, w.target_id)
+        tracks = []
+        for tr in app.blackboard(keys.TRACKS) or []:
+            _, covers = classify(tr.box, ids, boxes, None)
+            tracks.append([tr.track_id, covers])
+        cmd = app.blackboard(keys.COMMAND)
+        amb = app.blackboard(keys.AMBIGUITY)
+        tracker = getattr(getattr(app, "components", None), "tracker", None)
+        events = list(getattr(tracker, "events", ()))
+        n_new = self._new_count(events)
+        new = events[len(events) - n_new:]
+        row = {
+            "t": round(w.t, 3),
+            "robot": [round(x, 3), round(y, 3), round(th, 3)],
+            "people": [[p.person_id, round(float(p.state.x), 3), round(float(p.state.y), 3)] for p in w.people if p.present],
+            "target": w.target_id,
+            "followed": app.blackboard(keys.TARGET_ID),
+            "label": label,
+            "covers": who,
+            "tracks": tracks,
+            "leaves": {name: st.name[0] for name, st in app.leaf_statuses().items()},
+            "cmd": None if cmd is None else [round(cmd.vx, 3), round(cmd.vy, 3), round(cmd.vtheta, 3)],
+            "rules": list(app.blackboard(keys.SAFETY_RULES) or ()),
+            "ambiguity": None if amb is None else amb.reason,
+            "helper": _helper(app.blackboard(keys.HELPER)),
+            "lost_for_s": _finite(app.blackboard(keys.LOST_FOR_S)),
+            "events": [asdict(e) for e in new],
+        }
+        self._fh.write(json.dumps(row) + "\n")
+
+    def _new_count(self, events: list) -> int:
+        """Events appended since the last tick (the tracker keeps a bounded deque)."""
+        if not events:
+            return 0
+        last = self._tracker_events
+        self._tracker_events = events[-1]
+        if last is None:
+            return len(events)
+        for k in range(len(events) - 1, -1, -1):
+            if events[k] is last:
+                return len(events) - 1 - k
+        return len(events)
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+    def summary(self) -> dict[str, Any]:
+        self.close()
+        return {"trace": str(self.path)}
+
+
+def _helper(answer: Any) -> dict[str, Any] | None:
+    """WaitForHeadTouch's Answer: the helper's legs (lasers) and whom the camera saw walk up."""
+    if answer is None:
+        return None
+    place = getattr(answer, "place", None)
+    return {"place": None if place is None else [round(float(v), 3) for v in place], "walked_up": list(getattr(answer, "walked_up", ()))}
+
+
+def _finite(v: Any) -> float | None:
+    return round(float(v), 3) if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def read(path: Path) -> Iterator[dict[str, Any]]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no trace at {path}: write one with `follower eval follow --trace` (or `eval suite --trace`)")
+    with path.open() as fh:
+        for n, line in enumerate(fh, 1):
+            try:
+                yield json.loads(line)
+            except json.JSONDecodeError as e:
+                raise ConfigError(f"{path}:{n}: not a trace line ({e.msg}); was the run stopped while writing?") from None
+
+
+@dataclass
+class TracedEpisode:
+    """One wrong-person episode of a trace and how it began."""
+
+    t_start: float
+    t_end: float
+    ticks: int
+    people: list[int]
+    cause: str  # reacquire | lock | contest_target | drift | start
+    root: str  # the cause of the first episode since the target was last followed (the lock that began a chain)
+    event: dict[str, Any] | None  # the tracker event blamed, if any
+    before: str  # the label sequence just before (e.g. "right>absent")
+    leaves: list[str] = field(default_factory=list)  # leaves running or succeeding at the start
+    ambiguity: str | None = None
+    robot_to_target_m: float | None = None
+    robot_to_covered_m: float | None = None
+
+
+def episodes(rows: list[dict[str, Any]]) -> list[TracedEpisode]:
+    """The wrong-person episodes (identity's rule: gaps of at most ``MAX_GAP_S`` bridged), each
+    with the tracker event that gave the target to that track: within ``CONTEXT_S`` before it
+    and after the last tick the target itself was followed."""
+    out: list[TracedEpisode] = []
+    cur: TracedEpisode | None = None
+    root: str | None = None  # the first episode's cause since the last right tick
+    last_wrong = -math.inf
+    for i, r in enumerate(rows):
+        if r["label"] == WRONG:
+            if cur is not None and r["t"] - last_wrong <= MAX_GAP_S + 1e-9:
+                cur.t_end, cur.ticks = r["t"], cur.ticks + 1
+                if r["covers"] not in cur.people:
+                    cur.people.append(r["covers"])
+            else:
+                cur = _begin(rows, i, root)
+                root = cur.root
+                out.append(cur)
+            last_wrong = r["t"]
+        elif r["label"] == RIGHT:
+            cur, root = None, None
+    return out
+
+
+def _begin(rows: list[dict[str, Any]], i: int, root: str | None) -> TracedEpisode:
+    r = rows[i]
+    t0 = r["t"]
+    event = None
+    j = i
+    while j >= 0 and rows[j]["t"] >= t0 - CONTEXT_S and rows[j]["label"] != RIGHT:  # not before the target was last followed
+        for e in reversed(rows[j]["events"]):
+            if e["kind"] in ("reacquire", "lock", "contest_target") and event is None:
+                event = e
+        if event is not None:
+            break
+        j -= 1
+    labels: list[str] = []
+    for k in range(i - 1, -1, -1):
+        lb = rows[k]["label"]
+        if not labels or labels[-1] != lb:
+            labels.append(lb)
+        if len(labels) == 3 or rows[k]["t"] < t0 - 2 * CONTEXT_S:
+            break
+    if event is not None:
+        cause = event["kind"]
+    elif not labels:
+        cause = "start"
+    else:
+        cause = "drift" if labels[0] in (RIGHT, "ambiguous") else "drift_after_" + labels[0]
+    people = {p[0]: (p[1], p[2]) for p in r["people"]}
+    rx, ry = r["robot"][:2]
+
+    def dist(pid: int | None) -> float | None:
+        return None if pid not in people else round(math.hypot(people[pid][0] - rx, people[pid][1] - ry), 2)
+
+    return TracedEpisode(
+        t_start=t0, t_end=t0, ticks=1, people=[r["covers"]], cause=cause, root=root or cause, event=event,
+        before=">".join(reversed(labels)) or "-",
+        leaves=[k for k, v in r["leaves"].items() if v in ("R", "S")],
+        ambiguity=r["ambiguity"], robot_to_target_m=dist(r["target"]), robot_to_covered_m=dist(r["covers"]),
+    )
+
+
+def summarise(path: Path) -> dict[str, Any]:
+    """Figures of one trace: ticks by label, and its wrong-person episodes with their causes
+    (``wrong_ticks_by_cause`` counts each chain of episodes under the cause of its first)."""
+    rows = list(read(path))
+    if not rows:
+        raise ConfigError(f"{path} is empty: the run wrote no tick")
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["label"]] = counts.get(r["label"], 0) + 1
+    eps = episodes(rows)
+    causes: dict[str, int] = {}
+    for e in eps:
+        causes[e.root] = causes.get(e.root, 0) + e.ticks
+    return {
+        "trace": str(path),
+        "ticks": len(rows),
+        "sim_time_s": rows[-1]["t"],
+        "labels": counts,
+        "wrong_person_ticks": counts.get(WRONG, 0),
+        "wrong_ticks_by_cause": causes,
+        "episodes": [asdict(e) for e in eps],
+        "absent_ticks": counts.get(ABSENT, 0),
+    }

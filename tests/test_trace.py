@@ -1,0 +1,87 @@
+"""``eval follow --trace`` writes one line per tick that agrees with the run's own identity
+figures, and ``eval trace`` finds each wrong-person episode's cause."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from follower.cli import app as cli_app
+from follower.eval.trace import episodes, summarise
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _row(t, label, covers=None, events=(), leaves=None):
+    return {"t": t, "robot": [0.0, 0.0, 0.0], "people": [[0, 2.0, 0.0], [1, 1.0, 0.5]], "target": 0, "followed": 3, "label": label,
+            "covers": covers, "tracks": [], "leaves": leaves or {"Track": "S"}, "cmd": [0.0, 0.0, 0.0], "rules": [],
+            "ambiguity": None, "lost_for_s": None, "events": list(events)}
+
+
+def test_an_episode_after_a_reacquisition_is_blamed_on_it_and_a_one_tick_gap_is_bridged():
+    ev = {"t": 1.0, "kind": "reacquire", "track_id": 7, "uid": 9, "detail": "passed every test"}
+    rows = [_row(0.0, "right", 0), _row(0.5, "absent"), _row(1.0, "wrong", 1, [ev]), _row(1.1, "wrong", 1),
+            _row(1.2, "unmatched"), _row(1.3, "wrong", 1), _row(1.4, "right", 0),
+            _row(2.0, "right", 0), _row(2.1, "wrong", 1), _row(2.2, "wrong", 1)]
+    eps = episodes(rows)
+    assert [(e.t_start, e.t_end, e.ticks) for e in eps] == [(1.0, 1.3, 3), (2.1, 2.2, 2)]
+    assert eps[0].cause == "reacquire" and eps[0].event == ev and eps[0].before == "right>absent"
+    # no event gave the target away: the target's own track moved onto the other person
+    assert eps[1].cause == "drift" and eps[1].event is None and eps[1].before.endswith("right")
+    assert [e.root for e in eps] == ["reacquire", "drift"]
+
+
+def test_episodes_after_a_wrong_lock_without_the_target_between_count_under_the_lock():
+    lock = {"t": 1.0, "kind": "lock", "track_id": 5, "uid": 5, "detail": ""}
+    again = {"t": 2.0, "kind": "reacquire", "track_id": 6, "uid": 6, "detail": "passed every test"}
+    rows = [_row(0.0, "right", 0), _row(0.5, "absent"), _row(1.0, "wrong", 1, [lock]), _row(1.1, "wrong", 1),
+            _row(1.5, "absent"), _row(2.0, "wrong", 1, [again]), _row(3.0, "right", 0), _row(3.1, "absent"), _row(3.5, "wrong", 1, [again])]
+    eps = episodes(rows)
+    assert [(e.cause, e.root) for e in eps] == [("lock", "lock"), ("reacquire", "lock"), ("reacquire", "reacquire")]
+    assert eps[0].robot_to_target_m == 2.0 and eps[0].robot_to_covered_m == pytest.approx(1.118, abs=0.01)
+
+
+def test_a_lock_more_than_the_context_before_an_episode_is_not_blamed():
+    ev = {"t": 0.0, "kind": "lock", "track_id": 1, "uid": 1, "detail": ""}
+    rows = [_row(0.0, "right", 0, [ev])] + [_row(0.1 * k, "absent") for k in range(1, 60)] + [_row(6.0, "wrong", 1)]
+    (e,) = episodes(rows)
+    assert e.cause == "drift_after_absent" and e.event is None
+
+
+@pytest.mark.skipif(not (ROOT / "models" / "detector.onnx").exists() or not (ROOT / "models" / "reid.onnx").exists(), reason="models not built")
+def test_a_traced_run_matches_its_metrics_tick_for_tick(tmp_path):
+    from follower.config import load_profile
+    from follower.eval.follow import eval_follow
+
+    prof = load_profile("sim", ["controller.kind=proportional"])
+    m = eval_follow("corridor_lookalike", "proportional", 0, tmp_path, prof, max_sim_s=2.0, progress=False, trace=True)
+    rows = [json.loads(line) for line in (tmp_path / "trace.jsonl").read_text().splitlines()]
+    s = summarise(tmp_path / "trace.jsonl")
+    assert s["ticks"] == len(rows) == sum(m["status_counts"]["Track"].values())
+    assert s["labels"].get("right", 0) == m["right_person_ticks"] > 0
+    assert s["wrong_person_ticks"] == m["wrong_person_ticks"]
+    # the camera tracker locks the most central person on its first frame: the trace shows it
+    locks = [e for r in rows for e in r["events"] if e["kind"] == "lock"]
+    assert locks and locks[0]["track_id"] == next(r["followed"] for r in rows if r["followed"] is not None)
+    assert all(r["leaves"].get("Track") in ("S", "F", "R") for r in rows)
+    assert {p[0] for p in rows[0]["people"]} >= {rows[0]["target"]}
+    out = CliRunner().invoke(cli_app, ["eval", "trace", str(tmp_path / "trace.jsonl"), "--out", str(tmp_path / "s.json")])
+    assert out.exit_code == 0, out.output
+    assert json.loads((tmp_path / "s.json").read_text())["ticks"] == len(rows)
+
+
+def test_eval_trace_on_a_missing_or_broken_file_says_so_without_a_traceback(tmp_path):
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "follower.cli", "eval", "trace", *args], capture_output=True, text=True, timeout=120)
+
+    r = cli(str(tmp_path / "nope.jsonl"))
+    assert r.returncode == 2 and "eval follow --trace" in r.stderr and "Traceback" not in r.stderr + r.stdout
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text(json.dumps(_row(0.0, "right", 0)) + "\n{\"t\": 0.1, \"robot\n")
+    r = cli(str(bad))
+    assert r.returncode == 2 and "bad.jsonl:2" in r.stderr and "Traceback" not in r.stderr + r.stdout
