@@ -458,26 +458,37 @@ def eval_follow_cmd(
 
 @eval_app.command("trace")
 def eval_trace_cmd(
-    file: Annotated[Path, typer.Argument(help="A trace.jsonl written by `eval follow --trace` or `eval suite --trace`.")],
+    file: Annotated[Path, typer.Argument(help="A trace.jsonl written by `eval follow --trace`, or an `eval suite --trace` folder (every run in it).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Also write the summary as JSON here.")] = None,
 ) -> None:
     """Each wrong-person episode of a traced run: when, whom, how it began (re-acquisition, head-touch
-    lock, contest, drift of the target's own track) and what the tree was doing."""
+    lock, contest, drift of the target's own track) and what the tree was doing; for a suite folder,
+    the runs with wrong-person ticks and the ticks by cause over all of them."""
     from rich.table import Table  # lazy: per command
 
-    from follower.eval.trace import summarise  # lazy: per command
+    from follower.eval.trace import summarise, summarise_many  # lazy: per command
 
-    m = summarise(file)
     console = Console(highlight=False)
-    console.print(f"{file}: {m['ticks']} ticks, {m['sim_time_s']:.1f} s; labels {m['labels']}; "
-                  f"wrong-person ticks by cause {m['wrong_ticks_by_cause'] or 'none'}")
-    if m["episodes"]:
-        table = Table("start s", "end s", "ticks", "covers", "cause", "before", "d target m", "d covered m", "ambiguity", "leaves")
-        for e in m["episodes"]:
-            cause = e["cause"] + (f" ({e['event']['detail']})" if e["event"] and e["event"]["detail"] else "")
-            table.add_row(f"{e['t_start']:.1f}", f"{e['t_end']:.1f}", str(e["ticks"]), ",".join(map(str, e["people"])), cause, e["before"],
-                          str(e["robot_to_target_m"]), str(e["robot_to_covered_m"]), e["ambiguity"] or "", " ".join(e["leaves"]))
+    if file.is_dir():
+        m = summarise_many(file)
+        table = Table("run", "sim s", "wrong ticks", "episodes", "by cause")
+        for r in m["runs"]:
+            if r["wrong_person_ticks"]:
+                table.add_row(str(Path(r["trace"]).parent.name), f"{r['sim_time_s']:.0f}", str(r["wrong_person_ticks"]), str(r["episodes"]),
+                              ", ".join(f"{k} {v}" for k, v in r["wrong_ticks_by_cause"].items()))
         console.print(table)
+        console.print(f"{len(m['runs'])} runs, {m['wrong_person_ticks']} wrong-person ticks; by cause {m['wrong_ticks_by_cause'] or 'none'}")
+    else:
+        m = summarise(file)
+        console.print(f"{file}: {m['ticks']} ticks, {m['sim_time_s']:.1f} s; labels {m['labels']}; "
+                      f"wrong-person ticks by cause {m['wrong_ticks_by_cause'] or 'none'}")
+        if m["episodes"]:
+            table = Table("start s", "end s", "ticks", "covers", "cause", "before", "d target m", "d covered m", "ambiguity", "leaves")
+            for e in m["episodes"]:
+                cause = e["cause"] + (f" ({e['event']['detail']})" if e["event"] and e["event"]["detail"] else "")
+                table.add_row(f"{e['t_start']:.1f}", f"{e['t_end']:.1f}", str(e["ticks"]), ",".join(map(str, e["people"])), cause, e["before"],
+                              str(e["robot_to_target_m"]), str(e["robot_to_covered_m"]), e["ambiguity"] or "", " ".join(e["leaves"]))
+            console.print(table)
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(json.dumps(m, indent=2) + "\n")

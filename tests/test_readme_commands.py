@@ -49,6 +49,7 @@ TINY: dict[str, tuple[dict[str, str | None], bool]] = {
     "follower eval recovery": ({"--trials": "1"}, True),
     "follower sim generate": ({}, False),
     "follower eval suite": ({"--scenarios": "1", "--max-sim-s": "10"}, True),
+    "follower eval trace": ({}, True),  # of a trace written first (see _run)
     "follower replay": ({}, True),  # of a recording made first (see _run)
 }
 NEEDS_DISPLAY = ("--gui", "--rerun ")  # a window: skipped without one (--rerun-save is headless)
@@ -114,6 +115,14 @@ def _run(cmd: str, tmp_path: Path, timeout: float) -> None:
         rec = argv[2]
         made = subprocess.run([FOLLOWER, "run", "--profile", "sim", "--fast", "--no-live", "--duration", "10", "--record", rec,
                                "--record-frames", "5"], capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
+        assert made.returncode == 0, made.stderr[-2000:]
+    if argv[1:3] == ["eval", "trace"]:  # the README's trace (or suite folder), written by a tiny traced suite run
+        target = Path(argv[3])
+        one = target.name == "trace.jsonl"
+        run_dir = target.parent.parent.parent if one else target
+        seed = target.parent.name.removeprefix("layout_") if one else "0"
+        made = subprocess.run([FOLLOWER, "eval", "suite", "--scenarios", "1", "--seed", seed, "--max-sim-s", "10", "--out", str(run_dir),
+                               "--trace"], capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
         assert made.returncode == 0, made.stderr[-2000:]
     r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
     assert r.returncode == 0, f"{shlex.join(argv)}\n{r.stderr[-2000:]}"

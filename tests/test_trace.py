@@ -85,3 +85,20 @@ def test_eval_trace_on_a_missing_or_broken_file_says_so_without_a_traceback(tmp_
     bad.write_text(json.dumps(_row(0.0, "right", 0)) + "\n{\"t\": 0.1, \"robot\n")
     r = cli(str(bad))
     assert r.returncode == 2 and "bad.jsonl:2" in r.stderr and "Traceback" not in r.stderr + r.stdout
+
+
+def test_a_suite_folder_adds_the_causes_up_over_its_runs(tmp_path):
+    from follower.eval.trace import summarise_many
+
+    lock = {"t": 1.0, "kind": "lock", "track_id": 5, "uid": 5, "detail": ""}
+    runs = {"layout_1": [_row(0.0, "right", 0), _row(1.0, "wrong", 1, [lock]), _row(1.1, "wrong", 1)],
+            "layout_2": [_row(0.0, "right", 0), _row(0.1, "wrong", 1), _row(0.2, "right", 0)],
+            "layout_3": [_row(0.0, "right", 0)]}
+    for name, rows in runs.items():
+        (tmp_path / "runs" / name).mkdir(parents=True)
+        (tmp_path / "runs" / name / "trace.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    m = summarise_many(tmp_path)
+    assert len(m["runs"]) == 3 and m["wrong_person_ticks"] == 3
+    assert m["wrong_ticks_by_cause"] == {"lock": 2, "drift": 1}
+    r = subprocess.run([sys.executable, "-m", "follower.cli", "eval", "trace", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "layout_1" in r.stdout and "layout_3" not in r.stdout

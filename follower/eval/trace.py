@@ -223,3 +223,23 @@ def summarise(path: Path) -> dict[str, Any]:
         "episodes": [asdict(e) for e in eps],
         "absent_ticks": counts.get(ABSENT, 0),
     }
+
+
+def summarise_many(root: Path) -> dict[str, Any]:
+    """:func:`summarise` for every ``trace.jsonl`` under ``root`` (an ``eval suite --trace``
+    folder), with the wrong-person ticks by cause added up over the runs."""
+    paths = sorted(Path(root).rglob(TRACE_FILE))
+    if not paths:
+        raise ConfigError(f"no {TRACE_FILE} under {root}: write them with `follower eval suite --trace`")
+    runs = [summarise(p) for p in paths]
+    causes: dict[str, int] = {}
+    for r in runs:
+        for k, v in r["wrong_ticks_by_cause"].items():
+            causes[k] = causes.get(k, 0) + v
+    return {
+        "root": str(root),
+        "runs": [{k: r[k] for k in ("trace", "ticks", "sim_time_s", "wrong_person_ticks", "wrong_ticks_by_cause")} | {"episodes": len(r["episodes"])}
+                 for r in runs],
+        "wrong_person_ticks": sum(r["wrong_person_ticks"] for r in runs),
+        "wrong_ticks_by_cause": dict(sorted(causes.items(), key=lambda kv: -kv[1])),
+    }
