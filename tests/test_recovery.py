@@ -269,6 +269,51 @@ def test_the_one_who_walked_up_and_touched_is_taken_not_a_bystander_standing_nea
         app.shutdown()
 
 
+def test_the_one_the_camera_saw_walk_up_is_taken_not_someone_who_stopped_beside_later():
+    """1005: the helper walked up in front of the robot, in view, and stopped; a random walker
+    then stopped within reach beside the robot, out of view. To the lasers both walked up and
+    stopped, the walker last, and the head turned to the walker's legs and took them. The camera
+    saw the helper walk up: their track is who they are, and they are taken."""
+    from follower.sim.people import GoTo
+
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
+    try:
+        world = app.world
+        _lose_until_asked(app)
+        x, y, th = world.robot_pose()
+
+        def at(bearing, dist):
+            return x + dist * math.cos(th + bearing), y + dist * math.sin(th + bearing)
+
+        helper = world.spawn_person(*at(0.05, 3.0), yaw=th + math.pi)
+        walker = world.spawn_person(*at(1.3, 2.6), yaw=th + 1.3 + math.pi)
+        step(app, 0.5)
+        hx, hy = at(0.05, 0.95)
+        walk = GoTo((hx, hy), math.atan2(y - hy, x - hx), speed=0.8)
+        world.person(helper).behaviour = walk
+        ran = []
+        for _ in range(20):
+            ran += step(app, 0.5)
+            if walk.done:
+                break
+        assert walk.done
+        wx, wy = at(1.3, 0.8)
+        stroll = GoTo((wx, wy), math.atan2(y - wy, x - wx), speed=1.2)  # stops beside the robot after the helper
+        world.person(walker).behaviour = stroll
+        for _ in range(12):
+            ran += step(app, 0.25)
+            if stroll.done:
+                break
+        assert stroll.done, "the walker never stopped beside the robot: the test does not test the rule"
+        ran += step(app, 0.6)
+        world.touch_head()
+        ran += step(app, 5.0)
+        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+        assert app.blackboard(keys.TARGET_ID) == helper != walker
+    finally:
+        app.shutdown()
+
+
 def test_legs_that_walked_past_before_the_touch_are_not_the_helper():
     """HelperLegs on the real lasers: someone who walked past within reach and went on is not
     where the touch came from (their echoes are gone), a bystander who never moved is not either;

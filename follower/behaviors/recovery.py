@@ -527,11 +527,13 @@ class WaitForHeadTouch(Leaf):
 
     Whoever touched the head walked up to the base and stands within arm's reach, but not
     necessarily in front (beside the robot where it blocks a doorway, say; a bystander may stand
-    beside it, someone else may be walking past in front). The lasers saw them walk up
+    beside it, someone else may be walking past in front). The camera may have seen them walk up
+    (a track that came nearer and stands within reach at the touch): Retarget takes them, their
+    track being who they are. Else the lasers saw them walk up
     (:class:`~follower.perception.echoes.HelperLegs`): the head turns to their legs, followed as
     they stand or walk off, until a track is seen there and nobody else beside them (for
-    ``HELPER_LOOK_S``). The camera may have seen them walk up too (a track that came nearer and
-    stands within reach at the touch; Retarget prefers them). Without either, touched with nobody
+    ``HELPER_LOOK_S``); legs say only where, and a random walker pausing near the base looks the
+    same to them (1005: it stopped after the helper did). Without either, touched with nobody
     standing within reach in view, the head looks to either side in turn (:data:`LOOK_YAWS`, each
     held ``LOOK_HOLD_S``) until such a person is seen; after a whole round without one, anyone in
     view will do (as without depth). Retarget takes whom this found (``helper``: an
@@ -580,8 +582,9 @@ class WaitForHeadTouch(Leaf):
             self._approaches.feed(tracks, st, now)
         if self._touched_t is None and c.robot.head_touched():
             self._touched_t = now
-            self._legs.touched(st)
             self._walked_up = self._approaches.walked_up(tracks, st)
+            if not self._walked_up:  # the camera saw whom: their track says who, the legs only where
+                self._legs.touched(st)
             # nobody who walked up or stands within reach in front: whoever touched is beside
             self._looking = not (self._walked_up or _answerers(tracks, st))
         helper = self._helper_place(now)
@@ -649,31 +652,32 @@ class WaitForHeadTouch(Leaf):
 
 
 class Retarget(Leaf):
-    """Take the person who answered as the new target: the one at the legs the lasers saw walk
-    up and touch (WaitForHeadTouch's ``helper``), else the most central in view of those within
-    ``WaitForHeadTouch.REACH_M`` of the base whom the camera saw walk up, else of those standing
-    within reach, else of those within reach, else the most central in view (no depth to tell
-    who is near).
+    """Take the person who answered as the new target: the most central in view of those within
+    ``WaitForHeadTouch.REACH_M`` of the base whom the camera saw walk up (WaitForHeadTouch's
+    ``helper``), else the one at the legs the lasers saw walk up and stop, else the most central
+    of those standing within reach, else of those within reach, else the most central in view
+    (no depth to tell who is near).
 
-    [r] tracks, robot_state, helper  [w] target_id
+    [r] tracks, robot_state, helper  [w] target_id, helper (cleared)
     """
 
     READS = (keys.TRACKS, keys.ROBOT_STATE, keys.HELPER)
-    WRITES = (keys.TARGET_ID,)
+    WRITES = (keys.TARGET_ID, keys.HELPER)
 
     def update(self) -> Status:
         c = self.c
         assert c is not None
         answer = self.get(keys.HELPER) or Answer()
-        helper = _helper_track(self.get(keys.TRACKS) or [], answer.place)
+        self.bb.set(keys.HELPER, None)  # answered: nobody reads it after this tick
+        st = _robot_state(self)
+        near = [tr for tr in self.get(keys.TRACKS) or []
+                if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None and _within_reach(tr.xy, st)]
+        helper = None if any(tr.track_id in answer.walked_up for tr in near) else _helper_track(self.get(keys.TRACKS) or [], answer.place)
         if helper is not None:
             c.tracker.lock(helper.track_id)
             self.bb.set(keys.TARGET_ID, helper.track_id)
             self.feedback_message = f"new target {helper.track_id} (walked up and touched)"
             return Status.SUCCESS
-        st = _robot_state(self)
-        near = [tr for tr in self.get(keys.TRACKS) or []
-                if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None and _within_reach(tr.xy, st)]
         if near:
             pool = [tr for tr in near if tr.track_id in answer.walked_up] or _answerers(near, st) or near
             pick = min(pool, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
