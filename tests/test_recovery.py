@@ -314,6 +314,47 @@ def test_the_one_the_camera_saw_walk_up_is_taken_not_someone_who_stopped_beside_
         app.shutdown()
 
 
+def test_of_two_who_stopped_out_of_view_the_nearer_is_the_one_who_touched():
+    """1036: out of the camera's view, the helper stopped 0.9 m beside the robot and touched; a
+    walker had paused 1.4 m off on the other side at the end of its loop, after the helper
+    stopped. Both walked up and stopped as far as the lasers can tell; the hand reached the head,
+    so the nearer is taken (the newest stop was, and the walker followed)."""
+    from follower.sim.people import GoTo
+
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
+    try:
+        world = app.world
+        _lose_until_asked(app)
+        x, y, th = world.robot_pose()
+
+        def at(bearing, dist):
+            return x + dist * math.cos(th + bearing), y + dist * math.sin(th + bearing)
+
+        def walk_to(pid, bearing, dist, speed, limit_s):
+            gx, gy = at(bearing, dist)
+            walk = GoTo((gx, gy), math.atan2(y - gy, x - gx), speed=speed)
+            world.person(pid).behaviour = walk
+            ran = []
+            for _ in range(int(limit_s / 0.25)):
+                ran += step(app, 0.25)
+                if walk.done:
+                    return ran
+            raise AssertionError("never got there: the test does not test the rule")
+
+        helper = world.spawn_person(*at(1.2, 3.0), yaw=th + 1.2 + math.pi)
+        walker = world.spawn_person(*at(-1.3, 3.2), yaw=th - 1.3 + math.pi)
+        step(app, 0.5)
+        ran = walk_to(helper, 1.2, 0.9, 0.8, 10.0)
+        ran += walk_to(walker, -1.3, 1.4, 1.2, 10.0)  # stops after the helper did
+        ran += step(app, 1.2)
+        world.touch_head()
+        ran += step(app, 6.0)
+        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+        assert app.blackboard(keys.TARGET_ID) == helper != walker
+    finally:
+        app.shutdown()
+
+
 def test_legs_that_walked_past_before_the_touch_are_not_the_helper():
     """HelperLegs on the real lasers: someone who walked past within reach and went on is not
     where the touch came from (their echoes are gone), a bystander who never moved is not either;

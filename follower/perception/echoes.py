@@ -178,9 +178,11 @@ class HelperLegs:
     Whoever touched the head walked up to the base and stopped within reach; a bystander standing
     near it all along never moved, and someone walking past did not stop. So, while the robot
     waits (base still), the echoes that moved (:class:`MovingEchoes`) within ``reach_m`` are kept
-    for ``APPROACH_S``; at the touch, the helper is where the newest of them, at least ``STOOD_S``
-    old, is not free space now (an echo, or hidden behind someone nearer: 1005, the helper behind
-    a bystander) and nothing has moved since (``touched``). After it, their legs are followed scan
+    for ``APPROACH_S``; at the touch, the helper is where one of them, at least ``STOOD_S`` old,
+    is not free space now (an echo, or hidden behind someone nearer: 1005, the helper behind a
+    bystander) and nothing has moved since — of several such, the nearest the base: the hand
+    reached the head, and a walker pausing at the end of its loop further off stopped too (1036)
+    (``touched``). After it, their legs are followed scan
     by scan (``feed``): kept where they are while an echo there stays still (standing), else to
     the moving echoes near where they were (walking off), else where they were last (in a gap
     between the lasers' fields). ``place`` is None until the touch, and stays None when
@@ -225,7 +227,9 @@ class HelperLegs:
             return None
         recent = [w for t, w in self._walked if scan.t - t < STOOD_S]
         moving_now = np.vstack(recent) if recent else np.zeros((0, 2))
-        for t, walked in reversed(self._walked):
+        base = np.array([state.x, state.y])
+        best: tuple[float, np.ndarray, np.ndarray] | None = None  # (distance, nearest point, its scan's points)
+        for t, walked in self._walked:
             if scan.t - t < STOOD_S:
                 continue
             # still there: not free space now (an echo there, or hidden behind someone nearer;
@@ -235,11 +239,14 @@ class HelperLegs:
                 d_moving = np.hypot(still[:, None, 0] - moving_now[None, :, 0], still[:, None, 1] - moving_now[None, :, 1]).min(axis=1)
                 still = still[d_moving > LEGS_M]
             if len(still):
-                base = np.array([state.x, state.y])
-                nearest = still[int(np.argmin(np.hypot(*(still - base).T)))]
-                self.place = self._legs(still, nearest)
-                return self.place
-        return None
+                d = np.hypot(*(still - base).T)
+                k = int(np.argmin(d))
+                if best is None or d[k] < best[0]:
+                    best = (float(d[k]), still[k], still)
+        if best is None:
+            return None
+        self.place = self._legs(best[2], best[1])
+        return self.place
 
     @staticmethod
     def _legs(points: np.ndarray, nearest: np.ndarray) -> np.ndarray:
