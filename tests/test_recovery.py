@@ -215,23 +215,43 @@ def test_a_person_walking_past_in_front_is_not_taken_for_the_one_who_touched(wal
         app.shutdown()
 
 
-def _walk_up_touch_and_leave(app, helper, spot, face, leave_to):
+def _around(world):
+    """``at(bearing, dist)``: the odometry-frame point at that bearing from the base's heading."""
+    x, y, th = world.robot_pose()
+    return lambda bearing, dist: (x + dist * math.cos(th + bearing), y + dist * math.sin(th + bearing))
+
+
+def _asked_with_depth():
+    """An app (depth on, to tell who is near) that has lost its target and asked for help; the
+    base's heading then, and ``at`` for points around it."""
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
+    _lose_until_asked(app)
+    return app, app.world.robot_pose()[2], _around(app.world)
+
+
+def _walk_to(app, pid, goal, speed, limit_s=20.0):
+    """Person ``pid`` walks to ``goal`` and stops there facing the robot; the ticks on the way."""
+    from follower.sim.people import GoTo
+
+    x, y, _ = app.world.robot_pose()
+    walk = GoTo(goal, math.atan2(y - goal[1], x - goal[0]), speed=speed)
+    app.world.person(pid).behaviour = walk
+    ran = []
+    for _ in range(int(limit_s / 0.25)):
+        ran += step(app, 0.25)
+        if walk.done:
+            return ran
+    raise AssertionError(f"{pid} never got to {goal}: the test does not test what it says")
+
+
+def _walk_up_touch_and_leave(app, helper, spot, leave_to):
     """The helper walks to ``spot``, stands 1 s, touches the head and walks off to ``leave_to``
     (the sim's scripted helper does the same); ticks through it all, then 6 s more."""
     from follower.sim.people import GoTo
 
-    world = app.world
-    walk = GoTo(spot, face, speed=0.8)
-    world.person(helper).behaviour = walk
-    ran = []
-    for _ in range(40):
-        ran += step(app, 0.5)
-        if walk.done:
-            break
-    assert walk.done, "the helper never got there: the test does not test the touch"
-    ran += step(app, 1.0)
-    world.touch_head()
-    world.person(helper).behaviour = GoTo(leave_to, 0.0, speed=0.5)
+    ran = _walk_to(app, helper, spot, 0.8) + step(app, 1.0)
+    app.world.touch_head()
+    app.world.person(helper).behaviour = GoTo(leave_to, 0.0, speed=0.5)
     return ran + step(app, 6.0)
 
 
@@ -241,17 +261,11 @@ def test_the_one_who_walked_up_and_touched_is_taken_not_a_bystander_standing_nea
     helper walks up beside the robot, touches and walks off. 1006: the bystander 0.3 m from the
     helper was taken (standing, within reach, seen first); 1010: the look round turned left first
     and took a bystander behind-left while the helper had come from the right; 1005: the helper
-    stood behind a bystander standing in front, hidden from camera and lasers alike. The lasers
-    saw the helper walk up: the head follows their legs and the helper is taken."""
-    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
+    stood behind a bystander standing in front. The lasers saw the helper walk up (the head
+    follows their legs), or the camera did: the helper is taken."""
+    app, th, at = _asked_with_depth()
     try:
         world = app.world
-        _lose_until_asked(app)
-        x, y, th = world.robot_pose()
-
-        def at(bearing, dist):
-            return x + dist * math.cos(th + bearing), y + dist * math.sin(th + bearing)
-
         if case == "bystander_beside_the_helper":
             stand, spot, start = (0.9, 0.7), (1.2, 1.0), (0.5, 3.5)
         elif case == "bystander_behind_the_other_way":
@@ -261,92 +275,38 @@ def test_the_one_who_walked_up_and_touched_is_taken_not_a_bystander_standing_nea
         bystander = world.spawn_person(*at(*stand), yaw=th + stand[0] + math.pi)
         helper = world.spawn_person(*at(*start), yaw=th + start[0] + math.pi)
         step(app, 0.5)
-        sx, sy = at(*spot)
-        ran = _walk_up_touch_and_leave(app, helper, (sx, sy), math.atan2(y - sy, x - sx), at(spot[0] + 0.3, 3.0))
+        ran = _walk_up_touch_and_leave(app, helper, at(*spot), at(spot[0] + 0.3, 3.0))
         assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
         assert app.blackboard(keys.TARGET_ID) == helper != bystander
     finally:
         app.shutdown()
 
 
-def test_the_one_the_camera_saw_walk_up_is_taken_not_someone_who_stopped_beside_later():
-    """1005: the helper walked up in front of the robot, in view, and stopped; a random walker
-    then stopped within reach beside the robot, out of view. To the lasers both walked up and
-    stopped, the walker last, and the head turned to the walker's legs and took them. The camera
-    saw the helper walk up: their track is who they are, and they are taken."""
-    from follower.sim.people import GoTo
+# (helper from, helper to, walker from, walker to, seconds the walker stands before the touch):
+# (bearing from the base's heading, distance)
+TWO_WHO_STOPPED = {
+    # 1005: the helper walked up in front, in view, and stopped; a random walker then stopped within
+    # reach beside the robot, out of view. To the lasers both walked up and stopped, the walker
+    # last, and the head turned to the walker's legs. The camera saw the helper: their track says who.
+    "camera_saw_the_helper": ((0.05, 3.0), (0.05, 0.95), (1.3, 2.6), (1.3, 0.8), 0.6),
+    # 1036: both out of view; the walker paused 1.4 m off at the end of its loop after the helper
+    # stopped 0.9 m beside the robot. The hand reached the head: the nearer, not the newest stop.
+    "both_out_of_view": ((1.2, 3.0), (1.2, 0.9), (-1.3, 3.2), (-1.3, 1.4), 1.2),
+}
 
-    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
+
+@pytest.mark.parametrize("case", list(TWO_WHO_STOPPED))
+def test_of_two_who_walked_up_and_stopped_the_helper_is_taken(case):
+    h0, h1, w0, w1, wait = TWO_WHO_STOPPED[case]
+    app, th, at = _asked_with_depth()
     try:
         world = app.world
-        _lose_until_asked(app)
-        x, y, th = world.robot_pose()
-
-        def at(bearing, dist):
-            return x + dist * math.cos(th + bearing), y + dist * math.sin(th + bearing)
-
-        helper = world.spawn_person(*at(0.05, 3.0), yaw=th + math.pi)
-        walker = world.spawn_person(*at(1.3, 2.6), yaw=th + 1.3 + math.pi)
+        helper = world.spawn_person(*at(*h0), yaw=th + h0[0] + math.pi)
+        walker = world.spawn_person(*at(*w0), yaw=th + w0[0] + math.pi)
         step(app, 0.5)
-        hx, hy = at(0.05, 0.95)
-        walk = GoTo((hx, hy), math.atan2(y - hy, x - hx), speed=0.8)
-        world.person(helper).behaviour = walk
-        ran = []
-        for _ in range(20):
-            ran += step(app, 0.5)
-            if walk.done:
-                break
-        assert walk.done
-        wx, wy = at(1.3, 0.8)
-        stroll = GoTo((wx, wy), math.atan2(y - wy, x - wx), speed=1.2)  # stops beside the robot after the helper
-        world.person(walker).behaviour = stroll
-        for _ in range(12):
-            ran += step(app, 0.25)
-            if stroll.done:
-                break
-        assert stroll.done, "the walker never stopped beside the robot: the test does not test the rule"
-        ran += step(app, 0.6)
-        world.touch_head()
-        ran += step(app, 5.0)
-        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
-        assert app.blackboard(keys.TARGET_ID) == helper != walker
-    finally:
-        app.shutdown()
-
-
-def test_of_two_who_stopped_out_of_view_the_nearer_is_the_one_who_touched():
-    """1036: out of the camera's view, the helper stopped 0.9 m beside the robot and touched; a
-    walker had paused 1.4 m off on the other side at the end of its loop, after the helper
-    stopped. Both walked up and stopped as far as the lasers can tell; the hand reached the head,
-    so the nearer is taken (the newest stop was, and the walker followed)."""
-    from follower.sim.people import GoTo
-
-    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
-    try:
-        world = app.world
-        _lose_until_asked(app)
-        x, y, th = world.robot_pose()
-
-        def at(bearing, dist):
-            return x + dist * math.cos(th + bearing), y + dist * math.sin(th + bearing)
-
-        def walk_to(pid, bearing, dist, speed, limit_s):
-            gx, gy = at(bearing, dist)
-            walk = GoTo((gx, gy), math.atan2(y - gy, x - gx), speed=speed)
-            world.person(pid).behaviour = walk
-            ran = []
-            for _ in range(int(limit_s / 0.25)):
-                ran += step(app, 0.25)
-                if walk.done:
-                    return ran
-            raise AssertionError("never got there: the test does not test the rule")
-
-        helper = world.spawn_person(*at(1.2, 3.0), yaw=th + 1.2 + math.pi)
-        walker = world.spawn_person(*at(-1.3, 3.2), yaw=th - 1.3 + math.pi)
-        step(app, 0.5)
-        ran = walk_to(helper, 1.2, 0.9, 0.8, 10.0)
-        ran += walk_to(walker, -1.3, 1.4, 1.2, 10.0)  # stops after the helper did
-        ran += step(app, 1.2)
+        ran = _walk_to(app, helper, at(*h1), 0.8)
+        ran += _walk_to(app, walker, at(*w1), 1.2, limit_s=5.0)  # stops after the helper did
+        ran += step(app, wait)
         world.touch_head()
         ran += step(app, 6.0)
         assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)

@@ -149,8 +149,13 @@ def plot_thumbnails(logs: list[SuiteLog], rows: list[dict[str, Any]], path: Path
             ax.plot(t[:, 2], t[:, 3], color="tab:blue", lw=1.2)
             ax.plot(t[:, 0], t[:, 1], color="tab:red", lw=1.0, ls="--")
             ax.plot(t[0, 0], t[0, 1], "ks", ms=3)
-        ok = "ok" if r.get("completed") else "not completed"
-        ax.set_title(f"{r['layout_seed']} {r['kind']}: in range {r.get('in_range_fraction', 0):.2f}, {ok}", fontsize=7)
+        faults = [f"{r[k]} {name}" for k, name in (("wall_contacts", "contacts"), ("person_distance_violations", "too close"),
+                                                   ("wrong_person_ticks", "wrong"), ("stuck_episodes", "stuck")) if r.get(k)]
+        if not r.get("completed"):
+            faults.insert(0, "not completed")
+        bad = bool(faults) or r.get("in_range_fraction", 0) < 0.9
+        ax.set_title(f"{r['layout_seed']} {r['kind']}: in range {r.get('in_range_fraction', 0):.2f}" + "".join(f", {f}" for f in faults),
+                     fontsize=7, color="tab:red" if bad else "black")
         ax.set_aspect("equal")
         ax.tick_params(labelsize=5)
     fig.suptitle(f"{title} (person blue, robot red dashed)", fontsize=9)
