@@ -255,7 +255,8 @@ def _walk_up_touch_and_leave(app, helper, spot, leave_to):
     return ran + step(app, 6.0)
 
 
-@pytest.mark.parametrize("case", ["bystander_beside_the_helper", "bystander_behind_the_other_way", "helper_hidden_behind_a_bystander"])
+@pytest.mark.parametrize("case", ["bystander_beside_the_helper", pytest.param("bystander_behind_the_other_way", marks=pytest.mark.slow),
+                                  pytest.param("helper_hidden_behind_a_bystander", marks=pytest.mark.slow)])
 def test_the_one_who_walked_up_and_touched_is_taken_not_a_bystander_standing_near(case):
     """Nobody in view at the touch; a bystander stands within reach, still, all along, and the
     helper walks up beside the robot, touches and walks off. 1006: the bystander 0.3 m from the
@@ -295,7 +296,7 @@ TWO_WHO_STOPPED = {
 }
 
 
-@pytest.mark.parametrize("case", list(TWO_WHO_STOPPED))
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c == "both_out_of_view" else c for c in TWO_WHO_STOPPED])
 def test_of_two_who_walked_up_and_stopped_the_helper_is_taken(case):
     h0, h1, w0, w1, wait = TWO_WHO_STOPPED[case]
     app, th, at = _asked_with_depth()
