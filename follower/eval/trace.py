@@ -35,8 +35,7 @@ class TraceLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = self.path.open("w")
-        self._events_seen = 0
-        self._tracker_events = None
+        self._events_seen = 0  # the tracker's events_total when last written
 
     def __call__(self, app) -> None:
         w = app.world
@@ -52,8 +51,9 @@ class TraceLog:
         amb = app.blackboard(keys.AMBIGUITY)
         tracker = getattr(getattr(app, "components", None), "tracker", None)
         events = list(getattr(tracker, "events", ()))
-        n_new = self._new_count(events)
-        new = events[len(events) - n_new:]
+        total = int(getattr(tracker, "events_total", 0))
+        new = events[len(events) - min(len(events), total - self._events_seen):]
+        self._events_seen = total
         row = {
             "t": round(w.t, 3),
             "robot": [round(x, 3), round(y, 3), round(th, 3)],
@@ -72,19 +72,6 @@ class TraceLog:
             "events": [asdict(e) for e in new],
         }
         self._fh.write(json.dumps(row) + "\n")
-
-    def _new_count(self, events: list) -> int:
-        """Events appended since the last tick (the tracker keeps a bounded deque)."""
-        if not events:
-            return 0
-        last = self._tracker_events
-        self._tracker_events = events[-1]
-        if last is None:
-            return len(events)
-        for k in range(len(events) - 1, -1, -1):
-            if events[k] is last:
-                return len(events) - 1 - k
-        return len(events)
 
     def close(self) -> None:
         if not self._fh.closed:

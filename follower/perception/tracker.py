@@ -314,6 +314,7 @@ class Tracker:
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
         # what changed whom it follows, newest last (``eval follow --trace`` reads it)
         self.events: deque[TrackerEvent] = deque(maxlen=self.EVENTS_KEPT)
+        self.events_total = 0  # events ever appended (the deque keeps the newest EVENTS_KEPT)
 
     # ------------------------------------------------------------------ public API
 
@@ -1197,6 +1198,7 @@ class Tracker:
     def _event(self, kind: str, tr: _Track | None, detail: str) -> None:
         t = self._last_t if self._last_t is not None else 0.0
         self.events.append(TrackerEvent(t, kind, None if tr is None else tr.track_id, None if tr is None else tr.uid, detail))
+        self.events_total += 1
 
     def _find(self, track_id: int | None) -> _Track | None:
         if track_id is None:
