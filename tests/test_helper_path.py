@@ -268,3 +268,27 @@ def test_helper_never_stands_behind_a_bystander_in_front_of_the_robot(prof):
         d, _ = seg_distance(np.array([by.x, by.y]), np.array([[2.0, -1.5, st.x, st.y]]))
         assert d[0] >= 2 * PERSON_RADIUS  # nobody between them and the robot
         assert math.dist((st.x, st.y), (2.0, -1.5)) <= 1.25  # within reach all the same
+
+
+# generated layout 1010: a corridor 2.16 m wide along y = 0; the robot, turned by its search,
+# faces the wall 1 m away, and a walker looping across the corridor stands 0.4 m in front of it
+CORRIDOR_1010 = {
+    "walls": [[-1.5, 1.082, 9, 1.082], [-1.5, -1.082, 9, -1.082], [-1.5, 1.082, -1.5, -1.082], [9, 1.082, 9, -1.082]],
+    "robot": {"x": 3.378, "y": 0.038, "theta": 1.213},
+}
+
+
+def test_helper_touches_when_every_spot_in_front_is_taken_or_against_the_wall(prof):
+    """1010: with every spot in view either against the wall or behind the bystander, the helper
+    was sent to the plain spot 0.95 m ahead, 0.15 m from the wall, stopped short of it by the
+    wall and never touched (334 s waiting, the run cut at 400 s). It goes to a spot it can stand
+    on and, within reach, touches the head."""
+    with SimWorld(prof, CORRIDOR_1010, seed=0) as w:
+        w.spawn_person(3.675, 0.094, math.pi)  # the bystander, standing in front of the robot
+        pid = w.spawn_person(7.0, 0.5, math.pi, is_target=True)
+        w.target_id = pid
+        _ask_and_wait(w, prof, pid, seconds=30.0)
+        st = w.person(pid).state
+        x, y, _ = w.robot_pose()
+        assert math.dist((st.x, st.y), (x, y)) <= 1.25  # touched from within reach
+        assert seg_distance(np.array([st.x, st.y]), w.segments)[0].min() >= PERSON_RADIUS

@@ -296,6 +296,47 @@ TWO_WHO_STOPPED = {
 }
 
 
+def test_the_helper_who_walked_past_a_bystander_to_the_front_is_taken():
+    """1001: a bystander stood 0.63 m off behind-left all along; the helper walked past them and
+    stopped 0.94 m in front, in view but seen only from 0.8 m (no walk-up by the camera). One echo
+    of the bystander's legs moved 1 s before the touch: to the lasers it walked up and stopped,
+    nearer than the helper, the head turned to it and the bystander was taken (401 wrong ticks).
+    Someone standing there before the walk-up began is not who walked up."""
+    from follower.sim.people import WaypointWalker
+
+    app, th, at = _asked_with_depth()
+    try:
+        world = app.world
+        bystander = world.spawn_person(*at(2.19, 0.63), yaw=th + 2.19 + math.pi)
+        # the helper's walk in 1001 (bearing, distance), passing behind the bystander and round the base
+        path = [at(b, d) for b, d in ((1.86, 2.42), (2.03, 1.13), (1.9, 0.9), (1.66, 0.7), (1.29, 0.58), (0.82, 0.56),
+                                      (0.41, 0.66), (0.13, 0.83), (0.0, 0.94))]
+        helper = world.spawn_person(*path[0], yaw=th)
+        step(app, 0.5)
+        walk = WaypointWalker(path, 0.8, loop=False, turn_pause_s=0.0)
+        world.person(helper).behaviour = walk
+        ran = []
+        for _ in range(40):
+            ran += step(app, 0.25)
+            if walk.done:
+                break
+        assert walk.done and math.dist(world.person(helper).xy, world.person(bystander).xy) > 0.5
+        # the lasers lose the bystander's legs for a moment and see them again (in 1001 one leg's
+        # echo "moved" 0.6 s before the touch): free space, then an echo that stays, stood for more than
+        # STOOD_S as a helper who stopped to touch
+        ran += step(app, 0.2)
+        world.set_present(bystander, False)
+        ran += step(app, 0.4)
+        world.set_present(bystander, True)
+        ran += step(app, 1.2)
+        world.touch_head()
+        ran += step(app, 6.0)
+        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+        assert app.blackboard(keys.TARGET_ID) == helper != bystander
+    finally:
+        app.shutdown()
+
+
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c == "both_out_of_view" else c for c in TWO_WHO_STOPPED])
 def test_of_two_who_walked_up_and_stopped_the_helper_is_taken(case):
     h0, h1, w0, w1, wait = TWO_WHO_STOPPED[case]

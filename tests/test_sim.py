@@ -237,3 +237,29 @@ def test_walker_never_steps_into_a_door_frame_to_pass_the_robot():
     stuck = sum(np.linalg.norm(a - b) < 1e-9 for a, b in zip(track, track[1:]))
     assert stuck < 5  # the old rule pinned the person against the frame for good
     assert track[-1][0] > 1.9  # through the doorway and past the robot
+
+
+def test_people_walk_round_each_other_and_the_robot_not_through():
+    """Two walkers head-on along one line, and a third whose line runs through the robot's centre:
+    all get to the end of their walk, none comes nearer another person than two people brushing past,
+    nor within a body and 0.1 m of the base (1027: a look-alike walked through the target, 0.1 m apart; a crosser stood
+    0.06 m from the base's centre). Without the rule the head-on pair pass 0 m apart."""
+    from follower.sim.people import PEOPLE_KEEP_M, ROBOT_KEEP_PASSING_M
+
+    w = SimWorld(Profile(), {**OPEN_ROOM, "robot": {"x": 0.0, "y": 2.0}}, seed=0)
+    try:
+        a = w.spawn_person(-2.5, 0.0, 0.0, behaviour=WaypointWalker([(-2.5, 0.0), (2.5, 0.0)], speed=0.6))
+        b = w.spawn_person(2.5, 0.0, np.pi, behaviour=WaypointWalker([(2.5, 0.0), (-2.5, 0.0)], speed=0.5))
+        c = w.spawn_person(-2.5, 2.0, 0.0, behaviour=WaypointWalker([(-2.5, 2.0), (2.5, 2.0)], speed=0.5, turn_pause_s=0.0))
+        robot = np.array(w.robot_pose()[:2])
+        apart, off_base = np.inf, np.inf
+        for _ in range(int(25 / DT)):
+            w.step(DT)
+            xy = {i: w.person(i).xy for i in (a, b, c)}
+            apart = min(apart, *(float(np.linalg.norm(xy[i] - xy[j])) for i, j in ((a, b), (a, c), (b, c))))
+            off_base = min(off_base, float(np.linalg.norm(xy[c] - robot)))
+        assert apart >= PEOPLE_KEEP_M - 0.02
+        assert off_base >= ROBOT_KEEP_PASSING_M - 0.02
+        assert all(w.person(i).behaviour.done for i in (a, b, c))
+    finally:
+        w.close()

@@ -942,3 +942,18 @@ def test_the_target_failing_the_negative_test_on_a_few_frames_is_given_back(rule
         assert back, "the target is never given back"
     else:
         assert not back, f"the scene does not test the rule (given back at {back[:3]})"
+
+
+@pytest.mark.parametrize("other", ["stranger", "twin"])
+def test_most_like_target_picks_the_lost_target_of_two_not_a_twin(other):
+    """The head touch's tie-break (1036): two people stand where either could have touched; the
+    lost target's gallery picks the target over a stranger in other clothes, and refuses to
+    choose between the target and its twin."""
+    n = 50
+    tgt = Person(RED, BLUE, [(0.0, 2.5)] * 15 + [None] * 20 + [(0.15, 2.4)] * 15)
+    them = Person(GREEN, BLACK, [None] * 35 + [(-0.2, 2.4)] * 15) if other == "stranger" else Person(RED, BLUE, [None] * 35 + [(-0.2, 2.4)] * 15)
+    hist, trk = run([tgt, them], n, looks=False)
+    back, new = hist[-1][0], hist[-1][1]
+    got = trk.most_like_target([new, back])
+    assert got == (back if other == "stranger" else None)
+    assert trk.most_like_target([back]) is None  # one person alone: no tie to break

@@ -656,7 +656,10 @@ class Retarget(Leaf):
     ``WaitForHeadTouch.REACH_M`` of the base whom the camera saw walk up (WaitForHeadTouch's
     ``helper``), else the one at the legs the lasers saw walk up and stop, else the most central
     of those standing within reach, else of those within reach, else the most central in view
-    (no depth to tell who is near).
+    (no depth to tell who is near). Where two or more in view could have touched (walked up, or
+    standing within reach), the lost target is taken if its gallery clearly prefers one of them
+    (:meth:`~follower.perception.tracker.Tracker.most_like_target`): the person who was followed
+    is the one who answers, and a stranger who looks unlike them is no better a guess.
 
     [r] tracks, robot_state, helper  [w] target_id, helper (cleared)
     """
@@ -679,8 +682,12 @@ class Retarget(Leaf):
             self.feedback_message = f"new target {helper.track_id} (walked up and touched)"
             return Status.SUCCESS
         if near:
-            pool = [tr for tr in near if tr.track_id in answer.walked_up] or _answerers(near, st) or near
-            pick = min(pool, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
+            walked = [tr for tr in near if tr.track_id in answer.walked_up]
+            pool = walked or _answerers(near, st) or near
+            # whoever could have touched: of two or more, the lost target if clearly they (1036)
+            could = {tr.track_id: tr for tr in walked + _answerers(near, st)}
+            liked = c.tracker.most_like_target(list(could)) if len(could) > 1 else None
+            pick = could[liked] if liked is not None else min(pool, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
             c.tracker.lock(pick.track_id)
             track = pick
         else:

@@ -176,7 +176,9 @@ class HelperLegs:
     """Where the person who touched the head is, from the base's lasers (odometry frame).
 
     Whoever touched the head walked up to the base and stopped within reach; a bystander standing
-    near it all along never moved, and someone walking past did not stop. So, while the robot
+    near it all along never moved (an echo of theirs that flickers, lost and seen again, is no walk:
+    places with a still echo before the ``APPROACH_S`` window are not the helper's; 1001), and
+    someone walking past did not stop. So, while the robot
     waits (base still), the echoes that moved (:class:`MovingEchoes`) within ``reach_m`` are kept
     for ``APPROACH_S``; at the touch, the helper is where one of them, at least ``STOOD_S`` old,
     is not free space now (an echo, or hidden behind someone nearer: 1005, the helper behind a
@@ -193,6 +195,7 @@ class HelperLegs:
         self.reach_m = reach_m
         self._moving = MovingEchoes()
         self._walked: deque[tuple[float, np.ndarray]] = deque()  # (t, odometry-frame moving points within reach)
+        self._stood: deque[tuple[float, np.ndarray]] = deque()  # (t, still points within reach), back to APPROACH_S ago
         self._t: float | None = None
         self.place: np.ndarray | None = None
 
@@ -206,11 +209,15 @@ class HelperLegs:
         ok = np.all(np.isfinite(pts), axis=1)
         moved = self._moving.moving(state) & ok
         if self.place is None:
-            near = moved & (np.hypot(np.where(ok, pts[:, 0], np.inf), np.where(ok, pts[:, 1], np.inf)) <= self.reach_m)
+            within = ok & (np.hypot(np.where(ok, pts[:, 0], np.inf), np.where(ok, pts[:, 1], np.inf)) <= self.reach_m)
+            near = moved & within
             if near.any():
                 self._walked.append((scan.t, _to_odom(state, pts[near])))
             while self._walked and self._walked[0][0] < scan.t - APPROACH_S:
                 self._walked.popleft()
+            self._stood.append((scan.t, _to_odom(state, pts[within & ~moved])))
+            while len(self._stood) > 1 and self._stood[1][0] <= scan.t - APPROACH_S:
+                self._stood.popleft()  # the oldest kept is the last scan from before the walk-up window
             return
         odom = _to_odom(state, np.where(ok[:, None], pts, 0.0))
         d = np.where(ok, np.hypot(odom[:, 0] - self.place[0], odom[:, 1] - self.place[1]), np.inf)
@@ -228,6 +235,7 @@ class HelperLegs:
         recent = [w for t, w in self._walked if scan.t - t < STOOD_S]
         moving_now = np.vstack(recent) if recent else np.zeros((0, 2))
         base = np.array([state.x, state.y])
+        stood_before = self._stood[0][1] if self._stood else np.zeros((0, 2))
         best: tuple[float, np.ndarray, np.ndarray] | None = None  # (distance, nearest point, its scan's points)
         for t, walked in self._walked:
             if scan.t - t < STOOD_S:
@@ -235,6 +243,11 @@ class HelperLegs:
             # still there: not free space now (an echo there, or hidden behind someone nearer;
             # the lasers saw it, so it is inside their fields). Someone who walked on left it free.
             still = walked[~free_now(state, _to_base(state, walked))]
+            if len(still) and len(stood_before):
+                # someone stood there before the walk-up (1001: the helper walked past a bystander
+                # 0.3 m off; the bystander's legs, hidden by the helper and seen again, had "moved")
+                d_stood = np.hypot(still[:, None, 0] - stood_before[None, :, 0], still[:, None, 1] - stood_before[None, :, 1]).min(axis=1)
+                still = still[d_stood > STAY_M]
             if len(still) and len(moving_now):
                 d_moving = np.hypot(still[:, None, 0] - moving_now[None, :, 0], still[:, None, 1] - moving_now[None, :, 1]).min(axis=1)
                 still = still[d_moving > LEGS_M]

@@ -99,6 +99,9 @@ class OracleTracker:
     def chosen_candidate(self) -> None:
         return None
 
+    def most_like_target(self, track_ids) -> None:
+        return None  # no appearance model: the head touch's own rules decide
+
     def poorly_seen(self) -> list[tuple[float, float]]:
         return []
 

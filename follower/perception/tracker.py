@@ -466,6 +466,28 @@ class Tracker:
         self.lock(best[1].track_id)
         return best[1].to_track()
 
+    def most_like_target(self, track_ids: Sequence[int]) -> int | None:
+        """Of these tracks, the one the lost target's gallery clearly prefers, else None.
+
+        A head-touch tie-break (1036: the target stood within reach when a random walker walked
+        up beside it and paused; the camera saw the walker walk up and it was taken): the best is
+        within ``reacquire_distance``, not in clearly other clothes, and passes the ratio test
+        against every other one; a look-alike among them, or one never embedded, leaves it None.
+        """
+        scored = []
+        for tid in track_ids:
+            tr = self._find(tid)
+            if tr is None or tr.feature is None or not self._galleries:
+                return None
+            scored.append((self._galleries.target_distance(tr.feature), tid, tr))
+        if len(scored) < 2:
+            return None
+        scored.sort(key=lambda c: c[0])
+        g, tid, tr = scored[0]
+        if g > self.cfg.reacquire_distance or self._clothes_differ(tr.colour_d) or not ratio_ok(g, scored[1][0], self.cfg.candidate_ratio):
+            return None
+        return tid
+
     def release(self) -> None:
         """Forget the target and its galleries (with ``auto_lock`` the next update locks the most central)."""
         self._event("release", None, "")

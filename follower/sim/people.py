@@ -6,6 +6,7 @@ poses the pybullet humanoids from these states.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -460,14 +461,46 @@ def reachable(start, points, segments: np.ndarray, radius: float = PERSON_RADIUS
     return [bool(own) and label(p) == own for p in pts]
 
 
-def advance(s: PersonState, speed: float, yaw: float, dt: float, segments: np.ndarray) -> PersonState:
+ROBOT_KEEP_PASSING_M = 0.57  # walkers' centres stay this far from the base's: a body's width and 0.1 m more
+PEOPLE_KEEP_M = 0.35  # ... and from each other's: two people brushing past, shoulder to shoulder
+
+
+def _round_discs(here: np.ndarray, step: np.ndarray, discs: Sequence[tuple[np.ndarray, float]]) -> np.ndarray:
+    """The step, turned so as not to come nearer than ``keep`` to a disc's centre (the robot's
+    base, another person): its part toward the disc taken away, and where little is left (walking
+    straight at it) a step of the same length past it on the walker's right. A step that does not
+    bring the walker nearer a disc it is inside already (spawned there) is let through."""
+    length = float(np.linalg.norm(step))
+    if length == 0.0:
+        return step
+    for centre, keep in discs:
+        to = np.asarray(centre, dtype=np.float64) - here
+        dist = float(np.linalg.norm(to))
+        after = float(np.linalg.norm(here + step - centre))
+        if dist < 1e-9 or after >= keep or after >= dist:
+            continue
+        n = to / dist
+        step = step - max(float(step @ n), 0.0) * n
+        if np.linalg.norm(step) < 0.5 * length:
+            step = length * np.array([n[1], -n[0]])  # keep right
+        if np.linalg.norm(here + step - centre) < min(keep, dist):
+            return np.zeros(2)  # no way past this step: stand and let the other move
+    return step
+
+
+def advance(s: PersonState, speed: float, yaw: float, dt: float, segments: np.ndarray,
+            discs: Sequence[tuple[np.ndarray, float]] = ()) -> PersonState:
     """Move a person, never into a wall: a step that would come within ``PERSON_RADIUS`` of one
     slides along it instead (its part toward the wall's nearest point taken away), else the person
     stands. Without the slide a walk that grazes an inner corner stops there for good (dev layout
     5002: the target, walking to the robot round a corner its planned path cut by a centimetre,
-    stood on it to the end of the run). The gait phase advances with the distance walked."""
+    stood on it to the end of the run). Nor into ``discs`` (centre, distance to keep: the robot's
+    base, the other people; :func:`_round_discs`): people do not
+    walk through each other or the robot (1027: a look-alike walked through the target, centres
+    0.1 m apart; walkers crossed the base's centre). The gait phase advances with the distance
+    walked."""
     here = np.array([s.x, s.y])
-    step = speed * dt * np.array([np.cos(yaw), np.sin(yaw)])
+    step = _round_discs(here, speed * dt * np.array([np.cos(yaw), np.sin(yaw)]), discs)
     d, _ = seg_distance(here + step, segments)
     if len(d) and d.min() < PERSON_RADIUS:
         dn, near = seg_distance(here, segments)

@@ -25,7 +25,9 @@ from follower import geometry
 from follower.config import Profile
 from follower.geometry import BODY_HALF_DEPTH, wrap_angle
 from follower.sim.people import (
+    PEOPLE_KEEP_M,
     PERSON_RADIUS,
+    ROBOT_KEEP_PASSING_M,
     ROBOT_RADIUS,
     Behaviour,
     GoTo,
@@ -67,6 +69,8 @@ SHOE_LINKS = (11, 14)
 NEAR, FAR = 0.05, 12.0
 OBSTACLE_GROUP = 8  # pybullet collision group of walls and furniture
 PERSON_GROUP = 16  # ... and of people: the range sensors see both (not the robot itself)
+TOUCH_REACH_M = 1.2  # the scripted helper touches the head from this near the base's centre ...
+HELD_UP_S = 2.0  # ... once it has stood this long short of its spot (someone or something in the way)
 
 
 @contextlib.contextmanager
@@ -465,32 +469,39 @@ class SimWorld:
         sees them; if a wall, furniture or another person is there (a robot facing a wall, a
         bystander in front) or the helper cannot walk there from ``helper`` (the robot itself
         blocks the doorway between them), a spot a little nearer or further, or a little to the
-        side, still in view; failing those, the free spot nearest in angle from which the robot is
-        in plain sight. Nobody stands between the spot and the robot: a hand cannot reach a head
-        past someone else (1005: the helper stood 0.3 m behind a bystander, hidden from camera and
-        lasers, and touched through them)."""
+        side, still in view, else one round the robot. Nobody stands between the spot and the
+        robot's base: a hand cannot reach a head past someone else (1005: the helper stood 0.3 m
+        behind a bystander, hidden from camera and lasers, and touched through them). Failing
+        every such spot, one clear of walls the helper can walk to, someone between or not (1010:
+        a bystander 0.3 m from the base ruled out every spot, and the plain one ahead, 0.15 m
+        from the wall, could not be stood on: the helper never got there to touch)."""
         x, y, th = self._pose
         others = [p.xy for p in self.people if p.present and (helper is None or np.linalg.norm(p.xy - np.asarray(helper)) > 1e-6)]
         front = [(r, a) for a in (0, 15, -15) for r in (reach, 0.8, 1.2)]  # all inside the camera's 56 deg
         around = [(reach, a) for a in (30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180)]
-        spots = []
+        free, clear = [], []  # clear of walls; ... and of people between the spot and the base
         for r, da in front + around:
             a = th + np.radians(da)
-            p = np.array([x + r * np.cos(a), y + r * np.sin(a)])
+            u = np.array([np.cos(a), np.sin(a)])
+            p = np.array([x, y]) + r * u
             d, _ = seg_distance(p, self.segments)
             if len(d) and d.min() < PERSON_RADIUS + 0.1:
                 continue
             if len(self.segments) and segment_blocked(np.array([x, y]), p, self.segments, 0.06):
                 continue
-            line = np.array([[x, y, p[0], p[1]]])
-            if any(seg_distance(np.asarray(q), line)[0][0] < 2 * PERSON_RADIUS for q in others):
-                continue  # someone stands there, or between it and the robot
-            spots.append((p, a))
-        if spots and helper is not None:
-            ok = reachable(helper, [p for p, _a in spots], self.segments, discs=[(np.array([x, y]), ROBOT_RADIUS)])
-            spots = [s for s, k in zip(spots, ok) if k] or spots
-        if spots:
-            p, a = spots[0]
+            free.append((p, a))
+            line = np.array([[*(np.array([x, y]) + ROBOT_RADIUS * u), *p]])  # from the base's edge
+            if not any(seg_distance(np.asarray(q), line)[0][0] < 2 * PERSON_RADIUS for q in others):
+                clear.append((p, a))
+        for spots in (clear, free):
+            if spots and helper is not None:
+                ok = reachable(helper, [p for p, _a in spots], self.segments, discs=[(np.array([x, y]), ROBOT_RADIUS)])
+                spots = [s for s, k in zip(spots, ok) if k]
+            if spots:
+                p, a = spots[0]
+                return (float(p[0]), float(p[1])), float(wrap_angle(a + np.pi))
+        if clear or free:  # none the helper can walk to (as far as the plan knows)
+            p, a = (clear or free)[0]
             return (float(p[0]), float(p[1])), float(wrap_angle(a + np.pi))
         return (x + reach * np.cos(th), y + reach * np.sin(th)), float(wrap_angle(th + np.pi))
 
@@ -502,8 +513,15 @@ class SimWorld:
         if not isinstance(person.behaviour, GoTo) and r["touch_t"] is None:
             # come from where you are, around walls and furniture (GoTo plans the path)
             person.behaviour = GoTo(r["goal"], r["face"], speed=0.8)
-        if isinstance(person.behaviour, GoTo) and person.behaviour.done and r["touch_t"] is None:
-            r["touch_t"] = self.t + 1.0
+        if isinstance(person.behaviour, GoTo) and r["touch_t"] is None:
+            # there, or held up within reach (someone in the way): a hand reaches out all the same
+            moved = np.linalg.norm(person.xy - r.setdefault("last_xy", person.xy)) > 0.05
+            if moved:
+                r["last_xy"], r["still_t"] = person.xy, self.t
+            held_up = self.t - r.setdefault("still_t", self.t) > HELD_UP_S and \
+                np.linalg.norm(person.xy - self._pose[:2]) <= TOUCH_REACH_M
+            if person.behaviour.done or held_up:
+                r["touch_t"] = self.t + 1.0
         if r["touch_t"] is not None and self.t >= r["touch_t"]:
             self.touch_head()
             if isinstance(r["old"], WaypointWalker):  # back to its walk, round the walls
@@ -544,7 +562,8 @@ class SimWorld:
             if not person.present or self.people_paused:
                 continue
             speed, yaw = person.behaviour.step(person.state, dt, ctx)
-            person.state = advance(person.state, speed, yaw, dt, self.segments)
+            discs = [(self._pose[:2], ROBOT_KEEP_PASSING_M)] + [(q.xy, PEOPLE_KEEP_M) for q in self.people if q is not person and q.present]
+            person.state = advance(person.state, speed, yaw, dt, self.segments, discs)
             self._pose_person(person)
         self._pose_robot()
         if self.obstacle_contacts():
