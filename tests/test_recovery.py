@@ -308,9 +308,10 @@ def test_the_helper_who_walked_past_a_bystander_to_the_front_is_taken():
     try:
         world = app.world
         bystander = world.spawn_person(*at(2.19, 0.63), yaw=th + 2.19 + math.pi)
-        # the helper's walk in 1001 (bearing, distance), passing behind the bystander and round the base
-        path = [at(b, d) for b, d in ((1.86, 2.42), (2.03, 1.13), (1.9, 0.9), (1.66, 0.7), (1.29, 0.58), (0.82, 0.56),
-                                      (0.41, 0.66), (0.13, 0.83), (0.0, 0.94))]
+        # the helper's walk in 1001 (bearing, distance), passing behind the bystander and round the
+        # base (there 0.56 m from its centre; people now keep 0.75 m)
+        path = [at(b, d) for b, d in ((1.86, 2.42), (2.03, 1.13), (1.9, 0.9), (1.66, 0.8), (1.29, 0.8), (0.82, 0.8),
+                                      (0.41, 0.85), (0.13, 0.9), (0.0, 0.94))]
         helper = world.spawn_person(*path[0], yaw=th)
         step(app, 0.5)
         walk = WaypointWalker(path, 0.8, loop=False, turn_pause_s=0.0)

@@ -461,7 +461,11 @@ def reachable(start, points, segments: np.ndarray, radius: float = PERSON_RADIUS
     return [bool(own) and label(p) == own for p in pts]
 
 
-ROBOT_KEEP_PASSING_M = 0.57  # walkers' centres stay this far from the base's: a body's width and 0.1 m more
+# walkers' centres stay this far from the base's: a front gap of 0.59 m, just outside the robot's
+# own minimum distance (0.5 m), so nobody closes inside it by their own walking (people keep a
+# social distance from a robot; 1000: the target, walking back at the robot, pressed up to a gap
+# of 0.41 m at 0.57 and stood there while the base stood)
+ROBOT_KEEP_PASSING_M = 0.75
 PEOPLE_KEEP_M = 0.35  # ... and from each other's: two people brushing past, shoulder to shoulder
 
 
