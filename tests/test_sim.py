@@ -263,3 +263,28 @@ def test_people_walk_round_each_other_and_the_robot_not_through():
         assert all(w.person(i).behaviour.done for i in (a, b, c))
     finally:
         w.close()
+
+
+def test_held_up_in_a_narrow_corridor_a_walker_squeezes_past_the_robot():
+    """Generated layout 1004: a corridor 1.43 m wide, the robot standing 0.2 m off its middle; the
+    target walking back could not keep 0.75 m from the base's centre past it, and stood there to the
+    400 s cap. Getting nowhere for 2 s, a walker squeezes past (bodies never overlap) and gets on."""
+    from follower.sim.people import PERSON_RADIUS, ROBOT_RADIUS
+
+    corridor = {"walls": [[-4, 0.717, 4, 0.717], [-4, -0.717, 4, -0.717], [-4, -0.717, -4, 0.717], [4, -0.717, 4, 0.717]],
+                "robot": {"x": 0.0, "y": -0.2}}
+    w = SimWorld(Profile(), corridor, seed=0)
+    try:
+        walk = WaypointWalker([(-3.0, 0.1), (3.0, 0.1)], speed=0.45)
+        pid = w.spawn_person(-3.0, 0.1, 0.0, behaviour=walk)
+        robot = np.array(w.robot_pose()[:2])
+        closest = np.inf
+        for _ in range(int(30 / DT)):
+            w.step(DT)
+            closest = min(closest, float(np.linalg.norm(w.person(pid).xy - robot)))
+            if walk.done:
+                break
+        assert walk.done
+        assert PERSON_RADIUS + ROBOT_RADIUS <= closest < 0.75  # squeezed past, never through
+    finally:
+        w.close()

@@ -15,6 +15,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,6 +70,11 @@ SHOE_LINKS = (11, 14)
 NEAR, FAR = 0.05, 12.0
 OBSTACLE_GROUP = 8  # pybullet collision group of walls and furniture
 PERSON_GROUP = 16  # ... and of people: the range sensors see both (not the robot itself)
+HELD_M = 0.25  # a walker who got no further than this ...
+SQUEEZE_AFTER_S = 2.0  # ... in this long squeezes past the base or whoever is in the way ...
+SQUEEZE_FOR_S = 3.0  # ... for this long
+SQUEEZE_ROBOT_M = ROBOT_RADIUS + PERSON_RADIUS + 0.02  # ... its centre this near the base's (bodies all but touching)
+SQUEEZE_PEOPLE_M = 0.3  # ... and this near another's (turned sideways)
 TOUCH_REACH_M = 1.2  # the scripted helper touches the head from this near the base's centre ...
 HELD_UP_S = 2.0  # ... once it has stood this long short of its spot (someone or something in the way)
 
@@ -174,6 +180,8 @@ class SimWorld:
         self._touch_pending = False
         self.spoken: list[str] = []
         self._responder: dict | None = None
+        self._held: dict[int, deque[tuple[float, np.ndarray]]] = {}  # per person walking: where, over SQUEEZE_AFTER_S
+        self._squeeze_until: dict[int, float] = {}  # ... and until when they squeeze past
         self._render_cache: list | None = None  # [step, rgb, depth | None, seg]
         self._z_top: tuple[int, np.ndarray] | None = None  # (step, top camera's z-depth)
         self._pix_grid: tuple[np.ndarray, np.ndarray] | None = None  # pixel-centre offsets, for reprojection
@@ -562,7 +570,20 @@ class SimWorld:
             if not person.present or self.people_paused:
                 continue
             speed, yaw = person.behaviour.step(person.state, dt, ctx)
-            discs = [(self._pose[:2], ROBOT_KEEP_PASSING_M)] + [(q.xy, PEOPLE_KEEP_M) for q in self.people if q is not person and q.present]
+            # held up for SQUEEZE_AFTER_S (no way round in a narrow corridor): squeeze past
+            pid = person.person_id
+            track = self._held.setdefault(pid, deque())
+            if speed <= 0.05:
+                track.clear()  # standing by choice
+            else:
+                track.append((self.t, person.xy))
+                while track and track[0][0] < self.t - SQUEEZE_AFTER_S:
+                    track.popleft()
+                if self.t - track[0][0] > SQUEEZE_AFTER_S - 2 * dt and np.linalg.norm(person.xy - track[0][1]) < HELD_M:
+                    self._squeeze_until[pid] = self.t + SQUEEZE_FOR_S  # walking, and got nowhere
+            squeeze = self.t < self._squeeze_until.get(pid, -1.0)
+            keep_robot, keep_people = (SQUEEZE_ROBOT_M, SQUEEZE_PEOPLE_M) if squeeze else (ROBOT_KEEP_PASSING_M, PEOPLE_KEEP_M)
+            discs = [(self._pose[:2], keep_robot)] + [(q.xy, keep_people) for q in self.people if q is not person and q.present]
             person.state = advance(person.state, speed, yaw, dt, self.segments, discs)
             self._pose_person(person)
         self._pose_robot()
