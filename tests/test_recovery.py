@@ -244,6 +244,14 @@ def _walk_to(app, pid, goal, speed, limit_s=20.0):
     raise AssertionError(f"{pid} never got to {goal}: the test does not test what it says")
 
 
+def _touch_takes(app, ran, helper, other):
+    """Touch the head and tick 6 s: Retarget ran and took ``helper``, not ``other``."""
+    app.world.touch_head()
+    ran = ran + step(app, 6.0)
+    assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+    assert app.blackboard(keys.TARGET_ID) == helper != other
+
+
 def _walk_up_touch_and_leave(app, helper, spot, leave_to):
     """The helper walks to ``spot``, stands 1 s, touches the head and walks off to ``leave_to``
     (the sim's scripted helper does the same); ticks through it all, then 6 s more."""
@@ -330,10 +338,7 @@ def test_the_helper_who_walked_past_a_bystander_to_the_front_is_taken():
         ran += step(app, 0.4)
         world.set_present(bystander, True)
         ran += step(app, 1.2)
-        world.touch_head()
-        ran += step(app, 6.0)
-        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
-        assert app.blackboard(keys.TARGET_ID) == helper != bystander
+        _touch_takes(app, ran, helper, bystander)
     finally:
         app.shutdown()
 
@@ -350,10 +355,7 @@ def test_of_two_who_walked_up_and_stopped_the_helper_is_taken(case):
         ran = _walk_to(app, helper, at(*h1), 0.8)
         ran += _walk_to(app, walker, at(*w1), 1.2, limit_s=5.0)  # stops after the helper did
         ran += step(app, wait)
-        world.touch_head()
-        ran += step(app, 6.0)
-        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
-        assert app.blackboard(keys.TARGET_ID) == helper != walker
+        _touch_takes(app, ran, helper, walker)
     finally:
         app.shutdown()
 
