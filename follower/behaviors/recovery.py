@@ -683,9 +683,10 @@ class Retarget(Leaf):
             return Status.SUCCESS
         if near:
             walked = [tr for tr in near if tr.track_id in answer.walked_up]
-            pool = walked or _answerers(near, st) or near
+            standing = _answerers(near, st)
+            pool = walked or standing or near
             # whoever could have touched: of two or more, the lost target if clearly they (1036)
-            could = {tr.track_id: tr for tr in walked + _answerers(near, st)}
+            could = {tr.track_id: tr for tr in walked + standing}
             liked = c.tracker.most_like_target(list(could)) if len(could) > 1 else None
             pick = could[liked] if liked is not None else min(pool, key=lambda tr: abs(tr.center[0] - c.profile.camera.width / 2.0))
             c.tracker.lock(pick.track_id)
