@@ -127,6 +127,12 @@ class TrackerConfig(_Section):
     # identity (tracker.py docstring): where a person can be, margins against look-alikes
     max_human_speed_mps: float = Field(1.5, gt=0.0, le=10.0)  # grows the 3-D gates with time unseen
     xy_gate_m: float = Field(0.4, gt=0.0, le=10.0)  # depth-position gate around a track's prediction
+    # ... and along the camera's line of sight, where depth is precise (a box's centre is not): a
+    # person 0.3 m nearer the camera than the target, in one box with it, is someone else
+    range_gate_m: float = Field(0.2, gt=0.0, le=10.0)
+    # how far a person strays from their predicted path in a short gap: 0.5 * a * t^2 (plus a
+    # velocity error), not max_human_speed_mps * t (nobody goes from standing to 1.5 m/s at once)
+    max_human_accel_mps2: float = Field(3.0, gt=0.0, le=50.0)
     coast_s: float = Field(1.0, ge=0.0, le=10.0)  # longest extrapolation on the odometry-frame velocity
     negative_gallery_size: int = Field(200, ge=1, le=10000)  # features of people seen beside the target
     negative_ratio: float = Field(0.8, gt=0.0, le=1.0)  # re-lock only if d_target <= ratio * d_negative

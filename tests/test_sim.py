@@ -288,3 +288,29 @@ def test_held_up_in_a_narrow_corridor_a_walker_squeezes_past_the_robot():
         assert PERSON_RADIUS + ROBOT_RADIUS <= closest < 0.75  # squeezed past, never through
     finally:
         w.close()
+
+
+def test_a_doorway_is_as_wide_as_the_layout_says_and_corners_are_closed():
+    """Walls are 0.1 m thick boxes round their lines; they run on past an end only into a corner.
+    Before, every end ran 5 cm on, so a 0.8 m doorway was 0.7 m between its jambs and the base
+    touched a jamb it had room to pass (generated layout 1031: 7 contact steps)."""
+    # a room 4 x 3 with a 0.8 m doorway in the right wall, from y = 1.0 to 1.8
+    walls = [[0, 0, 4, 0], [4, 0, 4, 1.0], [4, 1.8, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0]]
+    w = SimWorld(Profile(), {"name": "door", "walls": walls, "robot": {"x": 1, "y": 1.5}}, seed=0)
+    try:
+        p, cid = w.p, w.client
+        hits = [p.rayTest((4.0, y, 0.5), (4.0, y + 2.0, 0.5), physicsClientId=cid)[0] for y in (1.4,)]
+        down = p.rayTest((4.0, 1.4, 0.5), (4.0, -1.0, 0.5), physicsClientId=cid)[0]
+        # along the wall's line from the doorway's middle: the jambs' faces at the layout's ends
+        assert abs(hits[0][3][1] - 1.8) < 0.005 and abs(down[3][1] - 1.0) < 0.005
+        for a, b in (((3.9, 0.1), (4.2, -0.2)), ((0.1, 2.9), (-0.2, 3.2)), ((0.1, 0.1), (-0.2, -0.2))):
+            assert p.rayTest((*a, 0.5), (*b, 0.5), physicsClientId=cid)[0][0] >= 0, f"corner {a} open"
+        # the base (radius 0.25) in the doorway's middle, 0.15 m from either jamb line: no contact
+        w.set_robot_pose(4.0, 1.4, 0.0)
+        assert w.obstacle_contacts() == []
+        w.set_robot_pose(4.0, 1.3, 0.0)  # 0.3 m from the jamb at 1.0: still none (the old 5 cm made it 0.25)
+        assert w.obstacle_contacts() == []
+        w.set_robot_pose(4.0, 1.24, 0.0)
+        assert w.obstacle_contacts() != []
+    finally:
+        w.close()

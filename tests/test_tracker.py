@@ -119,7 +119,9 @@ def run(people, n, cam_yaws=None, wall=None, seed=0, compensate=True, tracker=No
         img, dets, truth = render(people, k, cam_yaws[k - start], rng, wall)
         if with_xy:
             dets = [replace(d, xy=_odom_xy(people[truth[i]].path[k], rng)) for i, d in enumerate(dets)]
-        ego = EgoMotion(cam_yaws[k - start] - cam_yaws[k - start - 1], 0.0) if (compensate and k > start) else None
+        turn = cam_yaws[k - start] - cam_yaws[k - start - 1] if (compensate and k > start) else 0.0
+        # with depth, the camera's place too (the robot at the origin): the gates along the line of sight
+        ego = EgoMotion(turn, 0.0, origin=(0.0, 0.0)) if with_xy else EgoMotion(turn, 0.0) if (compensate and k > start) else None
         tracks = trk.update(dets, img, k / FPS, ego)
         if looks and trk.target_id is not None and trk.target() is None:
             trk.looked_around()
@@ -957,3 +959,75 @@ def test_most_like_target_picks_the_lost_target_of_two_not_a_twin(other):
     got = trk.most_like_target([new, back])
     assert got == (back if other == "stranger" else None)
     assert trk.most_like_target([back]) is None  # one person alone: no tie to break
+
+
+def _merged_crossing(cfg: dict, seed: int, enter: float = 0.5) -> tuple[list[int | None], list, list]:
+    """1046: a twin walks across 0.35 m in front of the standing target, from bearing ``enter``
+    (0.5: seen apart first; 0.3: stepping into view already in one box with the target, as in
+    1046, where the twin came round the robot's side). While their boxes overlap the detector
+    gives one box over both, its depth position sliding from the target's to the twin's as the
+    twin covers more of it (the nearest surface wins the median); hidden, the target gives no
+    box. Returns per frame the person the target's id is on (by box), the target's reported
+    place and the twin's true place."""
+    n = 70
+    tgt = [(0.0, 2.0)] * n
+    steps = int(round(30 * (enter + 0.5)))
+    twin: list = [None] * (45 - steps) + linear(enter, -0.5, 1.65, 1.65, steps) + [None] * (n - 45)
+    people = [Person(RED, BLUE, tgt), Person(RED, BLUE, twin)]
+    rng = np.random.default_rng(seed)
+    trk = Tracker(TrackerConfig(embedder="cnn", **cfg), OnnxEmbedder(REID_MODEL), CAM)
+    on, placed, twin_xy = [], [], []
+    for k in range(n):
+        img, dets, truth = render(people, k, 0.0, rng, None)
+        xy = {pid: _odom_xy(people[pid].path[k], rng) for pid in truth.values()}
+        dets = [replace(d, xy=xy[truth[i]]) for i, d in enumerate(dets)]
+        owner = dict(truth)
+        if len(dets) == 2:
+            a, b = (dets[0], dets[1]) if truth[0] == 0 else (dets[1], dets[0])
+            cover = max(0.0, min(a.box[2], b.box[2]) - max(a.box[0], b.box[0])) / (a.box[2] - a.box[0])
+            if cover > 0.0:  # one box over both, its depth sliding to the twin's
+                w = min(1.0, 2.0 * cover)
+                box = (min(a.box[0], b.box[0]), min(a.box[1], b.box[1]), max(a.box[2], b.box[2]), max(a.box[3], b.box[3]))
+                slid = tuple((1.0 - w) * np.asarray(a.xy) + w * np.asarray(b.xy))
+                dets, owner = [Detection(box, a.score, slid)], {0: 0 if w < 0.5 else 1}
+        trk.update(dets, img, k / FPS, EgoMotion(origin=(0.0, 0.0)))
+        tg = trk.target()  # what the robot follows (nobody while a contest is on)
+        on.append(None if tg is None else owner.get(next((i for i, d in enumerate(dets) if _iou(tg.box, d.box) > 0.5), -1)))
+        placed.append(None if tg is None else tg.xy)
+        twin_xy.append(None if twin[k] is None else (twin[k][1] * np.cos(twin[k][0]), twin[k][1] * np.sin(twin[k][0])))
+    return on, placed, twin_xy
+
+
+@needs_reid
+@pytest.mark.parametrize("enter", [
+    0.5,
+    pytest.param(0.3, marks=pytest.mark.xfail(strict=True, reason=(
+        "known gap (issue #15): a twin stepping into view already in one box with the target slides "
+        "the box's depth onto its own by less per frame than the gates' noise margin "
+        "(range_gate_m 0.2 m; 0.1 m catches it, but refuses the target on 3 cm depth noise)"))),
+])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_twin_crossing_in_front_in_one_box_with_the_target_is_never_followed(seed, enter):
+    """The target's fixes may not slide 0.35 m along the line of sight in a few frames (that is
+    1.5 m/s from standing), and a box over both moves neither track: the box is the twin's once
+    its depth is, the target waits behind it and is followed again where it stood."""
+    on, placed, twin_xy = _merged_crossing({}, seed, enter)
+    assert on[10] == 0, "the target is followed before the crossing"
+    for k, (who, xy) in enumerate(zip(on, placed)):
+        assert who != 1, f"frame {k}: the target's id is on the twin"
+        if xy is not None:
+            assert np.hypot(xy[0] - 2.0, xy[1]) < 0.3, f"frame {k}: the target is placed at {np.round(xy, 2)}, the twin's place"
+    assert on[-1] == 0, "the target is not followed again after the crossing"
+
+
+@needs_reid
+def test_gated_as_before_the_sliding_box_takes_the_target(monkeypatch):
+    """The scene tests the rules: gated as before (0.4 m round the last fix, human speed from
+    the first frame unseen) and with tracks moved by boxes over two people, the target's id
+    slides onto the twin."""
+    import follower.perception.tracker as tracker_mod
+
+    monkeypatch.setattr(tracker_mod.Tracker, "FIXES_FROM_CONTESTED", True)
+    monkeypatch.setattr(tracker_mod.Tracker, "LOST_TARGET_CONTESTS", False)
+    on, placed, _ = _merged_crossing({"range_gate_m": 10.0, "max_human_accel_mps2": 50.0}, 0)
+    assert 1 in on or any(xy is not None and np.hypot(xy[0] - 2.0, xy[1]) >= 0.3 for xy in placed)

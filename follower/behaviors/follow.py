@@ -153,9 +153,8 @@ class Track(Leaf):
         c = self.c
         assert c is not None
         cam = (state.theta + frame.head_yaw, frame.head_pitch)
-        ego = None
-        if self._last_cam is not None:
-            ego = self._ego_motion(d_yaw=float(wrap_angle(cam[0] - self._last_cam[0])), d_pitch=cam[1] - self._last_cam[1])
+        turned = (float(wrap_angle(cam[0] - self._last_cam[0])), cam[1] - self._last_cam[1]) if self._last_cam is not None else (0.0, 0.0)
+        ego = self._ego_motion(d_yaw=turned[0], d_pitch=turned[1], origin=(state.x, state.y))  # the base's place: the camera's, to a few cm
         self._last_cam = cam
         dets = c.detector.detect(frame.image)
         depth = c.robot.depth.read_latest(c.profile.camera.max_frame_age_s)

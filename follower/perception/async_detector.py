@@ -193,8 +193,8 @@ class PredictingTracker:
                 seq = getattr(meta, "seq", -1)
                 ft = next((tt for sq, tt in reversed(self._submitted) if sq == seq), float(t))
             ft = float(ft)
-            acc = None
-            if ego is not None and (self._ego[0] or self._ego[1]):
+            acc = None  # the turn since the frame last handed over, and where the camera is now
+            if ego is not None:
                 acc = replace(ego, d_yaw=self._ego[0], d_pitch=self._ego[1]) if hasattr(ego, "__dataclass_fields__") else ego
             self._ego = [0.0, 0.0]
             self._last_tracks = self.inner.update(list(detections), img if img is not None else image, ft, acc)

@@ -47,6 +47,7 @@ class PlanarMotion:
         self._fixes: deque[tuple[float, float, float]] = deque(maxlen=32)
         self.velocity = np.zeros(2)
         self.fitted = False  # the velocity was fitted to fixes (not zero for want of them)
+        self.smoothed = np.zeros(2)  # the fitted line's place at the latest fix (that fix without a fit)
 
     def __bool__(self) -> bool:
         return bool(self._fixes)
@@ -67,11 +68,14 @@ class PlanarMotion:
             self._fixes.popleft()
         a = np.asarray(self._fixes)
         self.fitted = len(a) >= 3 and a[-1, 0] - a[0, 0] >= 0.15
+        self.smoothed = a[-1, 1:].copy()
         if not self.fitted:
             self.velocity = np.zeros(2)
             return
         tt = a[:, 0] - a[:, 0].mean()
-        v = (tt @ (a[:, 1:] - a[:, 1:].mean(axis=0))) / max(float(tt @ tt), 1e-9)
+        mean = a[:, 1:].mean(axis=0)
+        v = (tt @ (a[:, 1:] - mean)) / max(float(tt @ tt), 1e-9)
+        self.smoothed = mean + v * tt[-1]
         speed = float(np.hypot(*v))
         self.velocity = v * (min(speed, self.max_speed) / speed) if speed > 1e-9 else np.zeros(2)
 
@@ -79,11 +83,13 @@ class PlanarMotion:
         self._fixes = deque(other._fixes, maxlen=other._fixes.maxlen)
         self.velocity = other.velocity.copy()
         self.fitted = other.fitted
+        self.smoothed = other.smoothed.copy()
 
     def clear(self) -> None:
         self._fixes.clear()
         self.velocity = np.zeros(2)
         self.fitted = False
+        self.smoothed = np.zeros(2)
 
     def region(self, t: float, margin: float, coast_s: float, grace_s: float = 0.0) -> tuple[np.ndarray, float] | None:
         """``(centre, radius)`` of where the person can be at ``t``; ``None`` without a fix.

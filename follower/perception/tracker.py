@@ -42,11 +42,15 @@ Per update:
 
 **Where people can be (3-D gating).** Detections may carry their odometry-frame position from
 depth (``Detection.xy``). Each track keeps its fixes and a velocity (:class:`PlanarMotion`); a
-detection farther than ``xy_gate_m + max_human_speed_mps * (time unmatched)`` from the track's
-predicted position cannot match it in either stage (a look-alike crossing 0.5 m in front does not
-take the target's box, however much the boxes overlap), and a candidate outside the target's
-region (its last position coasted on its velocity for at most ``coast_s``, the same radius) is
-not the target. Without ``xy`` (no depth) these gates are open and the image-only rules decide.
+detection farther than ``xy_gate_m`` plus how far the person can have strayed while unmatched
+from the track's predicted position (the line fitted to its fixes, coasted on its velocity for
+at most ``coast_s``) cannot match it in either stage (a look-alike crossing 0.5 m in front does
+not take the target's box, however much the boxes overlap), and a candidate outside the
+target's region (the same test) is not the target. With the camera's position
+(``EgoMotion.origin``) the margin along the line of sight is ``range_gate_m``; straying is
+bounded by ``max_human_speed_mps`` and, while the velocity is fitted, by
+``max_human_accel_mps2`` (:meth:`Tracker._admits`). A contested detection (over two people)
+gives no depth fix. Without ``xy`` (no depth) these gates are open and the image-only rules decide.
 
 **What the target wears.** Every box's clothes' colours are measured
 (:mod:`follower.perception.clothes`, ``tracker.clothes_colour``); the target's go into a
@@ -117,14 +121,17 @@ class TrackerEvent:
 
 @dataclass(frozen=True)
 class EgoMotion:
-    """Change of the camera's orientation since the previous :meth:`Tracker.update`.
+    """Change of the camera's orientation since the previous :meth:`Tracker.update`, and where it is.
 
     ``d_yaw``: rotation about the vertical (head yaw + base rotation), positive = turned left.
     ``d_pitch``: head pitch change, positive = looking further down. Radians.
+    ``origin``: the camera's odometry-frame position (m), the frame of ``Detection.xy``; with it
+    the 3-D gates are tight along the line of sight (see ``tracker.range_gate_m``).
     """
 
     d_yaw: float = 0.0
     d_pitch: float = 0.0
+    origin: tuple[float, float] | None = None
 
 
 def _xyxy_to_z(b: np.ndarray) -> np.ndarray:
@@ -288,6 +295,12 @@ class Tracker:
     DUPLICATE_IOU = 0.8  # a lost track this close to a matched one is the same person
     AMBIGUITY_HOLD_S = 0.5  # an ambiguity missing for one or two frames is the same ambiguity
     EVENTS_KEPT = 64
+    # a box over two people has the depth of either (whichever covers more of it): it moves
+    # neither's track, or a track slides onto the other person's place (1046)
+    FIXES_FROM_CONTESTED = False
+    # a box over the place the lost target was last seen may hold it too, hidden behind whoever
+    # the box is of: while its track lives, the target counts among the tracks a box overlaps
+    LOST_TARGET_CONTESTS = True
 
     def __init__(self, cfg: TrackerConfig, embedder: Embedder, camera: CameraInfo, auto_lock: bool = True) -> None:
         self.cfg = cfg
@@ -311,6 +324,7 @@ class Tracker:
         self._asked_ambiguity: Ambiguity | None = None  # the ambiguity it asked for help over, if any
         self._contest: Contest | None = None  # while a look-alike overlaps the target: who is who
         self._frame_dt = 0.0  # time between the last two updates
+        self._origin: np.ndarray | None = None  # the camera's odometry-frame position this update
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
         # what changed whom it follows, newest last (``eval follow --trace`` reads it)
         self.events: deque[TrackerEvent] = deque(maxlen=self.EVENTS_KEPT)
@@ -325,6 +339,8 @@ class Tracker:
         self._frame += 1
         H_img, W_img = image.shape[:2]
         self._image_wh = (W_img, H_img)
+        origin = getattr(ego, "origin", None)
+        self._origin = None if origin is None else np.asarray(origin, dtype=np.float64)
         fr = self._frame_data(detections, t)
         self._predict_all(t, ego, W_img, H_img)  # 1-2
         target = self._find(self.target_id)
@@ -590,7 +606,8 @@ class Tracker:
                     fr.easy_track[i] = j
         # a detection is contested when it overlaps another detection or several live tracks: its
         # crop may show two people, so the target takes it only if the gallery recognises it
-        live = np.array([tr.state == CONFIRMED and tr.time_since_update <= 2 for tr in self._tracks], dtype=bool)
+        live = np.array([tr.state == CONFIRMED and (tr.time_since_update <= 2 or (self.LOST_TARGET_CONTESTS and tr.track_id == self.target_id))
+                         for tr in self._tracks], dtype=bool)
         n_near = (iou_dt[:, live] > 0.2).sum(axis=1) if n and len(live) else np.zeros(n, dtype=int)
         fr.contested = (fr.covered > 0.2) | (n_near >= 2)
 
@@ -601,12 +618,41 @@ class Tracker:
         if not has.any():
             return ok
         for j, tr in enumerate(self._tracks):
-            r = tr.motion.region(fr.t, self.cfg.xy_gate_m, self.cfg.coast_s, grace_s=self._frame_dt)
-            if r is None:
-                continue
-            centre, radius = r
-            d = np.hypot(fr.xy[has, 0] - centre[0], fr.xy[has, 1] - centre[1])
-            ok[j, has] = d <= radius
+            ok[j, has] = self._admits(tr.motion, fr.xy[has], fr.t, self.cfg.xy_gate_m, grace_s=self._frame_dt)
+        return ok
+
+    VELOCITY_ERROR_MPS = 0.3  # how wrong a fitted walking velocity may be
+
+    def _admits(self, m: PlanarMotion, pts: np.ndarray, t: float, margin: float, grace_s: float = 0.0) -> np.ndarray:
+        """Mask of odometry-frame points ``pts`` (N, 2) where the person moving as ``m`` can be at ``t``.
+
+        Around their last fix coasted on its velocity (for at most ``coast_s``): within ``margin``
+        plus how far they can have strayed in the time unseen beyond ``grace_s``, and, with the
+        camera's position known, within ``range_gate_m`` plus the same along the line of sight.
+        Having strayed is bounded by the speed limit, and while the velocity is a fit to recent
+        fixes also by the acceleration limit: someone standing 0.3 m behind a crosser does not
+        reach the crosser's place in a frame (1046: the crosser, 0.35 m in front of the target
+        and in one box with it, slid the target's fixes onto theirs at 1.5 m/s and took the box).
+        """
+        last = m.last
+        if last is None:
+            return np.ones(len(pts), dtype=bool)
+        t0 = last[0]
+        gap = max(0.0, t - t0)
+        # from the fitted line, not the last fix: fixes that slide a little each frame (a box
+        # turning into someone else's) drag a line less than they drag the last fix
+        centre = m.smoothed + m.velocity * min(gap, self.cfg.coast_s)
+        g = max(0.0, gap - grace_s)
+        reach = self.cfg.max_human_speed_mps * g
+        if m.fitted and gap <= self.cfg.coast_s:
+            reach = min(reach, self.VELOCITY_ERROR_MPS * g + 0.5 * self.cfg.max_human_accel_mps2 * g * g)
+        d = np.asarray(pts, dtype=np.float64).reshape(-1, 2) - centre
+        ok = np.hypot(d[:, 0], d[:, 1]) <= margin + reach
+        if self._origin is not None:
+            ray = centre - self._origin
+            n = float(np.hypot(*ray))
+            if n > 1e-6:
+                ok &= np.abs(d @ (ray / n)) <= self.cfg.range_gate_m + reach
         return ok
 
     def _embed(self, fr: _Frame, image: np.ndarray) -> None:
@@ -736,7 +782,7 @@ class Tracker:
             self._kf_update(tr, fr.boxes[i], fr.scores[i])
             tr.det_box = fr.boxes[i].copy()
             tr.det_xy = fr.det_xy(i)
-            if tr.det_xy is not None:
+            if tr.det_xy is not None and (self.FIXES_FROM_CONTESTED or not fr.contested[i]):
                 tr.add_fix(fr.t, tr.det_xy)
             tr.time_since_update = 0
             tr.hits += 1
@@ -1047,7 +1093,8 @@ class Tracker:
         if r is None:
             return False
         d = float(np.hypot(xy[0] - r[0][0], xy[1] - r[0][1]))
-        return d <= r[1] and self._nearest_other(xy, t_first, {id(tr), *(id(o) for o in self._tracks if o.track_id == self.target_id)}) >= d + self.NEARER_M
+        inside = bool(self._admits(self._target_motion, np.array([xy]), t_first, self.cfg.xy_gate_m, grace_s=float("inf"))[0])
+        return inside and self._nearest_other(xy, t_first, {id(tr), *(id(o) for o in self._tracks if o.track_id == self.target_id)}) >= d + self.NEARER_M
 
     def _nearest_other(self, xy: tuple[float, float], t: float, exclude: set[int]) -> float:
         """Distance from ``xy`` to the nearest place where a live, confirmed person (not in
@@ -1079,11 +1126,7 @@ class Tracker:
         """Whether a person at ``xy`` can be the target (True without depth, or without a fix)."""
         if xy is None:
             return True
-        r = self._target_motion.region(t, self.cfg.xy_gate_m, self.cfg.coast_s)
-        if r is None:
-            return True
-        centre, radius = r
-        return float(np.hypot(xy[0] - centre[0], xy[1] - centre[1])) <= radius
+        return bool(self._admits(self._target_motion, np.array([xy]), t, self.cfg.xy_gate_m)[0])
 
     def _clearly_apart(self, other: _Track, target: _Track) -> bool:
         """Whether ``other`` is surely not a second track on the target (then it is a negative)."""

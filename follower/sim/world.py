@@ -70,6 +70,28 @@ SHOE_LINKS = (11, 14)
 NEAR, FAR = 0.05, 12.0
 OBSTACLE_GROUP = 8  # pybullet collision group of walls and furniture
 PERSON_GROUP = 16  # ... and of people: the range sensors see both (not the robot itself)
+WALL_HALF_M = 0.05  # walls are boxes this thick either side of their line
+
+
+def _meets_another_end(walls, k: int, end: int, tol: float = 0.01) -> bool:
+    """Whether end ``end`` (0 or 1) of wall ``k`` is also an end of another, non-collinear wall
+    (a corner the two boxes must close between them)."""
+    x1, y1, x2, y2 = walls[k]
+    p = np.array([x1, y1] if end == 0 else [x2, y2], dtype=float)
+    u = np.array([x2 - x1, y2 - y1], dtype=float)
+    u /= max(float(np.hypot(*u)), 1e-12)
+    for j, (a1, b1, a2, b2) in enumerate(walls):
+        if j == k:
+            continue
+        v = np.array([a2 - a1, b2 - b1], dtype=float)
+        n = float(np.hypot(*v))
+        if n < 1e-6 or abs(float(u @ v) / n) > 0.99:
+            continue  # a wall along the same line does not make a corner
+        if min(np.hypot(*(p - (a1, b1))), np.hypot(*(p - (a2, b2)))) <= tol:
+            return True
+    return False
+
+
 HELD_M = 0.25  # a walker who got no further than this ...
 SQUEEZE_AFTER_S = 2.0  # ... in this long squeezes past the base or whoever is in the way ...
 SQUEEZE_FOR_S = 3.0  # ... for this long
@@ -206,17 +228,23 @@ class SimWorld:
         half = (hi - lo) / 2
         self.floor = self._box((c[0], c[1]), [half[0], half[1], 0.01], sc.floor_color, z0=-0.02)
         self.static_bodies = [self.floor]
-        for x1, y1, x2, y2 in sc.walls:
+        for k, (x1, y1, x2, y2) in enumerate(sc.walls):
             length = float(np.hypot(x2 - x1, y2 - y1))
             if length < 1e-6:
                 continue
             p = self.p
-            half_ext = [length / 2 + 0.05, 0.05, sc.wall_height / 2]
+            # a wall is WALL_HALF_M thick either side of its line; it runs on past an end only
+            # where another wall's end meets it there (closing the corner), not at a door jamb
+            # or free end (1031: 5 cm past each jamb made a 0.8 m doorway 0.7 m wide)
+            u = np.array([x2 - x1, y2 - y1]) / length
+            ext = [WALL_HALF_M if _meets_another_end(sc.walls, k, e) else 0.0 for e in (0, 1)]
+            centre = (np.array([x1, y1]) + np.array([x2, y2])) / 2 + u * (ext[1] - ext[0]) / 2
+            half_ext = [length / 2 + (ext[0] + ext[1]) / 2, WALL_HALF_M, sc.wall_height / 2]
             vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half_ext, rgbaColor=[*sc.wall_color, 1.0], physicsClientId=self.client)
             col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_ext, physicsClientId=self.client)
             q = p.getQuaternionFromEuler([0, 0, float(np.arctan2(y2 - y1, x2 - x1))])
             self.static_bodies.append(
-                p.createMultiBody(0, col, vis, [(x1 + x2) / 2, (y1 + y2) / 2, sc.wall_height / 2], q, physicsClientId=self.client)
+                p.createMultiBody(0, col, vis, [float(centre[0]), float(centre[1]), sc.wall_height / 2], q, physicsClientId=self.client)
             )
         for b in sc.boxes:
             self.static_bodies.append(self._box(b.center, [b.size[0] / 2, b.size[1] / 2, b.height / 2], b.color))
