@@ -98,11 +98,8 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
         condition=lambda blackboard: holding(blackboard, lost_timeout, amb_timeout),
         blackboard_keys=GUARD_KEYS,
     )
-    ask = Sequence(
-        "SpeakAndWaitForHeadTouch",
-        memory=True,
-        children=[Speak(text=rec.speech_text), WaitForHeadTouch(timeout_s=rec.head_touch_timeout_s), Retarget()],
-    )
+    wait = WaitForHeadTouch(timeout_s=rec.head_touch_timeout_s)
+    ask = Sequence("SpeakAndWaitForHeadTouch", memory=True, children=[Speak(text=rec.speech_text), wait, Retarget()])
     search = EternalGuard(
         name="SearchUnlessAmbiguous",
         child=RotateSearch(
@@ -119,7 +116,9 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
         blackboard_keys=GUARD_KEYS,
     )
     root = Selector("Follower", memory=False, children=[follow, hold, recover, StopBase("Idle")])
-    return py_trees.trees.BehaviourTree(root)
+    tree = py_trees.trees.BehaviourTree(root)
+    tree.add_post_tick_handler(lambda _tree: wait.watch())  # who walks up while asked, whichever branch ran
+    return tree
 
 
 def leaves(tree: py_trees.trees.BehaviourTree) -> list[py_trees.behaviour.Behaviour]:

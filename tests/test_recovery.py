@@ -474,3 +474,31 @@ def test_eval_recovery_writes_metrics_and_plot(tmp_path):
     assert m["trials"] == 1 and m["perception"] == "oracle" and m["wrong_person_rate"] == 0.0
     rec = m["records"][0]
     assert rec["reached_second_stage"] and rec["second_stage"]  # the scripted helper walked in and touched
+
+
+def test_a_helper_who_walked_up_while_the_robot_held_on_between_two_requests_is_taken(monkeypatch):
+    """1023: asked, the tree held on (a look-alike overlapped the target) and asked again; the
+    helper had walked up in front in between and stood 3.5 s before touching. Watched only while
+    WaitForHeadTouch ran, the walk-up went unseen, and a walker who came up later, nearer, beside
+    the base, was taken from its legs. The watch goes on while the request stands."""
+    import follower.tree as tree_mod
+
+    amb: dict = {"s": None}
+    monkeypatch.setattr(tree_mod, "ambiguous_s", lambda _bb: amb["s"])
+    app, th, at = _asked_with_depth()
+    try:
+        world = app.world
+        helper = world.spawn_person(*at(0.3, 3.5), yaw=th + 0.3 + math.pi)
+        walker = world.spawn_person(*at(-1.2, 2.0), yaw=th - 1.2 + math.pi)
+        step(app, 0.5)
+        amb["s"] = 0.0  # look-alikes the tracker cannot tell apart: hold on
+        ran = _walk_to(app, helper, at(0.0, 0.95), 0.8)
+        assert all("WaitForHeadTouch" not in r for r, *_ in ran[5:]), "the tree did not hold on"
+        amb["s"] = 10.0  # too long: ask again (no search among look-alikes)
+        ran = step(app, 1.0)
+        assert world.spoken.count(app.profile.recovery.speech_text) == 2 and any("WaitForHeadTouch" in r for r, *_ in ran)
+        ran += _walk_to(app, walker, at(-1.0, 0.8), 1.2)  # beside the base, out of view, nearer
+        ran += step(app, 0.5)  # the touch 2.7 s after the helper stopped (1023: 2.9 s)
+        _touch_takes(app, ran, helper, walker)
+    finally:
+        app.shutdown()

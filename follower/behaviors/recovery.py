@@ -539,10 +539,14 @@ class WaitForHeadTouch(Leaf):
     view will do (as without depth). Retarget takes whom this found (``helper``: an
     :class:`Answer`). FAILURE after ``timeout_s``.
 
-    [r] tracks, ambiguity (feedback only), robot_state  [w] command, helper
+    While a request stands (from the first ask until the touch is answered, the wait times out or
+    the target is seen) the walk-ups are watched on every tick, also those on which the tree held
+    on instead (:meth:`watch`, the tree's post-tick handler): asked again, the watch goes on.
+
+    [r] tracks, ambiguity (feedback only), robot_state, tick  [w] command, helper
     """
 
-    READS = (keys.TRACKS, keys.AMBIGUITY, keys.ROBOT_STATE)
+    READS = (keys.TRACKS, keys.AMBIGUITY, keys.ROBOT_STATE, keys.TICK)
     WRITES = (keys.COMMAND, keys.HELPER)
     LOOK_YAWS = (0.9, 1.8, -0.9, -1.8, 0.0)  # rad: the camera's 56 deg at each covers +-2.3 rad
     LOOK_HOLD_S = 1.5
@@ -559,17 +563,43 @@ class WaitForHeadTouch(Leaf):
         self._legs = HelperLegs(self.REACH_M)
         self._approaches = _Approaches()
         self._walked_up: tuple[int, ...] = ()
+        self._asking = False  # a request stands: who walks up is watched, this leaf ticked or not
+        self._fed_tick: Any = None
 
     def initialise(self) -> None:
         assert self.c is not None
         self._t0 = self.c.robot.now()
         self._touched_t = None
         self._looking = False
-        self._legs = HelperLegs(self.REACH_M)
-        self._approaches = _Approaches()
+        if not self._asking:  # a new request; asked again (the tree held on in between): the same watch
+            self._legs = HelperLegs(self.REACH_M)
+            self._approaches = _Approaches()
+        self._asking = True
         self._walked_up = ()
         self.bb.set(keys.HELPER, None)
         self.c.robot.head_touched()  # a touch latched before the request is no answer to it
+
+    def watch(self) -> None:
+        """Once per tree tick (the tree's post-tick handler): while a request stands, who walks up is
+        watched even on ticks another branch ran. 1023: asked, the tree held on while a look-alike
+        overlapped the target, and asked again; the helper had walked up in between and stood
+        3.5 s before touching, the watch restarted at the second request saw only a walker who
+        came up after it, and that walker was taken. The request ends when the target is seen."""
+        if not self._asking or self.c is None:
+            return
+        if self.c.tracker.target() is not None:
+            self._asking = False
+            return
+        tick = self.get(keys.TICK)
+        if tick is not None and tick != self._fed_tick:
+            self._feed()
+
+    def _feed(self) -> None:
+        self._fed_tick = self.get(keys.TICK)
+        st = _robot_state(self)
+        self._legs.feed(st)
+        if self._touched_t is None:
+            self._approaches.feed(self.get(keys.TRACKS) or [], st, self.c.robot.now())  # type: ignore[union-attr]
 
     def update(self) -> Status:
         c = self.c
@@ -577,9 +607,9 @@ class WaitForHeadTouch(Leaf):
         now = c.robot.now()
         st = _robot_state(self)
         tracks = self.get(keys.TRACKS) or []
-        self._legs.feed(st)
-        if self._touched_t is None:
-            self._approaches.feed(tracks, st, now)
+        tick = self.get(keys.TICK)
+        if tick is None or tick != self._fed_tick:
+            self._feed()
         if self._touched_t is None and c.robot.head_touched():
             self._touched_t = now
             self._walked_up = self._approaches.walked_up(tracks, st)
@@ -594,9 +624,11 @@ class WaitForHeadTouch(Leaf):
         self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now, found)))
         if found:
             self.feedback_message = "head touched"
+            self._asking = False
             return Status.SUCCESS
         if waited > self.timeout_s:
             self.feedback_message = f"no touch in {self.timeout_s:.0f} s"
+            self._asking = False
             return Status.FAILURE
         what = ("touched, looking at whoever walked up" if helper is not None else "touched, looking for a person") if self._touched_t is not None \
             else "waiting for a head touch"

@@ -153,7 +153,7 @@ class EchoSorter:
         return at_target, person, ok & ~at_target & ~person
 
 
-APPROACH_S = 3.0  # the helper's walk up to the base is looked for in this many seconds before the touch
+APPROACH_S = 6.0  # the helper's walk up to the base is looked for in this many seconds before the touch (1023: 3 s began after the helper had stopped)
 STOOD_S = 0.4  # ... and where nothing has moved for this long (the helper stopped to touch; a walker did not)
 LEGS_M = 0.4  # echoes this near the nearest one are the same person's legs
 STAY_M = 0.2  # after the touch: an echo that does not move this near the helper's place is them, standing
