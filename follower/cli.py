@@ -482,6 +482,9 @@ def eval_trace_cmd(
         m = summarise(file)
         console.print(f"{file}: {m['ticks']} ticks, {m['sim_time_s']:.1f} s; labels {m['labels']}; "
                       f"wrong-person ticks by cause {m['wrong_ticks_by_cause'] or 'none'}")
+        if m["wall_contact_steps"]:
+            t = m["wall_contact_times_s"]
+            console.print(f"wall contacts: {m['wall_contact_steps']} steps, in {len(t)} ticks from {t[0]:.1f} s to {t[-1]:.1f} s")
         if m["episodes"]:
             table = Table("start s", "end s", "ticks", "covers", "cause", "before", "d target m", "d covered m", "ambiguity", "leaves")
             for e in m["episodes"]:

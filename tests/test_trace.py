@@ -65,6 +65,7 @@ def test_a_traced_run_matches_its_metrics_tick_for_tick(tmp_path):
     assert s["ticks"] == len(rows) == sum(m["status_counts"]["Track"].values())
     assert s["labels"].get("right", 0) == m["right_person_ticks"] > 0
     assert s["wrong_person_ticks"] == m["wrong_person_ticks"]
+    assert s["wall_contact_steps"] == m["wall_contacts"]
     # the camera tracker locks the most central person on its first frame: the trace shows it
     locks = [e for r in rows for e in r["events"] if e["kind"] == "lock"]
     assert locks and locks[0]["track_id"] == next(r["followed"] for r in rows if r["followed"] is not None)
@@ -102,3 +103,19 @@ def test_a_suite_folder_adds_the_causes_up_over_its_runs(tmp_path):
     assert m["wrong_ticks_by_cause"] == {"lock": 2, "drift": 1}
     r = subprocess.run([sys.executable, "-m", "follower.cli", "eval", "trace", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "layout_1" in r.stdout and "layout_3" not in r.stdout
+
+
+def test_wall_contacts_are_counted_and_timed_and_old_traces_have_none(tmp_path):
+    rows = [_row(k / 15, "right") for k in range(30)]
+    for k, n in ((10, 2), (11, 1), (20, 1)):
+        rows[k]["contacts"] = n
+    path = tmp_path / "trace.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    s = summarise(path)
+    assert s["wall_contact_steps"] == 4 and s["wall_contact_times_s"] == [rows[10]["t"], rows[11]["t"], rows[20]["t"]]
+    out = CliRunner().invoke(cli_app, ["eval", "trace", str(path)])
+    assert out.exit_code == 0 and "wall contacts: 4 steps, in 3 ticks" in out.output, out.output
+    for r in rows:
+        r.pop("contacts", None)
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert summarise(path)["wall_contact_steps"] == 0

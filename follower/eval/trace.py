@@ -5,7 +5,8 @@ metrics: one JSON object per tick with the world's truth (robot pose, every pers
 followed box covers (:mod:`follower.eval.identity`'s rule), whom every confirmed track covers,
 the leaves ticked, the command sent and the safety rules that shaped it, the tracker's ambiguity
 and events (:class:`~follower.perception.tracker.TrackerEvent`), and after a head touch whom
-the sensors say touched it. ``follower eval trace FILE`` reads it back: each wrong-person
+the sensors say touched it, and the simulator steps in which the base touched a wall or
+furniture. ``follower eval trace FILE`` reads it back: each wrong-person
 episode with how it began (a re-acquisition, a head-touch lock, a contest, or the target's own
 track drifting onto someone else) and what the tree was doing. Kept in the project so that
 tracing a failure is one flag, not a script rebuilt each time.
@@ -36,6 +37,7 @@ class TraceLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = self.path.open("w")
         self._events_seen = 0  # the tracker's events_total when last written
+        self._contacts_seen = 0  # the world's contact_steps when last written
 
     def __call__(self, app) -> None:
         w = app.world
@@ -70,7 +72,10 @@ class TraceLog:
             "helper": _helper(app.blackboard(keys.HELPER)),
             "lost_for_s": _finite(app.blackboard(keys.LOST_FOR_S)),
             "events": [asdict(e) for e in new],
+            # simulator steps since the last row in which the base touched a wall or furniture
+            "contacts": int(getattr(w, "contact_steps", 0)) - self._contacts_seen,
         }
+        self._contacts_seen = int(getattr(w, "contact_steps", 0))
         self._fh.write(json.dumps(row) + "\n")
 
     def close(self) -> None:
@@ -200,11 +205,15 @@ def summarise(path: Path) -> dict[str, Any]:
     causes: dict[str, int] = {}
     for e in eps:
         causes[e.root] = causes.get(e.root, 0) + e.ticks
+    # when the base touched walls (traces from before the field have none)
+    touched = [r["t"] for r in rows if r.get("contacts")]
     return {
         "trace": str(path),
         "ticks": len(rows),
         "sim_time_s": rows[-1]["t"],
         "labels": counts,
+        "wall_contact_steps": sum(int(r.get("contacts") or 0) for r in rows),
+        "wall_contact_times_s": touched,
         "wrong_person_ticks": counts.get(WRONG, 0),
         "wrong_ticks_by_cause": causes,
         "episodes": [asdict(e) for e in eps],
