@@ -295,7 +295,8 @@ def test_adversarial_controllers_in_the_tree_never_touch_walls(scenario):
 def test_a_wall_end_in_the_lasers_blind_gap_is_remembered(prof):
     """Driving past a wall's end that slides out of the front laser's view into the 30-60 deg gap
     before the left laser: the base still stops short of it (no contact)."""
-    sc = {"walls": [[2.0, 0.27, 2.0, 3.0], [-1, -2, 4, -2], [4, -2, 4, 3.2], [4, 3.2, -1, 3.2], [-1, 3.2, -1, -2]], "robot": {"x": 0.0, "y": 0.0, "theta": 0.0}}
+    # the wall's end 0.22 m off the base's path: its box ends there (walls run on past a free end no more)
+    sc = {"walls": [[2.0, 0.22, 2.0, 3.0], [-1, -2, 4, -2], [4, -2, 4, 3.2], [4, 3.2, -1, 3.2], [-1, 3.2, -1, -2]], "robot": {"x": 0.0, "y": 0.0, "theta": 0.0}}
     filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
     with SimWorld(prof, sc, seed=0) as w:
         _drive(w, filt, Command(10.0, 0.0, 0.0), 8.0, prof.dt)

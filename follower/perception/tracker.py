@@ -49,8 +49,7 @@ not take the target's box, however much the boxes overlap), and a candidate outs
 target's region (the same test) is not the target. With the camera's position
 (``EgoMotion.origin``) the margin along the line of sight is ``range_gate_m``; straying is
 bounded by ``max_human_speed_mps`` and, while the velocity is fitted, by
-``max_human_accel_mps2`` (:meth:`Tracker._admits`). A contested detection (over two people)
-gives no depth fix. Without ``xy`` (no depth) these gates are open and the image-only rules decide.
+``max_human_accel_mps2`` (:meth:`Tracker._admits`). Without ``xy`` (no depth) these gates are open and the image-only rules decide.
 
 **What the target wears.** Every box's clothes' colours are measured
 (:mod:`follower.perception.clothes`, ``tracker.clothes_colour``); the target's go into a
@@ -295,12 +294,6 @@ class Tracker:
     DUPLICATE_IOU = 0.8  # a lost track this close to a matched one is the same person
     AMBIGUITY_HOLD_S = 0.5  # an ambiguity missing for one or two frames is the same ambiguity
     EVENTS_KEPT = 64
-    # a box over two people has the depth of either (whichever covers more of it): it moves
-    # neither's track, or a track slides onto the other person's place (1046)
-    FIXES_FROM_CONTESTED = False
-    # a box over the place the lost target was last seen may hold it too, hidden behind whoever
-    # the box is of: while its track lives, the target counts among the tracks a box overlaps
-    LOST_TARGET_CONTESTS = True
 
     def __init__(self, cfg: TrackerConfig, embedder: Embedder, camera: CameraInfo, auto_lock: bool = True) -> None:
         self.cfg = cfg
@@ -606,8 +599,7 @@ class Tracker:
                     fr.easy_track[i] = j
         # a detection is contested when it overlaps another detection or several live tracks: its
         # crop may show two people, so the target takes it only if the gallery recognises it
-        live = np.array([tr.state == CONFIRMED and (tr.time_since_update <= 2 or (self.LOST_TARGET_CONTESTS and tr.track_id == self.target_id))
-                         for tr in self._tracks], dtype=bool)
+        live = np.array([tr.state == CONFIRMED and tr.time_since_update <= 2 for tr in self._tracks], dtype=bool)
         n_near = (iou_dt[:, live] > 0.2).sum(axis=1) if n and len(live) else np.zeros(n, dtype=int)
         fr.contested = (fr.covered > 0.2) | (n_near >= 2)
 
@@ -782,7 +774,7 @@ class Tracker:
             self._kf_update(tr, fr.boxes[i], fr.scores[i])
             tr.det_box = fr.boxes[i].copy()
             tr.det_xy = fr.det_xy(i)
-            if tr.det_xy is not None and (self.FIXES_FROM_CONTESTED or not fr.contested[i]):
+            if tr.det_xy is not None:
                 tr.add_fix(fr.t, tr.det_xy)
             tr.time_since_update = 0
             tr.hits += 1
