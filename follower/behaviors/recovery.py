@@ -583,7 +583,7 @@ class WaitForHeadTouch(Leaf):
         """Once per tree tick (the tree's post-tick handler): while a request stands, who walks up is
         watched even on ticks another branch ran. 1023: asked, the tree held on while a look-alike
         overlapped the target, and asked again; the helper had walked up in between and stood
-        3.5 s before touching, the watch restarted at the second request saw only a walker who
+        2.9 s before touching, the watch restarted at the second request saw only a walker who
         came up after it, and that walker was taken. The request ends when the target is seen."""
         if not self._asking or self.c is None:
             return

@@ -49,7 +49,8 @@ not take the target's box, however much the boxes overlap), and a candidate outs
 target's region (the same test) is not the target. With the camera's position
 (``EgoMotion.origin``) the margin along the line of sight is ``range_gate_m``; straying is
 bounded by ``max_human_speed_mps`` and, while the velocity is fitted, by
-``max_human_accel_mps2`` (:meth:`Tracker._admits`). Without ``xy`` (no depth) these gates are open and the image-only rules decide.
+``max_human_accel_mps2`` (:meth:`Tracker._admits`). Without ``xy`` (no depth) these gates are
+open and the image-only rules decide.
 
 **What the target wears.** Every box's clothes' colours are measured
 (:mod:`follower.perception.clothes`, ``tracker.clothes_colour``); the target's go into a
@@ -618,7 +619,8 @@ class Tracker:
     def _admits(self, m: PlanarMotion, pts: np.ndarray, t: float, margin: float, grace_s: float = 0.0) -> np.ndarray:
         """Mask of odometry-frame points ``pts`` (N, 2) where the person moving as ``m`` can be at ``t``.
 
-        Around their last fix coasted on its velocity (for at most ``coast_s``): within ``margin``
+        Around the line fitted to their fixes, at the latest fix, coasted on its velocity (for at
+        most ``coast_s``): within ``margin``
         plus how far they can have strayed in the time unseen beyond ``grace_s``, and, with the
         camera's position known, within ``range_gate_m`` plus the same along the line of sight.
         Having strayed is bounded by the speed limit, and while the velocity is a fit to recent
