@@ -191,6 +191,7 @@ class RecoveryConfig(_Section):
     head_first: bool = True
     # while the target is briefly lost, drive to where it was last seen (GoToLastSeen) rather than wait
     go_to_last_seen: bool = True
+    give_way: bool = True  # target not seen: back away from whoever walked up against the base (GiveWay)
     drive_to_last_seen: bool = False  # the search's first step: drive to desired_m short of the last sighting
     speech_text: str = "I lost you. Please stand in front of me and touch my head."
     head_touch_timeout_s: float = Field(30.0, gt=0.0, le=3600.0)

@@ -4,6 +4,7 @@
 
     Follower (Selector)
     ├── Follow (Sequence): Track → NoteSighting → EstimatePose → FollowTrail → PolicyStep
+    ├── GiveWay                    # someone walked up against the base, unseen: back away from them
     ├── HoldOn: EternalGuard(holding) → Hold (Selector)
     │   ├── GoToLastSeen           # drive to the last sighting (people vanish round corners), eyes on it
     │   └── LookWhereLastSeen      # there, or look-alikes in view: base still, eyes on the last sighting
@@ -16,6 +17,9 @@
 reports an ambiguity (the target lost among 2+ look-alikes it cannot tell apart) that has lasted
 less than ``recovery.ambiguity_timeout_s``. An ambiguity that lasts longer goes straight to
 asking for help: a search would only find the same look-alikes.
+
+GiveWay fails (and the tree goes on) unless someone walked up against the base: too close for the
+camera, they are lost to the tracker, and a search turning in place never sees them.
 
 FollowTrail picks the point the base heads for: the person, or, when the straight line to them
 is blocked (a corner, a doorway), the farthest point of their trail in straight reach.
@@ -35,6 +39,7 @@ from py_trees.decorators import EternalGuard
 
 from follower.behaviors import keys
 from follower.behaviors.follow import EstimatePose, PolicyStep, StopBase, Track
+from follower.behaviors.give_way import GiveWay
 from follower.behaviors.recovery import (
     GoToLastSeen,
     LookWhereLastSeen,
@@ -52,7 +57,7 @@ AMBIGUITY_KEY = f"{keys.NAMESPACE}/{keys.AMBIGUITY}"
 AMBIGUOUS_FOR_KEY = f"{keys.NAMESPACE}/{keys.AMBIGUOUS_FOR_S}"
 GUARD_KEYS = [LOST_KEY, AMBIGUITY_KEY, AMBIGUOUS_FOR_KEY]
 LEAF_NAMES = (
-    "Track", "NoteSighting", "EstimatePose", "FollowTrail", "PolicyStep", "GoToLastSeen", "LookWhereLastSeen", "RotateSearch", "Speak",
+    "Track", "NoteSighting", "EstimatePose", "FollowTrail", "PolicyStep", "GiveWay", "GoToLastSeen", "LookWhereLastSeen", "RotateSearch", "Speak",
     "WaitForHeadTouch", "Retarget",
 )
 
@@ -115,9 +120,12 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
         condition=lambda blackboard: not holding(blackboard, lost_timeout, amb_timeout),
         blackboard_keys=GUARD_KEYS,
     )
-    root = Selector("Follower", memory=False, children=[follow, hold, recover, StopBase("Idle")])
+    give_way = [GiveWay()] if rec.give_way else []
+    root = Selector("Follower", memory=False, children=[follow, *give_way, hold, recover, StopBase("Idle")])
     tree = py_trees.trees.BehaviourTree(root)
     tree.add_post_tick_handler(lambda _tree: wait.watch())  # who walks up while asked, whichever branch ran
+    for leaf in give_way:
+        tree.add_post_tick_handler(lambda _tree, leaf=leaf: leaf.watch())  # where echoes walked to, whichever branch ran
     return tree
 
 

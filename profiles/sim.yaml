@@ -81,6 +81,7 @@ recovery:
   search_timeout_s: 15.0
   head_first: true
   go_to_last_seen: true      # briefly lost: drive to the last sighting (people vanish round corners)
+  give_way: true             # target not seen: back away from whoever walked up against the base
   drive_to_last_seen: false  # the search's first step: drive to desired_m short of the last sighting
   speech_text: "I lost you. Please stand in front of me and touch my head."
   head_touch_timeout_s: 30.0

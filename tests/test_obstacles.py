@@ -475,3 +475,54 @@ def test_walls_do_not_move_however_the_base_does(prof):
             w.set_command(Command(0.3 if (k // 40) % 2 == 0 else -0.2, 0.15, 0.8 if k % 60 < 30 else -0.8))
             w.step(prof.dt)
     assert seen > 3000 and flagged == 0, (flagged, seen)
+
+
+def test_a_bystander_seen_standing_is_kept_at_the_minimum_distance_while_the_lasers_see_them_there(prof):
+    """The camera saw a bystander standing beside the base, then lost them from view (1007, 1027,
+    1028: seen 2 to 6 s before, driven at within the minimum distance; their legs, standing, are
+    walls to the lasers, kept only the walls' clearance). Their place is kept while no laser
+    sees through it: a command sideways into them stops at the minimum distance 6 s on, and the
+    person rule lets go once the lasers see through their place. Without the sighting the base closes to the walls' clearance."""
+    from follower.control.safety import PEOPLE_MEMORY_S
+
+    def run(seen: bool) -> tuple[list[float], SafetyFilter, SimWorld, int]:
+        filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+        w = SimWorld(prof, ROOM, seed=0)
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        w.set_robot_pose(0.0, 0.0, 0.0)
+        pid = w.spawn_person(0.0, 0.85, -math.pi / 2)
+        t = 0.0
+        while t < 1.0:  # seen standing, front surface 0.73 m to the left
+            filt.filter(Command(0.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[(0.0, 0.73)] if seen else [])
+            w.step(prof.dt)
+            t += prof.dt
+        while t < 1.0 + PEOPLE_MEMORY_S + 4.0:  # out of the camera's view, the base waits
+            filt.filter(Command(0.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+            w.step(prof.dt)
+            t += prof.dt
+        bad = []
+        for _ in range(int(3.0 / prof.dt)):  # then sideways into them
+            r = filt.filter(Command(0.0, 0.3, 0.0), w.robot_state(), None, 0.0, others=[])
+            w.set_command(r.command)
+            w.step(prof.dt)
+            bad += _violations(w, pid, prof.distances.min_m)
+        return bad, filt, w, pid
+
+    bad, _, w, _ = run(seen=False)
+    w.close()
+    assert bad, "unseen, the base should have closed on them: the test does not test the memory"
+    bad, filt, w, pid = run(seen=True)
+    try:
+        assert not bad, f"moved toward the bystander at {min(bad):.2f} m ({len(bad)} ticks)"
+        assert w.distance_to(pid) < prof.distances.min_m + 0.15  # it did come up to the limit
+        w.remove_person(pid)  # they walk off; the base (slid a little forward-left, their place in the
+        # front-left gap) is put back square to it, in the left laser's view: it sees through it
+        x, y, _ = w.robot_pose()
+        w.set_robot_pose(0.0, y, 0.0)
+        for _ in range(3):
+            w.step(prof.dt)
+            r = filt.filter(Command(0.0, 0.3, 0.0), w.robot_state(), None, 0.0, others=[])
+        assert "min_distance" not in r.rules  # (their legs' echoes stay walls to the obstacle rule a while)
+    finally:
+        w.close()

@@ -221,10 +221,10 @@ def _around(world):
     return lambda bearing, dist: (x + dist * math.cos(th + bearing), y + dist * math.sin(th + bearing))
 
 
-def _asked_with_depth():
+def _asked_with_depth(*overrides):
     """An app (depth on, to tell who is near) that has lost its target and asked for help; the
     base's heading then, and ``at`` for points around it."""
-    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true"])
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=2.0", "sim.render_depth=true", *overrides])
     _lose_until_asked(app)
     return app, app.world.robot_pose()[2], _around(app.world)
 
@@ -285,6 +285,27 @@ def test_the_one_who_walked_up_and_touched_is_taken_not_a_bystander_standing_nea
         helper = world.spawn_person(*at(*start), yaw=th + start[0] + math.pi)
         step(app, 0.5)
         ran = _walk_up_touch_and_leave(app, helper, at(*spot), at(spot[0] + 0.3, 3.0))
+        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+        assert app.blackboard(keys.TARGET_ID) == helper != bystander
+    finally:
+        app.shutdown()
+
+
+@pytest.mark.parametrize("stand", [(0.25, 0.8), (-0.2, 1.1)])
+def test_a_bystander_standing_in_front_all_along_is_not_taken_for_a_helper_who_touched_from_the_side(stand):
+    """1006: a bystander stood 0.8 m in front, in view, from before the request; the helper, the
+    front taken, walked up from out of view to 1 m at +55 deg (the lasers' front-left gap, so
+    neither camera nor lasers saw the walk-up), touched and walked off; the bystander, standing
+    within reach, was taken at once (481 wrong ticks). Someone who stood there all along while
+    the robot asked is the last guess, not the first: the head looks round and takes the helper."""
+    app, th, at = _asked_with_depth()
+    try:
+        world = app.world
+        bystander = world.spawn_person(*at(*stand), yaw=th + stand[0] + math.pi)
+        helper = world.spawn_person(*at(0.96, 4.0), yaw=th + 0.96 + math.pi)
+        step(app, 7.0)  # the bystander is seen standing there for longer than any walk-up
+        assert app.blackboard(keys.TARGET) is None
+        ran = _walk_up_touch_and_leave(app, helper, at(0.96, 0.96), at(1.3, 3.0))
         assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
         assert app.blackboard(keys.TARGET_ID) == helper != bystander
     finally:
@@ -485,7 +506,9 @@ def test_a_helper_who_walked_up_while_the_robot_held_on_between_two_requests_is_
 
     amb: dict = {"s": None}
     monkeypatch.setattr(tree_mod, "ambiguous_s", lambda _bb: amb["s"])
-    app, th, at = _asked_with_depth()
+    # held on as among look-alikes, the base stands (GoToLastSeen waits on the tracker's ambiguity,
+    # which this test fakes for the tree only)
+    app, th, at = _asked_with_depth("recovery.go_to_last_seen=false")
     try:
         world = app.world
         helper = world.spawn_person(*at(0.3, 3.5), yaw=th + 0.3 + math.pi)
@@ -500,5 +523,51 @@ def test_a_helper_who_walked_up_while_the_robot_held_on_between_two_requests_is_
         ran += _walk_to(app, walker, at(-1.0, 0.8), 1.2)  # beside the base, out of view, nearer
         ran += step(app, 0.5)  # the touch 2.7 s after the helper stopped (1023: 2.9 s)
         _touch_takes(app, ran, helper, walker)
+    finally:
+        app.shutdown()
+
+
+def _walk_in(app, pid, frm, to, speed=0.5):
+    """Move person ``pid`` from ``frm`` to ``to`` (odometry frame) at ``speed``, a tick at a time, ticking the tree."""
+    frm, to = np.asarray(frm, dtype=float), np.asarray(to, dtype=float)
+    n = max(1, int(np.linalg.norm(to - frm) / (speed * app.profile.dt)))
+    yaw = math.atan2(*(to - frm)[::-1])
+    ran = []
+    for k in range(1, n + 1):
+        p = frm + (to - frm) * k / n
+        app.world.teleport_person(pid, float(p[0]), float(p[1]), yaw)
+        ran += step(app, app.profile.dt)
+    return ran
+
+
+def test_someone_who_walked_up_against_the_base_is_given_way_to_and_a_wall_beside_it_is_not():
+    """1015, 1045: the target, turned back, walked up to 0.5 m from the base's centre (too close
+    for the camera) and stood there while the robot turned in place to search. GiveWay backs the
+    base away from them, the head turned to them; a wall as close beside the base, which never
+    walked there, is not given way to."""
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=20.0"])
+    try:
+        world = app.world
+        step(app, 1.0)
+        world.remove_person(world.target_id)
+        step(app, 1.0)  # lost: the search turns the base in place
+        x, y, th = world.robot_pose()
+        a = th + 0.4
+        pid = world.spawn_person(x + 2.0 * math.cos(a), y + 2.0 * math.sin(a), yaw=a + math.pi)
+        ran = _walk_in(app, pid, (x + 2.0 * math.cos(a), y + 2.0 * math.sin(a)), (x + 0.5 * math.cos(a), y + 0.5 * math.sin(a)))
+        ran += step(app, 3.0)
+        assert any(r.get("GiveWay") == Status.RUNNING for r, *_ in ran)
+        assert world.distance_to(pid) > 0.55 - 0.12 + 0.1  # backed off from 0.5 m (centre) to 0.65 m and more
+        assert "GiveWay" not in {n for r, *_ in step(app, 1.0) for n, s in r.items() if s == Status.RUNNING}  # done
+    finally:
+        app.shutdown()
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=20.0"])
+    try:
+        world = app.world
+        world.remove_person(world.target_id)
+        world.set_robot_pose(0.0, 6.0 - 0.05 - 0.36, 0.0)  # the room's wall 0.36 m to the left of the base's centre
+        ran = step(app, 4.0)
+        assert not any(r.get("GiveWay") == Status.RUNNING for r, *_ in ran)
+        assert any(r.get("RotateSearch") == Status.RUNNING for r, *_ in ran)
     finally:
         app.shutdown()

@@ -62,10 +62,10 @@ class Track(Leaf):
 
     [r] none  [w] tick, rgb_frame, robot_state, detections, tracks, target, target_id, lost_for_s,
     last_seen, perception_age_s, ambiguity, ambiguous_for_s, others, target_pose, observation,
-    action, safety_rules. SUCCESS when the locked target is seen in a fresh frame.
+    action, safety_rules, giving_way. SUCCESS when the locked target is seen in a fresh frame.
     """
 
-    PER_TICK = (keys.TARGET_POSE, keys.OBSERVATION, keys.ACTION, keys.SAFETY_RULES)
+    PER_TICK = (keys.TARGET_POSE, keys.OBSERVATION, keys.ACTION, keys.SAFETY_RULES, keys.GIVING_WAY)
     SAME_DETECTION_M = 0.2  # a detection this near a track's position is that track's person
     WRITES = (
         keys.TICK, keys.RGB_FRAME, keys.ROBOT_STATE, keys.DETECTIONS, keys.TRACKS, keys.TARGET, keys.TARGET_ID,

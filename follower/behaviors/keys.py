@@ -28,11 +28,12 @@ GOAL = "goal"  # trail.Goal | None: where PolicyStep steers the base (the person
 TRAIL = "trail"  # list[(x, y)] | None: the person's recent odometry-frame positions (FollowTrail)
 WALLS = "walls"  # np.ndarray (N, 2) | None: laser points FollowTrail remembers (odometry frame, no people)
 HELPER = "helper"  # recovery.Answer | None: who touched the head, as the lasers and camera tell (WaitForHeadTouch, after the touch)
+GIVING_WAY = "giving_way"  # np.ndarray (N, 2) | None: base-frame echoes of whoever GiveWay backs away from, this tick
 
 ALL = (
     TICK, RGB_FRAME, ROBOT_STATE, DETECTIONS, TRACKS, TARGET, TARGET_ID, LOST_FOR_S, LAST_SEEN, AMBIGUITY,
     AMBIGUOUS_FOR_S, OTHERS, TARGET_POSE, OBSERVATION, ACTION, COMMAND, SAFETY_RULES, PERCEPTION_AGE_S,
-    SEARCH_PHASE, SIGHTING, GOAL, TRAIL, WALLS, HELPER,
+    SEARCH_PHASE, SIGHTING, GOAL, TRAIL, WALLS, HELPER, GIVING_WAY,
 )
 
 

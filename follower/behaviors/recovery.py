@@ -127,7 +127,8 @@ class LookWhereLastSeen(StopBase):
 
 class _DrivesBase:
     """For a leaf that drives the base itself: the base stops when the leaf stops, unless Follow
-    pre-empted it because the target is back (Follow already sent its command this tick)."""
+    pre-empted it because the target is back or GiveWay because someone walked up against the
+    base (either already sent its command this tick)."""
 
     c: Any
     _moving = False
@@ -138,7 +139,7 @@ class _DrivesBase:
         self._moving = False
 
     def terminate(self, new_status: Status) -> None:
-        if new_status == Status.INVALID and self.get(keys.TARGET) is not None:  # type: ignore[attr-defined]
+        if new_status == Status.INVALID and (self.get(keys.TARGET) is not None or self.get(keys.GIVING_WAY) is not None):  # type: ignore[attr-defined]
             self._moving = False
             return
         if new_status != Status.SUCCESS and self._moving:
@@ -169,13 +170,13 @@ class GoToLastSeen(_DrivesBase, LookWhereLastSeen):
     tracker reports an ambiguity (look-alikes: the base waits), the sighting has no position or is
     not this loss's, or the base has arrived.
 
-    [r] target, sighting, last_seen, ambiguity, robot_state, others, perception_age_s, trail, walls
-    [w] command, safety_rules
+    [r] target, sighting, last_seen, ambiguity, robot_state, others, perception_age_s, trail, walls,
+    giving_way  [w] command, safety_rules
     """
 
     READS = (
         keys.TARGET, keys.SIGHTING, keys.LAST_SEEN, keys.AMBIGUITY, keys.ROBOT_STATE, keys.OTHERS, keys.PERCEPTION_AGE_S,
-        keys.TRAIL, keys.WALLS,
+        keys.TRAIL, keys.WALLS, keys.GIVING_WAY,
     )
     WRITES = (keys.COMMAND, keys.SAFETY_RULES)
     SAME_LOSS_S = 0.5  # a sighting this much older than the tracker's last sighting is an earlier loss's
@@ -284,13 +285,13 @@ class RotateSearch(_DrivesBase, Leaf):
     someone seen only cut by the image border, it first turns to each of them for a whole view.
     SUCCESS when the target is seen, FAILURE after ``timeout_s`` or a full turn.
 
-    [r] target, last_seen, sighting, robot_state, rgb_frame, detections, tracks, perception_age_s
-    [w] command, search_phase, safety_rules
+    [r] target, last_seen, sighting, robot_state, rgb_frame, detections, tracks, perception_age_s,
+    giving_way  [w] command, search_phase, safety_rules
     """
 
     READS = (
         keys.TARGET, keys.LAST_SEEN, keys.SIGHTING, keys.ROBOT_STATE, keys.RGB_FRAME, keys.DETECTIONS,
-        keys.TRACKS, keys.PERCEPTION_AGE_S,
+        keys.TRACKS, keys.PERCEPTION_AGE_S, keys.GIVING_WAY,
     )
     WRITES = (keys.COMMAND, keys.SEARCH_PHASE, keys.SAFETY_RULES)
 
@@ -418,30 +419,43 @@ def _within_reach(xy: tuple[float, float], st: RobotState) -> bool:
 STANDING_MPS = 0.2  # slower than this (depth fixes over the last 0.6 s) stands still: a walker does 0.3+
 
 
-def _answerers(tracks: list, st: RobotState) -> list:
+def _answerers(tracks: list, st: RobotState, leaving: bool = False) -> list:
     """The people in view who may have touched the head: within reach and standing (a person
     walking past within reach did not; 1003: a walker looping 0.6 m in front was taken for the
-    helper beside the robot). Without depth nobody can be ruled out."""
+    helper beside the robot); with ``leaving``, also those within reach walking away from the
+    base (whoever touched may be going already: the sim's helper walks on at once). Without
+    depth nobody can be ruled out."""
     out = []
     for tr in tracks:
         if tr.xy is None:
             out.append(tr)
-        elif _within_reach(tr.xy, st) and (tr.xy_velocity is None or math.hypot(*tr.xy_velocity) < STANDING_MPS):
+        elif _within_reach(tr.xy, st) and (tr.xy_velocity is None or math.hypot(*tr.xy_velocity) < STANDING_MPS
+                                           or (leaving and _receding(tr.xy, tr.xy_velocity, st))):
             out.append(tr)
     return out
 
 
+def _receding(xy: tuple[float, float], v: tuple[float, float], st: RobotState) -> bool:
+    """Walking mostly away from the base (the outward part of the velocity over half of it)."""
+    dx, dy = xy[0] - st.x, xy[1] - st.y
+    r = math.hypot(dx, dy)
+    return r > 0.0 and (v[0] * dx + v[1] * dy) / r > 0.5 * math.hypot(*v)
+
+
 APPROACHED_M = 0.4  # a track this much nearer the base than in the APPROACH_S before the touch walked up to it
+STOOD_BY_S = 4.0  # a track seen this long within reach and never nearer by APPROACHED_M stood there all along
 
 
 @dataclass(frozen=True)
 class Answer:
     """What WaitForHeadTouch knows of whoever touched the head: ``place``, their legs by the
     lasers (odometry frame, followed as they move; None when the lasers did not see them walk
-    up), and ``walked_up``, the tracks the camera saw walk up to the base before the touch."""
+    up), ``walked_up``, the tracks the camera saw walk up to the base before the touch, and
+    ``stood_by``, those it saw stand within reach all along (the last guess, not the first)."""
 
     place: tuple[float, float] | None = None
     walked_up: tuple[int, ...] = ()
+    stood_by: tuple[int, ...] = ()
 
 
 class _Approaches:
@@ -469,6 +483,17 @@ class _Approaches:
         for tr in tracks:
             dq = self._d.get(tr.track_id)
             if dq and tr.track_id in standing and max(d for _, d in dq) - dq[-1][1] >= APPROACHED_M:
+                out.append(tr.track_id)
+        return tuple(out)
+
+    def stood_by(self, tracks: list, st: RobotState, now: float) -> tuple[int, ...]:
+        """Tracks seen now that stood within reach for ``STOOD_BY_S`` and more and never came
+        ``APPROACHED_M`` nearer: there while the robot asked, they did not walk up to answer."""
+        out = []
+        for tr in tracks:
+            dq = self._d.get(tr.track_id)
+            if dq and now - dq[0][0] >= STOOD_BY_S and max(d for _, d in dq) - dq[-1][1] < APPROACHED_M \
+                    and max(d for _, d in dq) <= WaitForHeadTouch.REACH_M:
                 out.append(tr.track_id)
         return tuple(out)
 
@@ -536,7 +561,11 @@ class WaitForHeadTouch(Leaf):
     same to them (1005: it stopped after the helper did). Without either, touched with nobody
     standing within reach in view, the head looks to either side in turn (:data:`LOOK_YAWS`, each
     held ``LOOK_HOLD_S``) until such a person is seen; after a whole round without one, anyone in
-    view will do (as without depth). Retarget takes whom this found (``helper``: an
+    view will do (as without depth). Someone seen standing within reach all along
+    (``STOOD_BY_S``; there while the robot asked, they did not come to answer) counts for nobody
+    until that round is over, and while they are in view the look also takes whoever walks away
+    from within reach (1006: a bystander stood in front, the helper touched from the side and
+    walked on). Retarget takes whom this found (``helper``: an
     :class:`Answer`). FAILURE after ``timeout_s``.
 
     While a request stands (from the first ask until the touch is answered, the wait times out or
@@ -563,6 +592,7 @@ class WaitForHeadTouch(Leaf):
         self._legs = HelperLegs(self.REACH_M)
         self._approaches = _Approaches()
         self._walked_up: tuple[int, ...] = ()
+        self._stood_by: tuple[int, ...] = ()
         self._asking = False  # a request stands: who walks up is watched, this leaf ticked or not
         self._fed_tick: Any = None
 
@@ -576,6 +606,7 @@ class WaitForHeadTouch(Leaf):
             self._approaches = _Approaches()
         self._asking = True
         self._walked_up = ()
+        self._stood_by = ()
         self.bb.set(keys.HELPER, None)
         self.c.robot.head_touched()  # a touch latched before the request is no answer to it
 
@@ -615,10 +646,12 @@ class WaitForHeadTouch(Leaf):
             self._walked_up = self._approaches.walked_up(tracks, st)
             if not self._walked_up:  # the camera saw whom: their track says who, the legs only where
                 self._legs.touched(st)
-            # nobody who walked up or stands within reach in front: whoever touched is beside
-            self._looking = not (self._walked_up or _answerers(tracks, st))
+                self._stood_by = self._approaches.stood_by(tracks, st, now)
+            # nobody who walked up or stands within reach in front, but for who stood there all
+            # along: whoever touched is beside
+            self._looking = not (self._walked_up or self._newcomers(tracks, st))
         helper = self._helper_place(now)
-        self.bb.set(keys.HELPER, Answer(helper, self._walked_up) if self._touched_t is not None else None)
+        self.bb.set(keys.HELPER, Answer(helper, self._walked_up, self._stood_by) if self._touched_t is not None else None)
         waited = now - self._t0
         found = self._touched_t is not None and self._someone_to_take()
         self.bb.set(keys.COMMAND, _hold_still(c.robot, self._head_yaw(now, found)))
@@ -650,7 +683,12 @@ class WaitForHeadTouch(Leaf):
             return _helper_track(tracks, helper) is not None
         if not self._looking or self.c.robot.now() - self._touched_t >= self.LOOK_HOLD_S * len(self.LOOK_YAWS):  # type: ignore[union-attr]
             return bool(tracks)
-        return bool(_answerers(tracks, _robot_state(self)))
+        return bool(self._newcomers(tracks, _robot_state(self)))
+
+    def _newcomers(self, tracks: list, st: RobotState) -> list:
+        """Those in view who may have touched (:func:`_answerers`) but for who stood by all along;
+        with such a one in front, also whoever walks away within reach (the helper, going)."""
+        return [tr for tr in _answerers(tracks, st, leaving=bool(self._stood_by)) if tr.track_id not in self._stood_by]
 
     def _helper_place(self, now: float) -> tuple[float, float] | None:
         """Where the lasers put whoever touched the head, for ``HELPER_LOOK_S`` after the touch."""
@@ -688,7 +726,8 @@ class Retarget(Leaf):
     ``WaitForHeadTouch.REACH_M`` of the base whom the camera saw walk up (WaitForHeadTouch's
     ``helper``), else the one at the legs the lasers saw walk up and stop, else the most central
     of those standing within reach, else of those within reach, else the most central in view
-    (no depth to tell who is near). Where two or more in view could have touched (walked up, or
+    (no depth to tell who is near); who stood by all along (``helper.stood_by``) only if nobody
+    else is within reach. Where two or more in view could have touched (walked up, or
     standing within reach), the lost target is taken if its gallery clearly prefers one of them
     (:meth:`~follower.perception.tracker.Tracker.most_like_target`): the person who was followed
     is the one who answers, and a stranger who looks unlike them is no better a guess.
@@ -715,7 +754,8 @@ class Retarget(Leaf):
             return Status.SUCCESS
         if near:
             walked = [tr for tr in near if tr.track_id in answer.walked_up]
-            standing = _answerers(near, st)
+            fresh = [tr for tr in _answerers(near, st, leaving=bool(answer.stood_by)) if tr.track_id not in answer.stood_by]
+            standing = fresh or _answerers(near, st)
             pool = walked or standing or near
             # whoever could have touched: of two or more, the lost target if clearly they (1036)
             could = {tr.track_id: tr for tr in walked + standing}

@@ -8,7 +8,8 @@ Whatever a controller asks for, the command that reaches the robot
 * moves toward or past a person closer than ``safety.slow_zone_m`` at ``safety.slow_speed`` at
   most; backing away is never slowed (that is how the robot gives way); for the minimum distance
   (not the slow zone: a remembered place is uncertain), people seen standing count for
-  ``PEOPLE_MEMORY_S`` after the camera last saw them, where it saw them (the camera sees 56 deg of
+  ``PEOPLE_MEMORY_S`` after the camera last saw them, where it saw them, and up to
+  ``STANDING_MEMORY_S`` while the lasers do not see through that place (the camera sees 56 deg of
   the circle: a bystander the base drives past is beside it, out of view),
 * never drives into walls or furniture (``obstacle``): for every point the base's lasers, sonars
   and bumpers report (``RobotState.obstacles``), the speed closing on it is limited so the base,
@@ -58,6 +59,7 @@ MEMORY_S = 8.0  # laser points are remembered this long (odometry frame) for the
 MEMORY_RANGE_M = 1.5  # ... and only this close to the base
 WALL_MEMORY_S, WALL_MEMORY_RANGE_M = 10.0, 2.5  # what explains an echo behind the base (see SafetyFilter._remembered)
 PEOPLE_MEMORY_S = 2.0  # other people's last places are kept this long after the camera lost them
+STANDING_MEMORY_S = 20.0  # ... and one seen standing up to this long, while the lasers do not see through their place
 ECHO_MEMORY_S = 1.0  # echoes that may be people are kept this long (the lasers' blind gaps, a sonar that flickers on legs)
 ECHO_MARGIN_M = 0.15  # ... and given this much more room: they may be walking toward the base
 SAME_PERSON_M = 0.5  # a remembered place this near someone seen now (or the target) is theirs
@@ -110,6 +112,7 @@ class SafetyFilter:
         self._memory: list[tuple[float, np.ndarray]] = []
         # other people's places (odometry frame) of the last PEOPLE_MEMORY_S: (time, x, y, standing)
         self._people: list[tuple[float, float, float, bool]] = []
+        self._standing: list[tuple[float, float, float]] = []  # (last seen, x, y): people seen standing, odometry frame
         self._echoes = EchoSorter()
         self._echo_memory: list[tuple[float, np.ndarray]] = []  # (time, (N, 2) odometry-frame points)
         self._free = FreeSpace()  # where the lasers saw free floor: the unseen floor beside walls counts as wall
@@ -117,10 +120,13 @@ class SafetyFilter:
     def _remembered_people(
         self, state: RobotState, others: list[tuple[float, float]], target: TargetPose | None
     ) -> list[tuple[float, float]]:
-        """Base-frame places of people seen standing in the last ``PEOPLE_MEMORY_S`` and not seen
-        now: the camera sees 56 deg of the circle, so someone the base drives past leaves its view
-        long before they leave the base's side (a standing bystander in a corridor, passed at
-        0.45 m). A walker is not remembered: their old place says nothing of where they are."""
+        """Base-frame places of people seen standing and not seen now: the camera sees 56 deg of
+        the circle, so someone the base drives past leaves its view long before they leave the
+        base's side (a standing bystander in a corridor, passed at 0.45 m). A place is kept for
+        ``PEOPLE_MEMORY_S``, and up to ``STANDING_MEMORY_S`` while the lasers do not see through
+        it (1007, 1027, 1028: driven within the minimum distance of a bystander the camera had
+        seen standing 2 to 6 s before; without lasers nothing says they are still there). A
+        walker is not remembered: their old place says nothing of where they are."""
         c, s_ = np.cos(state.theta), np.sin(state.theta)
 
         def to_odom(x: float, y: float) -> tuple[float, float]:
@@ -132,16 +138,27 @@ class SafetyFilter:
         # guide to where they are now, and sliding away from it can slide into them)
         self._people += [(state.t, x, y, any(state.t - t0 >= STILL_S and np.hypot(x - x0, y - y0) < STILL_M
                                              for t0, x0, y0, _ in self._people)) for x, y in now_odom]
+        for t, x, y, still in self._people:  # one place per person seen standing, the newest
+            if still:
+                self._standing = [p for p in self._standing if np.hypot(x - p[1], y - p[2]) >= SAME_PERSON_M or p[0] > t]
+                if not any(np.hypot(x - p[1], y - p[2]) < SAME_PERSON_M for p in self._standing):
+                    self._standing.append((t, x, y))
+        self._standing = [p for p in self._standing if state.t - STANDING_MEMORY_S <= p[0] <= state.t + 1e-9]
         taken = list(now_odom)
         if target is not None and target.valid and np.isfinite(target.x) and np.isfinite(target.y):
             taken.append(to_odom(target.x, target.y))
+        places = np.array([(c * (x - state.x) + s_ * (y - state.y), -s_ * (x - state.x) + c * (y - state.y))
+                           for _t, x, y in self._standing]).reshape(-1, 2)
+        gone = free_now(state, places)  # the lasers see through where they stood: they walked on
         out: list[tuple[float, float]] = []
-        for _t, x, y, still in sorted(self._people, reverse=True):  # newest first: one place per person
-            if not still or any(np.hypot(x - a, y - b) < SAME_PERSON_M for a, b in taken):
+        kept = []
+        for (t, x, y), (bx, by), free in zip(self._standing, places, gone):
+            if (free or state.obstacles is None) and state.t - t > PEOPLE_MEMORY_S:
                 continue
-            taken.append((x, y))
-            dx, dy = x - state.x, y - state.y
-            out.append((c * dx + s_ * dy, -s_ * dx + c * dy))
+            kept.append((t, x, y))
+            if not any(np.hypot(x - a, y - b) < SAME_PERSON_M for a, b in taken):
+                out.append((float(bx), float(by)))
+        self._standing = kept
         return out
 
     def _remembered(self, state: RobotState, scan: ObstacleScan, still: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

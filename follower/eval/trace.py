@@ -88,11 +88,12 @@ class TraceLog:
 
 
 def _helper(answer: Any) -> dict[str, Any] | None:
-    """WaitForHeadTouch's Answer: the helper's legs (lasers) and whom the camera saw walk up."""
+    """WaitForHeadTouch's Answer: the helper's legs (lasers), whom the camera saw walk up and whom stand by all along."""
     if answer is None:
         return None
     place = getattr(answer, "place", None)
-    return {"place": None if place is None else [round(float(v), 3) for v in place], "walked_up": list(getattr(answer, "walked_up", ()))}
+    return {"place": None if place is None else [round(float(v), 3) for v in place], "walked_up": list(getattr(answer, "walked_up", ())),
+            "stood_by": list(getattr(answer, "stood_by", ()))}
 
 
 def _finite(v: Any) -> float | None:

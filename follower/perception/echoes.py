@@ -265,3 +265,64 @@ class HelperLegs:
     def _legs(points: np.ndarray, nearest: np.ndarray) -> np.ndarray:
         legs = points[np.hypot(*(points - nearest).T) <= LEGS_M]
         return legs.mean(axis=0)
+
+
+ARRIVED_S = 30.0  # the places echoes moved to are kept this long while something stays there
+PRESSED_NEAR_M = 0.3  # an echo this near such a place is whoever walked there
+ARRIVED_WITHIN_M = 1.0  # only places this near the base are kept (the base is not driven up to people: the safety layer)
+
+
+class Arrivals:
+    """Who has walked up against the base and stands there, by the lasers (:meth:`pressed`).
+
+    A person too close for the camera (its view starts about 0.6 m out at knee height) is an
+    echo a hand's breadth from the base; so may a wall or a door jamb be, beside it. What tells
+    them apart is that the person *came*: their echoes moved there (:class:`MovingEchoes`) and
+    have stayed since, while nothing ever moves a wall. So the odometry-frame places of moving
+    echoes are kept (``ARRIVED_S``) until the lasers see through them (they walked on), and an
+    echo now within ``PRESSED_NEAR_M`` of one is whoever walked there. 1015, 1045: the target,
+    turned back, walked up to 0.5 m from the base's centre, unseen, and stood there while the
+    robot searched by turning in place (in 1045 for 190 s).
+    """
+
+    def __init__(self) -> None:
+        self._moving = MovingEchoes()
+        self._places: deque[tuple[float, np.ndarray]] = deque()  # (t, odometry-frame points that moved)
+        self._t: float | None = None
+
+    def feed(self, state: RobotState) -> None:
+        """Take each scan once (by its time)."""
+        scan = state.obstacles
+        if scan is None or scan.t == self._t:
+            return
+        self._t = scan.t
+        moved = self._moving.moving(state)
+        pts = scan.laser_points[moved]
+        pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= ARRIVED_WITHIN_M]
+        if len(pts):
+            self._places.append((scan.t, _to_odom(state, pts)))
+        while self._places and self._places[0][0] < scan.t - ARRIVED_S:
+            self._places.popleft()
+        if self._places:
+            pts = np.concatenate([p for _t, p in self._places])
+            gone = free_now(state, _to_base(state, pts))
+            if gone.any():
+                bounds = np.cumsum([0] + [len(p) for _t, p in self._places])
+                self._places = deque((t, p[~gone[a:b]]) for (t, p), a, b in zip(self._places, bounds[:-1], bounds[1:]) if (~gone[a:b]).any())
+
+    def pressed(self, state: RobotState, within_m: float) -> np.ndarray | None:
+        """Base-frame echoes now within ``within_m`` of the base's centre that are someone who
+        walked there, or None."""
+        scan = state.obstacles
+        if scan is None or not self._places:
+            return None
+        pts = scan.laser_points
+        ok = np.all(np.isfinite(pts), axis=1)
+        close = ok & (np.hypot(np.where(ok, pts[:, 0], np.inf), np.where(ok, pts[:, 1], np.inf)) <= within_m)
+        if not close.any():
+            return None
+        places = _to_base(state, np.concatenate([p for _t, p in self._places]))
+        cand = pts[close]
+        d = np.hypot(cand[:, None, 0] - places[None, :, 0], cand[:, None, 1] - places[None, :, 1]).min(axis=1)
+        hit = cand[d <= PRESSED_NEAR_M]
+        return hit if len(hit) else None
