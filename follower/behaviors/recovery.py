@@ -492,8 +492,10 @@ class _Approaches:
         out = []
         for tr in tracks:
             dq = self._d.get(tr.track_id)
-            if dq and now - dq[0][0] >= STOOD_BY_S and max(d for _, d in dq) - dq[-1][1] < APPROACHED_M \
-                    and max(d for _, d in dq) <= WaitForHeadTouch.REACH_M:
+            if not dq or now - dq[0][0] < STOOD_BY_S:
+                continue
+            farthest = max(d for _, d in dq)
+            if farthest - dq[-1][1] < APPROACHED_M and farthest <= WaitForHeadTouch.REACH_M:
                 out.append(tr.track_id)
         return tuple(out)
 
