@@ -526,3 +526,94 @@ def test_a_bystander_seen_standing_is_kept_at_the_minimum_distance_while_the_las
         assert "min_distance" not in r.rules  # (their legs' echoes stay walls to the obstacle rule a while)
     finally:
         w.close()
+
+
+@pytest.mark.parametrize("rule", [True, False], ids=["rule", "without-the-rule"])
+def test_a_bystander_behind_the_base_seen_only_by_a_side_laser_is_kept_at_the_minimum_distance(prof, rule, monkeypatch):
+    """1012: a bystander the camera never saw stood behind the base, where no sensor looks; a side
+    laser had seen their legs (standing, a wall to it) as the base turned. Backed into at 0.4 m/s,
+    given the walls' clearance. A small thing remembered behind the base, apart from the walls, is
+    now held at the minimum distance; without that rule the same run closes on them."""
+    import follower.control.safety as safety
+
+    if not rule:
+        monkeypatch.setattr(safety, "THING_M", -1.0)
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, ROOM, seed=0) as w:
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        w.set_robot_pose(0.0, 0.0, 0.0)
+        pid = w.spawn_person(0.0, -0.8, math.pi / 2)  # standing abeam to the right, in the right laser's view
+        for _ in range(int(1.0 / prof.dt)):
+            filt.filter(Command(0.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+            w.step(prof.dt)
+        turn = 0.0
+        while turn < math.pi / 4:  # the base turns left in place: they end up at -135 deg, out of every view
+            r = filt.filter(Command(0.0, 0.0, 0.5), w.robot_state(), None, 0.0, others=[])
+            w.set_command(r.command)
+            w.step(prof.dt)
+            turn = w.robot_pose()[2]
+        bad, closest = [], math.inf
+        for _ in range(int(3.0 / prof.dt)):  # then full speed back
+            r = filt.filter(Command(-10.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+            w.set_command(r.command)
+            w.step(prof.dt)
+            bad += _violations(w, pid, prof.distances.min_m)
+            closest = min(closest, w.distance_to(pid))
+        if rule:
+            assert not bad, f"moved toward the bystander at {min(bad):.2f} m ({len(bad)} ticks)"
+            assert closest < prof.distances.min_m + 0.3  # it did back toward them, up to the limit
+        else:
+            assert bad, "without the rule the base should have closed on them: the test does not test it"
+
+
+def test_a_wall_behind_the_base_is_backed_up_to_at_the_walls_clearance(prof):
+    """The rule above is for small things: a wall the front laser saw before the base turned its
+    back to it is long, and the base still backs up to it at the walls' clearance."""
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, ROOM, seed=0) as w:
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        w.set_robot_pose(1.6, 0.0, 0.0)  # facing the wall at x = 3 (surface 1.35 m ahead)
+        for _ in range(int(0.5 / prof.dt)):
+            filt.filter(Command(0.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+            w.step(prof.dt)
+        while abs(w.robot_pose()[2]) < math.pi - 0.05:  # turn its back to the wall
+            r = filt.filter(Command(0.0, 0.0, 1.0), w.robot_state(), None, 0.0, others=[])
+            w.set_command(r.command)
+            w.step(prof.dt)
+        for _ in range(int(6.0 / prof.dt)):
+            r = filt.filter(Command(-10.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+            w.set_command(r.command)
+            w.step(prof.dt)
+        gap = 3.0 - HALF_WALL - w.robot_pose()[0] - BASE_RADIUS
+        assert w.contact_steps == 0
+        assert gap < prof.safety.obstacle_clearance_m + 0.1, f"held {gap:.2f} m off the wall behind it"
+
+
+def test_furniture_beside_where_someone_walked_up_is_not_taken_for_them(prof):
+    """``Arrivals``: an echo near where someone walked to is them only if its own point was free
+    floor before (1030: a wall 0.35 m off, near where someone had walked, was given way to,
+    toward the person). A walker stops next to a box corner 0.36 m from the base's centre: the
+    corner is never "pressed"; once they step in to 0.4 m, their own legs are."""
+    from follower.perception.echoes import Arrivals
+
+    sc = dict(ROOM, boxes=[{"center": [0.56, 0.35], "size": [0.4, 0.6], "height": 0.75}])  # its corner (0.36, 0.05)
+    with SimWorld(prof, sc, seed=0) as w:
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        w.set_robot_pose(0.0, 0.0, 0.0)
+        pid = w.spawn_person(2.0, -0.25, yaw=math.pi)
+        arrivals, pressed = Arrivals(), []
+        for i in range(int(6.0 / prof.dt)):  # walks up at 0.5 m/s and stands beside the corner, gap 0.55 m
+            w.teleport_person(pid, max(0.62, 2.0 - 0.5 * i * prof.dt), -0.25, math.pi)
+            w.step(prof.dt)
+            arrivals.feed(w.robot_state())
+            pressed.append(arrivals.pressed(w.robot_state(), 0.42))
+        assert all(p is None for p in pressed), "the box corner was taken for someone pressed against the base"
+        for _ in range(int(1.0 / prof.dt)):  # a step in: their legs 0.4 m from the base's centre
+            w.teleport_person(pid, 0.5, -0.2, math.pi)
+            w.step(prof.dt)
+            arrivals.feed(w.robot_state())
+        p = arrivals.pressed(w.robot_state(), 0.42)
+        assert p is not None and np.all(p[:, 1] < 0.0), p  # theirs (right of the base), not the corner's

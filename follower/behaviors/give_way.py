@@ -10,7 +10,7 @@ from py_trees.common import Status
 from follower.behaviors import keys
 from follower.behaviors.follow import Leaf
 from follower.geometry import BASE_RADIUS
-from follower.perception.echoes import Arrivals
+from follower.perception.echoes import LEGS_M, Arrivals
 from follower.types import Command, RobotState
 
 __all__ = ["GiveWay"]
@@ -25,9 +25,9 @@ class GiveWay(Leaf):
     to search and then asked for help; in 1045 for 190 s). The lasers tell them from a wall
     beside the base by their having walked there (:class:`~follower.perception.echoes.Arrivals`).
     While an echo of such a person is within ``PRESSED_M`` of the base's centre this leaf moves
-    the base at ``SPEED_MPS`` out of their way: sideways to the line from them to the base (they
-    came along it, and where they were going the base stands; backing off straight only drags
-    them along), to the side with more room, else aslant, else straight back; always through the
+    the base at ``SPEED_MPS`` out of their way: sideways to the line from them to the base, a
+    little back (they came along it, and where they were going the base stands; backing off
+    straight only drags them along), to the side with more room, else aslant, else straight back; always through the
     safety layer (walls, other people). The head turns to them, so that the camera sees them
     again as the gap opens. It goes on until they are ``RELEASE_M`` away (their last place kept
     ``GRACE_S`` while the lasers lose them: they stand in a gap between their fields); the tree
@@ -47,7 +47,9 @@ class GiveWay(Leaf):
     RELEASE_M = 0.6  # ... and the base moves until they are this far
     GRACE_S = 1.0
     SPEED_MPS = 0.2
-    TURNS = (math.pi / 2, -math.pi / 2, math.pi / 4, -math.pi / 4, 0.0)  # rad off straight away from them
+    # rad off straight away from them: sideways, but 20 deg back (their bearing, from legs, is that
+    # uncertain, and a square sideways move carried 0.02-0.17 m/s toward them: 1004, 1030), ...
+    TURNS = (math.radians(70), -math.radians(70), math.pi / 4, -math.pi / 4, 0.0)
     BLOCKED_S = 2.0  # hemmed in this long (no way out): left to the hold and the search ...
     RETRY_S = 10.0  # ... for this long
 
@@ -85,14 +87,15 @@ class GiveWay(Leaf):
         if now < self._retry_at:
             self.feedback_message = f"hemmed in: no way out for whoever walked up (again in {self._retry_at - now:.0f} s)"
             return Status.FAILURE
+        near, aim = near
         r = float(np.hypot(*near))
         lim = c.profile.limits
-        yaw = max(lim.head_yaw_min, min(lim.head_yaw_max, math.atan2(near[1], near[0])))
-        away = math.atan2(-near[1], -near[0])
+        yaw = max(lim.head_yaw_min, min(lim.head_yaw_max, math.atan2(aim[1], aim[0])))
+        away = math.atan2(-aim[1], -aim[0])
         age = self.get(keys.PERCEPTION_AGE_S, math.inf)
         turns = self.TURNS if self._turn is None else (self._turn, *self.TURNS)
         if self._turn is None:  # of the two sides, first the one with more room
-            turns = tuple(sorted(turns, key=lambda a: (abs(a) != math.pi / 2, -_room(st, away + a))))
+            turns = tuple(sorted(turns, key=lambda a: (abs(a) != self.TURNS[0], -_room(st, away + a))))
         for turn in turns:
             cmd = Command(self.SPEED_MPS * math.cos(away + turn), self.SPEED_MPS * math.sin(away + turn), 0.0, yaw, st.head_pitch)
             safe = c.safety.filter(cmd, st, None, age)
@@ -111,21 +114,24 @@ class GiveWay(Leaf):
             f"making way" + (f" ({', '.join(safe.rules)})" if safe.rules else "")
         return Status.RUNNING
 
-    def _pressed(self, st: RobotState, now: float) -> np.ndarray | None:
-        """Base-frame place of the nearest echo of whoever walked up against the base (kept
-        ``GRACE_S`` while the lasers lose them), or None once they are ``RELEASE_M`` away."""
+    def _pressed(self, st: RobotState, now: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Base-frame places of the nearest echo of whoever walked up against the base and of
+        their legs' middle (``LEGS_M`` round it: the direction to them, which the nearest echo of
+        one leg gives 20 deg off at 0.4 m), kept ``GRACE_S`` while the lasers lose them; None
+        once they are ``RELEASE_M`` away."""
         running = self.status == Status.RUNNING
         pressed = self._arrivals.pressed(st, self.RELEASE_M if running else self.PRESSED_M)
         c, s = math.cos(st.theta), math.sin(st.theta)
         if pressed is not None:
             near = pressed[int(np.argmin(np.hypot(pressed[:, 0], pressed[:, 1])))]
-            self._last = (now, np.array([st.x + c * near[0] - s * near[1], st.y + s * near[0] + c * near[1]]))
-            return near
+            aim = pressed[np.hypot(*(pressed - near).T) <= LEGS_M].mean(axis=0)
+            to_odom = np.array([[c, -s], [s, c]])
+            self._last = (now, np.array([st.x, st.y]) + np.stack([near, aim]) @ to_odom.T)
+            return near, aim
         if not running or self._last is None or now - self._last[0] > self.GRACE_S:
             return None
-        dx, dy = self._last[1][0] - st.x, self._last[1][1] - st.y
-        near = np.array([c * dx + s * dy, -s * dx + c * dy])
-        return near if float(np.hypot(*near)) < self.RELEASE_M else None
+        rel = (self._last[1] - np.array([st.x, st.y])) @ np.array([[c, -s], [s, c]])
+        return (rel[0], rel[1]) if float(np.hypot(*rel[0])) < self.RELEASE_M else None
 
     def terminate(self, new_status: Status) -> None:
         if self._moving and self.c is not None and self.get(keys.TARGET) is None:

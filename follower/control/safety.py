@@ -24,7 +24,10 @@ Whatever a controller asks for, the command that reaches the robot
   a laser point near someone the camera sees, or one that moved
   (:mod:`follower.perception.echoes`), and a back-sonar echo that no laser point, now or
   remembered, explains (only the sonar looks back: a walker coming up behind the base is an echo
-  and nothing else). The target's own legs are the target's rule's.
+  and nothing else), and a small thing remembered behind the base, apart from the walls (no
+  camera ever looks back, and the lasers leave the rear blind: a bystander standing there, seen
+  by a side laser in passing, is remembered as a wall). The target's own legs are the target's
+  rule's.
 
 Each rule that fires is reported by name so the tree's view and the recorder can show it.
 """
@@ -36,6 +39,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
 from follower.geometry import BASE_RADIUS
@@ -65,6 +71,9 @@ ECHO_MARGIN_M = 0.15  # ... and given this much more room: they may be walking t
 SAME_PERSON_M = 0.5  # a remembered place this near someone seen now (or the target) is theirs
 STILL_S, STILL_M = 0.5, 0.15  # only a person standing (within STILL_M for STILL_S) is remembered
 SIDE_CLEARANCE_M = 0.03  # the gap kept to an obstacle abeam of the motion (see obstacle_clearances)
+BEHIND_M = 1.0  # a remembered thing behind the base, this near, ...
+THING_M = 0.6  # ... no wider than this and ...
+APART_M = 0.15  # ... this far from every other point remembered, may be someone standing there
 _BUMPER_SECTORS = {"FrontLeft": (0.0, np.pi / 2), "FrontRight": (-np.pi / 2, 0.0), "Back": (np.pi / 2, 3 * np.pi / 2)}
 
 
@@ -233,6 +242,28 @@ class SafetyFilter:
         a = yaw + np.linspace(-SONAR_CONE / 2, SONAR_CONE / 2, 7)
         return np.stack([ox + r * np.cos(a), oy + r * np.sin(a)], axis=1)
 
+    @staticmethod
+    def _small_things_behind(gaps: np.ndarray, walls: np.ndarray) -> np.ndarray:
+        """The remembered points (``gaps``, out of every laser's view now) behind the base and
+        within ``BEHIND_M`` that belong to a thing no wider than ``THING_M``, nothing else
+        remembered within ``APART_M`` of it: maybe a person (1012: a bystander at -130 deg, never
+        seen by the camera, backed into at 0.4 m/s as a wall). A wall, a corridor's side, is long."""
+        cand = gaps[(gaps[:, 0] < 0.0) & (np.hypot(gaps[:, 0], gaps[:, 1]) < BEHIND_M)]
+        if not len(cand) or not len(walls):
+            return np.zeros((0, 2))
+        cells = np.unique(np.round(np.concatenate([walls, cand]) / 0.05).astype(np.int64), axis=0) * 0.05
+        pairs = cKDTree(cells).query_pairs(APART_M, output_type="ndarray")
+        n = len(cells)
+        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else coo_matrix((n, n))
+        _k, label = connected_components(graph, directed=False)
+        lo = np.full((label.max() + 1, 2), np.inf)
+        hi = np.full((label.max() + 1, 2), -np.inf)
+        np.minimum.at(lo, label, cells)
+        np.maximum.at(hi, label, cells)
+        small = np.hypot(*(hi - lo).T) <= THING_M
+        at = cKDTree(cells).query(cand)[1]
+        return cand[small[label[at]]]
+
     def obstacle_speed(self, free: float) -> float:
         """Fastest speed from which the base stops within ``free`` metres: v*latency + v^2/(2a)."""
         if free <= 0.0:
@@ -320,7 +351,8 @@ class SafetyFilter:
             remembered, walls = self._remembered(state, scan, still | (at_target & ~self._echoes.moving(state)))
             self._free.update(state)
             points = np.concatenate([obstacle_points(scan), remembered, self._free.unseen_near(state, walls)])
-            echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls]))])
+            echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls])),
+                                     self._small_things_behind(remembered, walls)])
             echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)
         limited = self._obstacle_limit(v, points, slide=True)
         obstacle = limited is not v

@@ -268,8 +268,9 @@ class HelperLegs:
 
 
 ARRIVED_S = 30.0  # the places echoes moved to are kept this long while something stays there
-PRESSED_NEAR_M = 0.3  # an echo this near such a place is whoever walked there
+PRESSED_NEAR_M = 0.3  # an echo this near such a place is whoever walked there ...
 ARRIVED_WITHIN_M = 1.0  # only places this near the base are kept (the base is not driven up to people: the safety layer)
+SNAPSHOT_S = 0.5  # ... if its own point was free floor in one of the scans kept this often over ARRIVED_S
 
 
 class Arrivals:
@@ -280,14 +281,18 @@ class Arrivals:
     them apart is that the person *came*: their echoes moved there (:class:`MovingEchoes`) and
     have stayed since, while nothing ever moves a wall. So the odometry-frame places of moving
     echoes are kept (``ARRIVED_S``) until the lasers see through them (they walked on), and an
-    echo now within ``PRESSED_NEAR_M`` of one is whoever walked there. 1015, 1045: the target,
-    turned back, walked up to 0.5 m from the base's centre, unseen, and stood there while the
-    robot searched by turning in place (in 1045 for 190 s).
+    echo now within ``PRESSED_NEAR_M`` of one is whoever walked there, if its own point was free
+    floor in one of the scans kept every ``SNAPSHOT_S``: a wall a walker passed near was never
+    free (1030: a wall 0.35 m to the right, 0.3 m from where someone had walked, was given way to,
+    toward the person circling the base on its left). 1015, 1045: the target, turned back,
+    walked up to 0.5 m from the base's centre, unseen, and stood there while the robot searched
+    by turning in place (in 1045 for 190 s).
     """
 
     def __init__(self) -> None:
         self._moving = MovingEchoes()
         self._places: deque[tuple[float, np.ndarray]] = deque()  # (t, odometry-frame points that moved)
+        self._scans: deque[tuple[float, float, float, float, np.ndarray]] = deque()  # (t, x, y, theta, ranges)
         self._t: float | None = None
 
     def feed(self, state: RobotState) -> None:
@@ -303,6 +308,10 @@ class Arrivals:
             self._places.append((scan.t, _to_odom(state, pts)))
         while self._places and self._places[0][0] < scan.t - ARRIVED_S:
             self._places.popleft()
+        if not self._scans or scan.t - self._scans[-1][0] >= SNAPSHOT_S:
+            self._scans.append((scan.t, state.x, state.y, state.theta, np.asarray(scan.laser_ranges, dtype=np.float64)))
+        while self._scans and self._scans[0][0] < scan.t - ARRIVED_S:
+            self._scans.popleft()
         if self._places:
             pts = np.concatenate([p for _t, p in self._places])
             gone = free_now(state, _to_base(state, pts))
@@ -325,4 +334,10 @@ class Arrivals:
         cand = pts[close]
         d = np.hypot(cand[:, None, 0] - places[None, :, 0], cand[:, None, 1] - places[None, :, 1]).min(axis=1)
         hit = cand[d <= PRESSED_NEAR_M]
+        came = np.zeros(len(hit), dtype=bool)
+        for ref in self._scans:
+            if came.all():
+                break
+            came |= MovingEchoes._free_then(state, hit, ref)
+        hit = hit[came]
         return hit if len(hit) else None
