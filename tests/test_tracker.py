@@ -783,6 +783,19 @@ def test_contest_gives_the_target_to_whoever_its_motion_carried_there():
     assert c.decide(3.9, seen)[0] == "unsure"
     assert Contest.start(0.9, still, 1, {2: walker(-0.5)}).decide(1.9, {7: (0.0, -1.2), 8: (0.3, 0.0)}) == ("target", 8)
     assert c.decide(0.9 + CONTEST_DECIDE_S + 0.1, {7: (2.5, 0.0)})[0] == "unsure"
+    # 1042: the two parted, then one walked out of view where the target's motion led as well; the
+    # one left in view is not the target for being alone now (someone last seen before they
+    # parted, a fragment of a track while they overlapped, does not count)
+    c = Contest.start(0.9, tgt, 1, {2: twin})
+    c.parted_t = 1.2
+    gone_by = PlanarMotion()
+    for k in range(4):
+        gone_by.add(1.2 + 0.1 * k, (0.15 + 0.5 * 0.1 * k, 0.0))  # last seen at t = 1.5, walking +x
+    c.saw(9, gone_by)
+    assert c.decide(t, {7: (0.95, 0.02)})[0] == "unsure"
+    c.parted_t = 1.6
+    assert c.decide(t, {7: (0.95, 0.02)}) == ("target", 7)
+    assert Contest.start(0.9, tgt, 1, {2: twin}).decide(t, {7: (0.95, 0.02)}) == ("target", 7)  # nobody else about
 
 
 def _relock_twin_scene(n=110):
@@ -1036,3 +1049,34 @@ def test_gated_as_before_the_box_takes_the_target():
     the first frame unseen), the target's id goes with the box onto the twin (1046)."""
     on, placed, _ = _merged_crossing({"range_gate_m": 10.0, "max_human_accel_mps2": 50.0}, 0, 0.3, "flip")
     assert 1 in on or any(xy is not None and np.hypot(xy[0] - 2.0, xy[1]) >= 0.3 for xy in placed)
+
+
+def _twin_behind_twin_scene(n=60):
+    # the target stands off to the left; a look-alike pair in identical clothes: B stands at the
+    # right, 1.9 m off, beside A, who stands at 1.3 m (both boxes fill the image's height: the
+    # same size on screen), then walks behind A at 0.8 m/s and out to the left
+    tgt = [(0.4, 2.5)] * n
+    a = [None] * 5 + [(0.0, 1.3)] * (n - 5)
+    b = [(-0.4, 1.9)] * 15 + linear(-0.4, 0.4, 1.9, 1.9, 30)
+    b += [(0.4, 1.9)] * (n - len(b))
+    return [Person(GREEN, YELLOW, tgt), Person(RED, BLUE, a), Person(RED, BLUE, b)], n
+
+
+def test_a_look_alike_hidden_behind_another_is_not_merged_into_them():
+    """1046: two people in the same clothes, seen at the same time 0.6 m apart in depth, are two
+    people: when one walks behind the other, its lost track sits on the other's box and looks the
+    same, but it is not their duplicate. Merged, the one in front took the hidden one's id and
+    flags (there: the target's own new track took the look-alike's, was barred from
+    re-acquisition as "seen beside the target", and the look-alike was followed for 30 s)."""
+    people, n = _twin_behind_twin_scene()
+
+    def lock_target(k, trk, ids):
+        if k == 3:
+            trk.lock(ids[0])
+
+    hist, trk = run(people, n, with_xy=True, on_frame=lock_target)
+    assert all(hist[k].get(0) == hist[3][0] for k in range(4, n) if 0 in hist[k])
+    a_ids = {hist[k].get(1) for k in range(8, n)} - {None}
+    assert len(a_ids) == 1, f"the one in front changed ids: {sorted(a_ids)}"
+    b_before = {hist[k].get(2) for k in range(8, 15)} - {None}
+    assert len(b_before) == 1 and not (b_before & a_ids), "the scene does not show the two as two"

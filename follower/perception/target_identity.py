@@ -60,6 +60,12 @@ class PlanarMotion:
         t, x, y = self._fixes[-1]
         return t, np.array([x, y])
 
+    def apart(self, other: PlanarMotion, m: float) -> bool:
+        """Whether the two were fixed at the same frame time more than ``m`` apart: two people
+        (within the last ``window_s`` of fixes each keeps)."""
+        mine = {t: (x, y) for t, x, y in self._fixes}
+        return any(t in mine and float(np.hypot(x - mine[t][0], y - mine[t][1])) > m for t, x, y in other._fixes)
+
     def add(self, t: float, xy: tuple[float, float]) -> None:
         if self._fixes and t <= self._fixes[-1][0]:
             self._fixes.pop()  # same frame time again: keep the newer fix
@@ -482,7 +488,11 @@ class Contest:
         uid)`` for the target's heir, ``("gone", None)`` when everyone seen is clearly a rival (the
         target is elsewhere), or ``("unsure", None)``. "Clearly" is a margin that grows with the
         time since the contest began (the motions before say less and less of where anyone is);
-        ``CONTEST_DECIDE_S`` after the start they say nothing: always unsure."""
+        ``CONTEST_DECIDE_S`` after the start they say nothing: always unsure. A member seen since
+        they parted and out of view now (up to ``CONTEST_PREDICT_S``), unless clearly a look-alike
+        walking on, still competes for the target's place from where its motion carried it: 1042, the target walked out of view
+        past the base, and the look-alike, alone in view then, was given the target's place that
+        the two had been too near alike to decide between a frame before."""
         p_t = self.predict(self.target, t)
         p_r = [p for p in (self.predict(m, t) for m in self.rivals.values()) if p is not None]
         if p_t is None or not seen or t - self.t0 > CONTEST_DECIDE_S:
@@ -490,8 +500,15 @@ class Contest:
         d_t = {u: float(np.hypot(*(np.asarray(xy) - p_t))) for u, xy in seen.items()}
         d_r = {u: min((float(np.hypot(*(np.asarray(xy) - p))) for p in p_r), default=float("inf")) for u, xy in seen.items()}
         best = min(d_t, key=d_t.__getitem__)
-        others_t = [d for u, d in d_t.items() if u != best]
         margin = CONTEST_MARGIN_M + CONTEST_DRIFT_MPS * (t - self.t0)
+        others_t = [d for u, d in d_t.items() if u != best]
+        for u, (t_last, xy, v) in self.last.items():
+            if u in seen or self.parted_t is None or t_last < self.parted_t or t - t_last > CONTEST_PREDICT_S:
+                continue
+            p = xy + v * min(max(0.0, t - t_last), CONTEST_PREDICT_S)
+            d_u = float(np.hypot(*(p - p_t)))
+            if not min((float(np.hypot(*(p - q))) for q in p_r), default=float("inf")) + margin < d_u:
+                others_t.append(d_u)  # not clearly a look-alike walking on where theirs went
         if d_t[best] + margin < d_r[best] and all(d > d_t[best] + margin for d in others_t):
             return "target", best
         if all(d_r[u] + margin < d_t[u] for u in seen):

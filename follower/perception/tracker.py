@@ -1332,7 +1332,10 @@ class Tracker:
         The matched track keeps its id, except that the older id survives when both are not the
         target; a lost *target* is never merged into another track (that is re-acquisition's job),
         nor is anyone once seen clearly apart from the target merged into it (a look-alike walking
-        behind the target is not the target's second track: it makes a contest when it steps out).
+        behind the target is not the target's second track: it makes a contest when it steps out),
+        nor two tracks seen in the same frame farther apart than ``xy_gate_m`` (1046: the target's
+        new track, merged into a look-alike's that had walked behind it, took its id and its
+        "seen beside the target", and the look-alike was re-acquired in its place).
         """
         conf = [tr for tr in self._tracks if tr.state == CONFIRMED]
         matched = [tr for tr in conf if tr.time_since_update == 0]
@@ -1354,6 +1357,8 @@ class Tracker:
                     continue
                 if keep.track_id == self.target_id and other.apart_from_target:
                     continue  # seen beside the target, clearly apart: someone else, hidden behind it now (1036)
+                if keep.motion.apart(other.motion, self.cfg.xy_gate_m):
+                    continue  # seen at the same time, apart: two people, one hidden behind the other now (1046)
                 if other.feature is not None and keep.feature is not None:
                     if 1.0 - float(other.feature @ keep.feature) > 0.5 * self.cfg.max_appearance_distance:
                         continue
