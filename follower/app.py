@@ -325,11 +325,8 @@ class FollowerApp:
 
 
 def write_metrics(metrics: dict, path: Path | None) -> None:
-    if path is None:
-        return
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(jsonsafe.dumps(metrics, indent=2) + "\n", encoding="utf-8")  # NaN -> null: valid JSON
+    if path is not None:
+        jsonsafe.write(metrics, path)
 
 
 __all__ = ["FollowerApp", "RunMetrics", "make_components", "make_robot", "write_metrics", "RobotConnectionError"]

@@ -118,31 +118,38 @@ def run(
 ) -> None:
     """Follow a person: in simulation (--profile sim) or on a real Pepper (--profile pepper)."""
     _PHASE[0] = "loading the run's modules"
-    from follower.app import FollowerApp, RunMetrics, write_metrics  # lazy: per command
-    from follower.view import LiveView, LogView  # lazy: per command
+    from follower import jsonsafe
 
-    _setup_logging(verbose)
-    _PHASE[0] = "loading the profile"
-    prof = _profile(profile, set_)
-    if controller is not None and controller not in ("ppo", "proportional"):
-        raise FollowerError(f"--controller must be ppo or proportional, got '{controller}'")
-    metrics = RunMetrics(prof.distances.min_m, prof.distances.max_m, prof.distances.desired_m)
-    sim = prof.robot.backend == "sim"
+    metrics = None  # the run's figures (RunMetrics), once the profile is loaded
 
     def write(ended: str, **extra: object) -> dict:
-        """The figures measured so far, with how the run ended (every exit path Python sees)."""
-        metrics.extra.setdefault("ended", ended)
-        for k, v in extra.items():
-            metrics.extra.setdefault(k, v)
-        result = metrics.as_dict()
+        """The figures measured so far, with how the run ended (every exit path Python sees;
+        stopped before the profile was loaded, only how it ended)."""
+        if metrics is None:
+            result: dict = {"ended": ended, **extra}
+        else:
+            metrics.extra.setdefault("ended", ended)
+            for k, v in extra.items():
+                metrics.extra.setdefault(k, v)
+            result = metrics.as_dict()
         if metrics_out is not None:
             try:
-                write_metrics(result, metrics_out)
+                jsonsafe.write(result, metrics_out)
             except OSError as e:
                 print_error(f"cannot write --metrics-out {metrics_out}: {e.strerror or e}")
         return result
 
     try:
+        from follower.app import FollowerApp, RunMetrics  # lazy: per command
+        from follower.view import LiveView, LogView  # lazy: per command
+
+        _setup_logging(verbose)
+        _PHASE[0] = "loading the profile"
+        prof = _profile(profile, set_)
+        if controller is not None and controller not in ("ppo", "proportional"):
+            raise FollowerError(f"--controller must be ppo or proportional, got '{controller}'")
+        metrics = RunMetrics(prof.distances.min_m, prof.distances.max_m, prof.distances.desired_m)
+        sim = prof.robot.backend == "sim"
         _PHASE[0] = "starting the simulator" if sim else "connecting to the robot"
         fapp = FollowerApp(prof, scenario=scenario, seed=seed, gui=gui, controller=controller)
         _PHASE[0] = "setting up the simulator and the models" if sim else "connecting to the robot and loading the models"

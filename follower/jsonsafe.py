@@ -29,3 +29,10 @@ def clean(v: Any) -> Any:
 def dumps(v: Any, **kw: Any) -> str:
     """``json.dumps`` of :func:`clean` ``(v)``, refusing NaN if anything slipped through."""
     return json.dumps(clean(v), allow_nan=False, **kw)
+
+
+def write(v: Any, path: Path) -> None:
+    """:func:`dumps` ``(v)`` to ``path`` (its folder made), one object per file, newline-ended."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(dumps(v, indent=2) + "\n", encoding="utf-8")  # NaN -> null: valid JSON

@@ -122,6 +122,25 @@ def test_signal_during_start_up_exits_non_zero_with_metrics(tmp_path, sig, code)
     assert data["ended"] == "signal" and data["signal"] == signal.Signals(sig).name
 
 
+def test_a_signal_while_the_profile_loads_still_writes_how_the_run_ended(tmp_path, monkeypatch):
+    """The test above sends its signal after the first log line, which may come while the profile
+    is loading: the run's figures do not exist yet, and the metrics file was not written at all
+    (a flaky failure of that test under load). Now it says how the run ended."""
+    from typer.testing import CliRunner
+
+    import follower.cli as cli
+
+    def interrupted(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_profile", interrupted)
+    m = tmp_path / "m.json"
+    res = CliRunner().invoke(cli.app, ["run", "--profile", "sim", "--fast", "--no-live", "--metrics-out", str(m)])
+    assert res.exit_code != 0 and "Traceback" not in res.output
+    data = json.loads(m.read_text())
+    assert data["ended"] == "signal" and data["signal"] == "SIGINT" and "loading the profile" in data["error"]
+
+
 def test_sigterm_during_eval_suite_stops_the_whole_suite(tmp_path):
     """A signal during one layout's run stops the evaluation (143, one line), not just that run:
     the suite does not go on to the next layout."""
