@@ -252,7 +252,8 @@ class SafetyFilter:
         if not len(cand) or not len(walls):
             return np.zeros((0, 2))
         cells = np.unique(np.round(np.concatenate([walls, cand]) / 0.05).astype(np.int64), axis=0) * 0.05
-        pairs = cKDTree(cells).query_pairs(APART_M, output_type="ndarray")
+        tree = cKDTree(cells)
+        pairs = tree.query_pairs(APART_M, output_type="ndarray")
         n = len(cells)
         graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else coo_matrix((n, n))
         _k, label = connected_components(graph, directed=False)
@@ -261,7 +262,7 @@ class SafetyFilter:
         np.minimum.at(lo, label, cells)
         np.maximum.at(hi, label, cells)
         small = np.hypot(*(hi - lo).T) <= THING_M
-        at = cKDTree(cells).query(cand)[1]
+        at = tree.query(cand)[1]
         return cand[small[label[at]]]
 
     def obstacle_speed(self, free: float) -> float:
