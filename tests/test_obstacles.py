@@ -305,7 +305,7 @@ def test_a_wall_end_in_the_lasers_blind_gap_is_remembered(prof):
         assert x > 2.0 and y < -0.02  # it slid round the wall's end, then stopped at the far wall
     # without the memory the same drive hits the wall's end
     blind = SafetyFilter(prof.safety, prof.distances, prof.limits)
-    blind._remembered = lambda state, scan, still: (np.zeros((0, 2)), np.zeros((0, 2)))
+    blind._remembered = lambda state, scan, still: (np.zeros((0, 2)),) * 3
     with SimWorld(prof, sc, seed=0) as w:
         _drive(w, blind, Command(10.0, 0.0, 0.0), 8.0, prof.dt)
         assert w.contact_steps > 0
@@ -528,13 +528,17 @@ def test_a_bystander_seen_standing_is_kept_at_the_minimum_distance_while_the_las
         w.close()
 
 
-@pytest.mark.parametrize("rule", [True, False], ids=["rule", "without-the-rule"])
-def test_a_bystander_behind_the_base_seen_only_by_a_side_laser_is_kept_at_the_minimum_distance(prof, rule, monkeypatch):
+@pytest.mark.parametrize("rule,later", [(True, False), (False, False), (True, True)], ids=["rule", "without-the-rule", "rule-later"])
+def test_a_bystander_behind_the_base_seen_only_by_a_side_laser_is_kept_at_the_minimum_distance(prof, rule, later, monkeypatch):
     """1012: a bystander the camera never saw stood behind the base, where no sensor looks; a side
     laser had seen their legs (standing, a wall to it) as the base turned. Backed into at 0.4 m/s,
     given the walls' clearance. A small thing remembered behind the base, apart from the walls, is
-    now held at the minimum distance; without that rule the same run closes on them."""
+    now held at the minimum distance; without that rule the same run closes on them. Also when
+    the base backs off after waiting ``MEMORY_S`` (1012: last seen more than the gaps' memory
+    before; the wall memory, ``WALL_MEMORY_S``, still holds them)."""
     import follower.control.safety as safety
+
+    wait_s = safety.MEMORY_S if later else 0.0
 
     if not rule:
         monkeypatch.setattr(safety, "THING_M", -1.0)
@@ -553,9 +557,15 @@ def test_a_bystander_behind_the_base_seen_only_by_a_side_laser_is_kept_at_the_mi
             w.set_command(r.command)
             w.step(prof.dt)
             turn = w.robot_pose()[2]
+        for _ in range(int(wait_s / prof.dt)):
+            r = filt.filter(Command(0.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+            w.set_command(r.command)
+            w.step(prof.dt)
         bad, closest = [], math.inf
-        for _ in range(int(3.0 / prof.dt)):  # then full speed back
-            r = filt.filter(Command(-10.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+        for _ in range(int(3.0 / prof.dt)):  # then full speed back, straight at them
+            at = w.to_base(w.person(pid).xy)
+            at = 10.0 * at / np.linalg.norm(at)
+            r = filt.filter(Command(float(at[0]), float(at[1]), 0.0), w.robot_state(), None, 0.0, others=[])
             w.set_command(r.command)
             w.step(prof.dt)
             bad += _violations(w, pid, prof.distances.min_m)

@@ -571,3 +571,30 @@ def test_someone_who_walked_up_against_the_base_is_given_way_to_and_a_wall_besid
         assert any(r.get("RotateSearch") == Status.RUNNING for r, *_ in ran)
     finally:
         app.shutdown()
+
+
+@pytest.mark.parametrize("rule", [True, False], ids=["rule", "without-the-rule"])
+def test_someone_walking_past_against_the_base_is_not_given_way_to(monkeypatch, rule):
+    """1013, 1021: a walker crossing 0.5 m in front of the base (centres; too close for the
+    camera) was given way to; the base moved back and aside, where they were going. GiveWay acts
+    only for someone who has stood there ``STILL_S``: nobody stands here, so it never runs (and,
+    with that rule off, the same walk-past sets it going)."""
+    from follower.perception.echoes import Arrivals
+
+    if not rule:
+        monkeypatch.setattr(Arrivals, "still", lambda self, st, pts: np.ones(len(pts), dtype=bool))
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=60.0"])
+    try:
+        world = app.world
+        step(app, 1.0)
+        world.remove_person(world.target_id)
+        step(app, 1.0)  # lost: the search turns the base in place
+        x, y, th = world.robot_pose()
+        ahead, side = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])
+        frm, to = np.array([x, y]) + 0.5 * ahead + 1.5 * side, np.array([x, y]) + 0.5 * ahead - 1.5 * side
+        pid = world.spawn_person(*frm, yaw=th - math.pi / 2)
+        ran = _walk_in(app, pid, frm, to, speed=0.5)
+        gave_way = any(r.get("GiveWay") == Status.RUNNING for r, *_ in ran)
+        assert gave_way is not rule
+    finally:
+        app.shutdown()

@@ -1026,10 +1026,19 @@ _SEEN_APART = pytest.mark.xfail(strict=True, reason=(
     "target; gated as before, the target's track stays with the box in this scene"))
 
 
+def _crossing_cases() -> list:
+    cases = []
+    for seed in (0, 1, 2):
+        cases += [pytest.param(seed, 0.3, "flip"), pytest.param(seed, 0.5, "flip", marks=_SEEN_APART),
+                  # seed 1 holds since no other track takes a box nearer where the lost target
+                  # should be (``Tracker._nearer_the_target``); seeds 0 and 2 still do not
+                  pytest.param(seed, 0.5, "blend", marks=() if seed == 1 else _GRADUAL),
+                  pytest.param(seed, 0.3, "blend", marks=_GRADUAL)]
+    return cases
+
+
 @needs_reid
-@pytest.mark.parametrize("enter,depth", [(0.3, "flip"), pytest.param(0.5, "flip", marks=_SEEN_APART),
-                                         pytest.param(0.5, "blend", marks=_GRADUAL), pytest.param(0.3, "blend", marks=_GRADUAL)])
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed,enter,depth", _crossing_cases())
 def test_a_twin_crossing_in_front_in_one_box_with_the_target_is_never_followed(seed, enter, depth):
     """The target's fixes may not jump 0.35 m along the line of sight in a frame (that is 5 m/s
     from standing): the box is the twin's once its depth is, the target waits behind it and is
@@ -1080,3 +1089,36 @@ def test_a_look_alike_hidden_behind_another_is_not_merged_into_them():
     assert len(a_ids) == 1, f"the one in front changed ids: {sorted(a_ids)}"
     b_before = {hist[k].get(2) for k in range(8, 15)} - {None}
     assert len(b_before) == 1 and not (b_before & a_ids), "the scene does not show the two as two"
+
+
+def _stepping_in_front_scene(hide: int, n: int = 70):
+    # the target stands 1.3 m off, near the image's left edge. A look-alike in the same clothes
+    # steps in front of it, 0.35 m nearer, first detected already over it (the detector misses a
+    # body cut by the image's edge), stands there 10 frames and is then no longer detected (1046:
+    # it walked out of the image's side); the target stays undetected ``hide`` frames more (1046:
+    # 0.9 s, at the image's edge) and is then seen where it stood
+    tgt = [(0.38, 1.3)] * 30 + [None] * hide + [(0.38, 1.3)] * (n - 30 - hide)
+    alike = [None] * 20 + [(0.45, 0.95)] * 10 + [None] * (n - 30)
+    return [Person(GREEN, YELLOW, tgt), Person(GREEN, YELLOW, alike)], n
+
+
+@pytest.mark.parametrize("hide", [3, 6])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_look_alike_who_stepped_in_front_of_the_target_does_not_take_it_back_when_it_reappears(seed, hide):
+    """1046: a look-alike never seen beside the target stepped in front of it and walked on. Its
+    track, coasting unseen with a widening gate, took the target's first box when the target
+    came out again (and again the frame after the target had been taken back), and the target,
+    now on a track "seen beside the target", was never given back. A box clearly nearer where the
+    target should be than where another track should be is not that track's."""
+    people, n = _stepping_in_front_scene(hide)
+
+    def lock_target(k, trk, ids):
+        if k == 3:
+            trk.lock(ids[0])
+
+    hist, trk = run(people, n, with_xy=True, on_frame=lock_target, seed=seed)
+    tid = hist[3][0]
+    assert any(1 in hist[k] for k in range(20, 30)), "the look-alike was never tracked"
+    assert all(hist[k].get(1) != tid for k in range(n)), "the look-alike took the target's track"
+    back = [hist[k].get(0) for k in range(30 + hide + 5, n)]
+    assert back and all(b == tid for b in back), f"the target is not followed again: {back}"

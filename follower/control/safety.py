@@ -170,13 +170,15 @@ class SafetyFilter:
         self._standing = kept
         return out
 
-    def _remembered(self, state: RobotState, scan: ObstacleScan, still: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(gaps, walls)``, base frame. ``gaps``: points seen by the lasers in the last
+    def _remembered(self, state: RobotState, scan: ObstacleScan, still: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(gaps, walls, behind)``, base frame. ``gaps``: points seen by the lasers in the last
         ``MEMORY_S`` that are now in a gap between their fields of view (Pepper's lasers leave 30
         deg gaps front-left and front-right, and only the sonar looks back): a door jamb that slid
         out of the front laser's view as the base drove past is still there. ``walls``: all points
         of the last ``WALL_MEMORY_S`` within ``WALL_MEMORY_RANGE_M``, which tell a wall behind the
         base from someone there (a robot that waited a while still knows the corridor's walls).
+        ``behind``: those of ``walls`` out of every laser's view now, behind the base and within
+        ``BEHIND_M`` (see :meth:`_small_things_behind`).
         Only the points ``still`` are remembered (not people's: their old places say nothing of
         where they are), and a remembered point the lasers now see through is forgotten."""
         c, s_ = np.cos(state.theta), np.sin(state.theta)
@@ -208,7 +210,8 @@ class SafetyFilter:
             # front-right gap (generated layout 1033: forgotten there, touched, 388 contact steps)
             ang = np.arctan2(base[:, 1] - oy, base[:, 0] - ox)
             seen |= np.abs((ang - yaw + np.pi) % (2 * np.pi) - np.pi) <= LASER_RAYS_HALF_SPAN
-        return base[recent & ~seen & (r < MEMORY_RANGE_M)], base[r < WALL_MEMORY_RANGE_M]
+        behind = ~seen & (base[:, 0] < 0.0) & (r < BEHIND_M)
+        return base[recent & ~seen & (r < MEMORY_RANGE_M)], base[r < WALL_MEMORY_RANGE_M], base[behind]
 
     def _remembered_echoes(self, state: RobotState, now: np.ndarray, target: tuple[float, float] | None) -> np.ndarray:
         """``now`` (base frame) and the echoes of the last ``ECHO_MEMORY_S`` that may be people,
@@ -243,12 +246,14 @@ class SafetyFilter:
         return np.stack([ox + r * np.cos(a), oy + r * np.sin(a)], axis=1)
 
     @staticmethod
-    def _small_things_behind(gaps: np.ndarray, walls: np.ndarray) -> np.ndarray:
-        """The remembered points (``gaps``, out of every laser's view now) behind the base and
-        within ``BEHIND_M`` that belong to a thing no wider than ``THING_M``, nothing else
-        remembered within ``APART_M`` of it: maybe a person (1012: a bystander at -130 deg, never
-        seen by the camera, backed into at 0.4 m/s as a wall). A wall, a corridor's side, is long."""
-        cand = gaps[(gaps[:, 0] < 0.0) & (np.hypot(gaps[:, 0], gaps[:, 1]) < BEHIND_M)]
+    def _small_things_behind(behind: np.ndarray, walls: np.ndarray) -> np.ndarray:
+        """The remembered points ``behind`` the base (out of every laser's view now, within
+        ``BEHIND_M``) that belong to a thing no wider than ``THING_M``, nothing else remembered
+        within ``APART_M`` of it: maybe a person (1012: a bystander at -130 deg, never seen by
+        the camera, backed into at 0.4 m/s as a wall). A wall, a corridor's side, is long. Taken
+        from the whole wall memory (``WALL_MEMORY_S``), not the gaps' ``MEMORY_S``: the 1012
+        bystander had last been seen by a laser more than 8 s before."""
+        cand = behind
         if not len(cand) or not len(walls):
             return np.zeros((0, 2))
         cells = np.unique(np.round(np.concatenate([walls, cand]) / 0.05).astype(np.int64), axis=0) * 0.05
@@ -349,11 +354,11 @@ class SafetyFilter:
             # lasers' view only while the target is near it (generated layout 1046: the jamb, never
             # remembered, was touched in the gap; 3252 contact steps); its legs while it stands
             # are cleared from the memory once a ray passes through their place
-            remembered, walls = self._remembered(state, scan, still | (at_target & ~self._echoes.moving(state)))
+            remembered, walls, behind = self._remembered(state, scan, still | (at_target & ~self._echoes.moving(state)))
             self._free.update(state)
             points = np.concatenate([obstacle_points(scan), remembered, self._free.unseen_near(state, walls)])
             echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls])),
-                                     self._small_things_behind(remembered, walls)])
+                                     self._small_things_behind(behind, walls)])
             echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)
         limited = self._obstacle_limit(v, points, slide=True)
         obstacle = limited is not v

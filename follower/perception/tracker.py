@@ -695,6 +695,8 @@ class Tracker:
                     app = 1.0 - float(tr.feature @ f)
                     if app > self.cfg.max_appearance_distance:
                         continue
+                if self._nearer_the_target(fr, i, j):
+                    continue
                 cost[r, i] = lam * app + (1.0 - lam) * maha[i] / CHI2_95_4DOF
             if tr.track_id == self.target_id:
                 self._target_row(fr, j, cost[r])
@@ -756,7 +758,7 @@ class Tracker:
             # contested detection here only if the motion model finds it plausible
             maha = fr.maha[j, rest] if tr.state == CONFIRMED else None
             for c, i in enumerate(rest):
-                if not fr.xy_ok[j, i]:
+                if not fr.xy_ok[j, i] or self._nearer_the_target(fr, i, j):
                     cost[r, c] = _INF
                 if maha is not None and fr.contested[i] and maha[c] > 2.0 * CHI2_95_4DOF:
                     cost[r, c] = _INF
@@ -1092,10 +1094,16 @@ class Tracker:
 
     def _nearest_other(self, xy: tuple[float, float], t: float, exclude: set[int]) -> float:
         """Distance from ``xy`` to the nearest place where a live, confirmed person (not in
-        ``exclude``, by ``id``) should be at ``t``; inf if none."""
+        ``exclude``, by ``id``) should be at ``t``; inf if none. A tentative track seen in the
+        last frame counts once it is known to be someone else (seen beside the target, or first
+        seen where the target could not have been): 1046, a look-alike stepping in front of the
+        target, 0.35 m nearer, hid it; its third box went to the target's coasting track, the
+        newcomer's own track not yet confirmed."""
         best = float("inf")
         for o in self._tracks:
-            if id(o) in exclude or o.state != CONFIRMED or o.time_since_update > 2:
+            if id(o) in exclude or o.time_since_update > 2:
+                continue
+            if o.state != CONFIRMED and not (o.coexisted_with_target and o.time_since_update <= 1):
                 continue
             r = o.motion.region(t, 0.0, self.cfg.coast_s)
             if r is not None:
@@ -1115,6 +1123,27 @@ class Tracker:
             return False
         d_me = float(np.hypot(xy[0] - me[0][0], xy[1] - me[0][1]))
         return self._nearest_other(xy, fr.t, {id(self._tracks[j])}) + self.NEARER_M < d_me
+
+    def _nearer_the_target(self, fr: _Frame, i: int, j: int) -> bool:
+        """Whether detection ``i`` is clearly nearer where the target should be now (seen at
+        most ``reacquire_continuity_s`` ago) than where track ``j``, someone else's, should be:
+        it is the target's (stepping out from behind whoever hid it), not theirs. The mirror of
+        :meth:`_nearer_someone_else`. 1046: the look-alike who had hidden the target walked on;
+        its track, coasting the wrong way with a wide gate, took the target's box 0.06 m from
+        where the target's motion carried it and 0.25 m from its own prediction, and again the
+        frame after the target was taken back (its long-unseen Kalman box the looser fit)."""
+        if self._tracks[j].track_id == self.target_id:
+            return False
+        xy = fr.det_xy(i)
+        last = self._target_motion.last
+        if xy is None or last is None or fr.t - last[0] > self.cfg.reacquire_continuity_s:
+            return False
+        there = self._target_motion.region(fr.t, 0.0, self.cfg.coast_s)
+        me = self._tracks[j].motion.region(fr.t, 0.0, self.cfg.coast_s)
+        if there is None or me is None:
+            return False
+        d_there = float(np.hypot(xy[0] - there[0][0], xy[1] - there[0][1]))
+        return d_there + self.NEARER_M < float(np.hypot(xy[0] - me[0][0], xy[1] - me[0][1]))
 
     def _in_target_region(self, xy: tuple[float, float] | None, t: float) -> bool:
         """Whether a person at ``xy`` can be the target (True without depth, or without a fix)."""
