@@ -540,17 +540,24 @@ def _walk_in(app, pid, frm, to, speed=0.5):
     return ran
 
 
+def _searching(search_timeout_s: float) -> FollowerApp:
+    """An app whose target was followed for 1 s and then taken away: after 1 s more the search
+    turns the base in place."""
+    app = make_app(["recovery.lost_timeout_s=0.5", f"recovery.search_timeout_s={search_timeout_s}"])
+    step(app, 1.0)
+    app.world.remove_person(app.world.target_id)
+    step(app, 1.0)
+    return app
+
+
 def test_someone_who_walked_up_against_the_base_is_given_way_to_and_a_wall_beside_it_is_not():
     """1015, 1045: the target, turned back, walked up to 0.5 m from the base's centre (too close
     for the camera) and stood there while the robot turned in place to search. GiveWay backs the
     base away from them, the head turned to them; a wall as close beside the base, which never
     walked there, is not given way to."""
-    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=20.0"])
+    app = _searching(20.0)
     try:
         world = app.world
-        step(app, 1.0)
-        world.remove_person(world.target_id)
-        step(app, 1.0)  # lost: the search turns the base in place
         x, y, th = world.robot_pose()
         a = th + 0.4
         pid = world.spawn_person(x + 2.0 * math.cos(a), y + 2.0 * math.sin(a), yaw=a + math.pi)
@@ -573,28 +580,22 @@ def test_someone_who_walked_up_against_the_base_is_given_way_to_and_a_wall_besid
         app.shutdown()
 
 
-@pytest.mark.parametrize("rule", [True, False], ids=["rule", "without-the-rule"])
-def test_someone_walking_past_against_the_base_is_not_given_way_to(monkeypatch, rule):
+@pytest.mark.xfail(strict=True, reason=(
+    "known gap (issue #15): GiveWay starts for a walker crossing within 0.42 m of the base's centre "
+    "(1013, 1021: it moved back and aside, the way they were going). Starting only for someone standing "
+    "(no echo moving within 0.4 m for 0.5 s) also kept it from making way for people squeezing slowly "
+    "past the base (1000, 1001: in range 0.54 -> 0.47, 0.90 -> 0.68), so that rule was not kept"))
+def test_someone_walking_past_against_the_base_is_not_given_way_to():
     """1013, 1021: a walker crossing 0.5 m in front of the base (centres; too close for the
-    camera) was given way to; the base moved back and aside, where they were going. GiveWay acts
-    only for someone who has stood there ``STILL_S``: nobody stands here, so it never runs (and,
-    with that rule off, the same walk-past sets it going)."""
-    from follower.perception.echoes import Arrivals
-
-    if not rule:
-        monkeypatch.setattr(Arrivals, "still", lambda self, st, pts: np.ones(len(pts), dtype=bool))
-    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=60.0"])
+    camera) was given way to; the base moved back and aside, where they were going."""
+    app = _searching(60.0)
     try:
         world = app.world
-        step(app, 1.0)
-        world.remove_person(world.target_id)
-        step(app, 1.0)  # lost: the search turns the base in place
         x, y, th = world.robot_pose()
         ahead, side = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])
         frm, to = np.array([x, y]) + 0.5 * ahead + 1.5 * side, np.array([x, y]) + 0.5 * ahead - 1.5 * side
         pid = world.spawn_person(*frm, yaw=th - math.pi / 2)
         ran = _walk_in(app, pid, frm, to, speed=0.5)
-        gave_way = any(r.get("GiveWay") == Status.RUNNING for r, *_ in ran)
-        assert gave_way is not rule
+        assert not any(r.get("GiveWay") == Status.RUNNING for r, *_ in ran)
     finally:
         app.shutdown()

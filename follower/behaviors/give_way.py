@@ -24,9 +24,7 @@ class GiveWay(Leaf):
     robot to make way (1015, 1045: 0.5 m from the base's centre, while the robot turned in place
     to search and then asked for help; in 1045 for 190 s). The lasers tell them from a wall
     beside the base by their having walked there (:class:`~follower.perception.echoes.Arrivals`).
-    Once an echo of such a person has stood within ``PRESSED_M`` of the base's centre for
-    :data:`~follower.perception.echoes.STILL_S` (someone walking past is not waiting: given way to, the base went where they were
-    going; 1013, 1021), and while it stays within ``RELEASE_M``, this leaf moves
+    While an echo of such a person is within ``PRESSED_M`` of the base's centre this leaf moves
     the base at ``SPEED_MPS`` out of their way: sideways to the line from them to the base, a
     little back (they came along it, and where they were going the base stands; backing off
     straight only drags them along), to the side with more room, else aslant, else straight back; always through the
@@ -63,7 +61,6 @@ class GiveWay(Leaf):
         self._turn: float | None = None
         self._blocked_since: float | None = None
         self._retry_at = -math.inf
-        self._passing = False  # the last look found someone against the base, but walking
 
     def watch(self) -> None:
         """Once per tree tick (post-tick handler): feed the lasers' scan to the arrivals."""
@@ -85,7 +82,7 @@ class GiveWay(Leaf):
         self._arrivals.feed(st)
         near = self._pressed(st, now)
         if near is None:
-            self.feedback_message = "someone passing close by: not waiting for the base" if self._passing else "nobody pressed against the base"
+            self.feedback_message = "nobody pressed against the base"
             return Status.FAILURE
         if now < self._retry_at:
             self.feedback_message = f"hemmed in: no way out for whoever walked up (again in {self._retry_at - now:.0f} s)"
@@ -124,11 +121,6 @@ class GiveWay(Leaf):
         once they are ``RELEASE_M`` away."""
         running = self.status == Status.RUNNING
         pressed = self._arrivals.pressed(st, self.RELEASE_M if running else self.PRESSED_M)
-        self._passing = False
-        if pressed is not None and not running:  # only for someone standing there: a walker passes
-            pressed = pressed[self._arrivals.still(st, pressed)]
-            self._passing = not len(pressed)
-            pressed = pressed if len(pressed) else None
         c, s = math.cos(st.theta), math.sin(st.theta)
         if pressed is not None:
             near = pressed[int(np.argmin(np.hypot(pressed[:, 0], pressed[:, 1])))]

@@ -271,7 +271,6 @@ ARRIVED_S = 30.0  # the places echoes moved to are kept this long while somethin
 PRESSED_NEAR_M = 0.3  # an echo this near such a place is whoever walked there ...
 ARRIVED_WITHIN_M = 1.0  # only places this near the base are kept (the base is not driven up to people: the safety layer)
 SNAPSHOT_S = 0.5  # ... if its own point was free floor in one of the scans kept this often over ARRIVED_S
-STILL_S = 0.5  # someone with no echo moving within LEGS_M for this long stands there (a walker's swinging leg moves)
 
 
 class Arrivals:
@@ -293,7 +292,6 @@ class Arrivals:
     def __init__(self) -> None:
         self._moving = MovingEchoes()
         self._places: deque[tuple[float, np.ndarray]] = deque()  # (t, odometry-frame points that moved)
-        self._moves: deque[tuple[float, np.ndarray]] = deque()  # the same, all of them, over the last STILL_S
         self._scans: deque[tuple[float, float, float, float, np.ndarray]] = deque()  # (t, x, y, theta, ranges)
         self._t: float | None = None
 
@@ -308,11 +306,8 @@ class Arrivals:
         pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= ARRIVED_WITHIN_M]
         if len(pts):
             self._places.append((scan.t, _to_odom(state, pts)))
-            self._moves.append(self._places[-1])
         while self._places and self._places[0][0] < scan.t - ARRIVED_S:
             self._places.popleft()
-        while self._moves and self._moves[0][0] < scan.t - STILL_S:
-            self._moves.popleft()
         if not self._scans or scan.t - self._scans[-1][0] >= SNAPSHOT_S:
             self._scans.append((scan.t, state.x, state.y, state.theta, np.asarray(scan.laser_ranges, dtype=np.float64)))
         while self._scans and self._scans[0][0] < scan.t - ARRIVED_S:
@@ -346,15 +341,3 @@ class Arrivals:
             came |= MovingEchoes._free_then(state, hit, ref)
         hit = hit[came]
         return hit if len(hit) else None
-
-    def still(self, state: RobotState, points: np.ndarray) -> np.ndarray:
-        """Whether no echo moved within ``LEGS_M`` of each base-frame point over the last
-        ``STILL_S``: someone standing there, not walking past (a walker's swinging leg moves while
-        the other stands; 1013, 1021: given way to a walker crossing in front, the base went
-        where they were going)."""
-        if not self._moves or not len(points):
-            return np.ones(len(points), dtype=bool)
-        moved = _to_base(state, np.concatenate([p for _t, p in self._moves]))
-        pts = np.asarray(points, dtype=np.float64)
-        d = np.hypot(pts[:, None, 0] - moved[None, :, 0], pts[:, None, 1] - moved[None, :, 1]).min(axis=1)
-        return d > LEGS_M

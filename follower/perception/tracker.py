@@ -1125,9 +1125,10 @@ class Tracker:
         return self._nearest_other(xy, fr.t, {id(self._tracks[j])}) + self.NEARER_M < d_me
 
     def _nearer_the_target(self, fr: _Frame, i: int, j: int) -> bool:
-        """Whether detection ``i`` is clearly nearer where the target should be now (seen at
-        most ``reacquire_continuity_s`` ago) than where track ``j``, someone else's, should be:
-        it is the target's (stepping out from behind whoever hid it), not theirs. The mirror of
+        """Whether detection ``i``, where the target can be (seen at most
+        ``reacquire_continuity_s`` ago), is clearly nearer where it should be now than where
+        track ``j``, someone else's, should be: it is the target's (stepping out from behind
+        whoever hid it), not theirs. The mirror of
         :meth:`_nearer_someone_else`. 1046: the look-alike who had hidden the target walked on;
         its track, coasting the wrong way with a wide gate, took the target's box 0.06 m from
         where the target's motion carried it and 0.25 m from its own prediction, and again the
@@ -1138,6 +1139,8 @@ class Tracker:
         last = self._target_motion.last
         if xy is None or last is None or fr.t - last[0] > self.cfg.reacquire_continuity_s:
             return False
+        if not self._in_target_region(xy, fr.t):
+            return False  # not where the target can be (someone reappearing after long unseen, 0.6 m off)
         there = self._target_motion.region(fr.t, 0.0, self.cfg.coast_s)
         me = self._tracks[j].motion.region(fr.t, 0.0, self.cfg.coast_s)
         if there is None or me is None:
