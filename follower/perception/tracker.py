@@ -1125,28 +1125,28 @@ class Tracker:
         return self._nearest_other(xy, fr.t, {id(self._tracks[j])}) + self.NEARER_M < d_me
 
     def _nearer_the_target(self, fr: _Frame, i: int, j: int) -> bool:
-        """Whether detection ``i``, where the target can be (seen at most
-        ``reacquire_continuity_s`` ago), is clearly nearer where it should be now than where
-        track ``j``, someone else's, should be: it is the target's (stepping out from behind
-        whoever hid it), not theirs. The mirror of
-        :meth:`_nearer_someone_else`. 1046: the look-alike who had hidden the target walked on;
-        its track, coasting the wrong way with a wide gate, took the target's box 0.06 m from
-        where the target's motion carried it and 0.25 m from its own prediction, and again the
-        frame after the target was taken back (its long-unseen Kalman box the looser fit)."""
+        """Whether detection ``i`` is where the target should be now (within ``range_gate_m``,
+        the target seen at most ``reacquire_continuity_s`` ago) and clearly nearer there than
+        where track ``j``, someone else's, should be: it is the target's (stepping out from
+        behind whoever hid it), not theirs. The mirror of :meth:`_nearer_someone_else`. 1046:
+        the look-alike who had hidden the target walked on; its track, coasting the wrong way
+        with a widening gate, took the target's box 0.06 m from where the target's motion
+        carried it and 0.25 m from its own prediction, and again the frame after the target was
+        taken back (its long-unseen Kalman box the looser fit). Anywhere in the target's gate
+        was too loose: a bystander seen again after 3 s, 0.41 m from the target's place, was
+        kept from their own track (1025)."""
         if self._tracks[j].track_id == self.target_id:
             return False
         xy = fr.det_xy(i)
         last = self._target_motion.last
         if xy is None or last is None or fr.t - last[0] > self.cfg.reacquire_continuity_s:
             return False
-        if not self._in_target_region(xy, fr.t):
-            return False  # not where the target can be (someone reappearing after long unseen, 0.6 m off)
         there = self._target_motion.region(fr.t, 0.0, self.cfg.coast_s)
         me = self._tracks[j].motion.region(fr.t, 0.0, self.cfg.coast_s)
         if there is None or me is None:
             return False
         d_there = float(np.hypot(xy[0] - there[0][0], xy[1] - there[0][1]))
-        return d_there + self.NEARER_M < float(np.hypot(xy[0] - me[0][0], xy[1] - me[0][1]))
+        return d_there <= self.cfg.range_gate_m and d_there + self.NEARER_M < float(np.hypot(xy[0] - me[0][0], xy[1] - me[0][1]))
 
     def _in_target_region(self, xy: tuple[float, float] | None, t: float) -> bool:
         """Whether a person at ``xy`` can be the target (True without depth, or without a fix)."""
