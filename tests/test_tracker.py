@@ -1122,3 +1122,30 @@ def test_a_look_alike_who_stepped_in_front_of_the_target_does_not_take_it_back_w
     assert all(hist[k].get(1) != tid for k in range(n)), "the look-alike took the target's track"
     back = [hist[k].get(0) for k in range(30 + hide + 5, n)]
     assert back and all(b == tid for b in back), f"the target is not followed again: {back}"
+
+
+def _alike_where_the_hidden_target_stood(d_new: float, n: int = 60):
+    # the target, 1.3 m ahead, is hidden for 12 frames; from the 4th of them a look-alike in its
+    # clothes stands 0.2-0.3 m nearer on the same bearing for 8 frames, then is gone
+    tgt = [(0.0, 1.3)] * 20 + [None] * 12 + [(0.0, 1.3)] * (n - 32)
+    alike = [None] * 23 + [(0.0, d_new)] * 8 + [None] * (n - 31)
+    return [Person(GREEN, YELLOW, tgt), Person(GREEN, YELLOW, alike)], n
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known gap (issue #15): the target's coasting track takes a look-alike's first box 0.2-0.3 m "
+    "nearer where it was hidden (the depth gate grows with the time unseen; nothing tells an identical "
+    "newcomer from the target stepping forward)"))
+@pytest.mark.parametrize("d_new", [1.0, 1.1])
+def test_a_look_alike_appearing_where_the_hidden_target_stood_does_not_take_its_track(d_new):
+    """Identity first: someone first seen while the target is hidden, nearer the camera than
+    where it stood, is not the target because it looks like it."""
+    people, n = _alike_where_the_hidden_target_stood(d_new)
+
+    def lock_target(k, trk, ids):
+        if k == 3:
+            trk.lock(ids[0])
+
+    hist, _trk = run(people, n, with_xy=True, on_frame=lock_target)
+    tid = hist[3][0]
+    assert all(h.get(1) != tid for h in hist), "the look-alike took the target's track"
