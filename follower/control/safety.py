@@ -253,10 +253,9 @@ class SafetyFilter:
         the camera, backed into at 0.4 m/s as a wall). A wall, a corridor's side, is long. Taken
         from the whole wall memory (``WALL_MEMORY_S``), not the gaps' ``MEMORY_S``: the 1012
         bystander had last been seen by a laser more than 8 s before."""
-        cand = behind
-        if not len(cand) or not len(walls):
+        if not len(behind) or not len(walls):
             return np.zeros((0, 2))
-        cells = np.unique(np.round(np.concatenate([walls, cand]) / 0.05).astype(np.int64), axis=0) * 0.05
+        cells = np.unique(np.round(np.concatenate([walls, behind]) / 0.05).astype(np.int64), axis=0) * 0.05
         tree = cKDTree(cells)
         pairs = tree.query_pairs(APART_M, output_type="ndarray")
         n = len(cells)
@@ -267,8 +266,8 @@ class SafetyFilter:
         np.minimum.at(lo, label, cells)
         np.maximum.at(hi, label, cells)
         small = np.hypot(*(hi - lo).T) <= THING_M
-        at = tree.query(cand)[1]
-        return cand[small[label[at]]]
+        at = tree.query(behind)[1]
+        return behind[small[label[at]]]
 
     def obstacle_speed(self, free: float) -> float:
         """Fastest speed from which the base stops within ``free`` metres: v*latency + v^2/(2a)."""

@@ -268,6 +268,7 @@ class _Frame:
     feats: list[np.ndarray | None] = field(default_factory=list)
     colours: list[ClothesColour | None] = field(default_factory=list)
     clothes_d: list[float | None] = field(default_factory=list)  # each colour's distance to the target's
+    target_place: np.ndarray | None = None  # where the target should be now (seen within reacquire_continuity_s)
     ambiguous: int = 0  # candidates this frame that match the target and cannot be told apart
     ambiguous_reason: str = ""
 
@@ -339,6 +340,10 @@ class Tracker:
         self._predict_all(t, ego, W_img, H_img)  # 1-2
         target = self._find(self.target_id)
         fr.target_lost = self.target_id is not None and (target is None or target.time_since_update > 1)
+        last = self._target_motion.last
+        if last is not None and t - last[0] <= self.cfg.reacquire_continuity_s:
+            there = self._target_motion.region(fr.t, 0.0, self.cfg.coast_s)
+            fr.target_place = None if there is None else there[0]
         self._gate(fr)
         self._embed(fr, image)  # 3
         matches = self._match_confirmed(fr)  # 4
@@ -1135,17 +1140,14 @@ class Tracker:
         taken back (its long-unseen Kalman box the looser fit). Anywhere in the target's gate
         was too loose: a bystander seen again after 3 s, 0.41 m from the target's place, was
         kept from their own track (1025)."""
-        if self._tracks[j].track_id == self.target_id:
+        there = fr.target_place
+        if there is None or self._tracks[j].track_id == self.target_id:
             return False
         xy = fr.det_xy(i)
-        last = self._target_motion.last
-        if xy is None or last is None or fr.t - last[0] > self.cfg.reacquire_continuity_s:
-            return False
-        there = self._target_motion.region(fr.t, 0.0, self.cfg.coast_s)
         me = self._tracks[j].motion.region(fr.t, 0.0, self.cfg.coast_s)
-        if there is None or me is None:
+        if xy is None or me is None:
             return False
-        d_there = float(np.hypot(xy[0] - there[0][0], xy[1] - there[0][1]))
+        d_there = float(np.hypot(xy[0] - there[0], xy[1] - there[1]))
         return d_there <= self.cfg.range_gate_m and d_there + self.NEARER_M < float(np.hypot(xy[0] - me[0][0], xy[1] - me[0][1]))
 
     def _in_target_region(self, xy: tuple[float, float] | None, t: float) -> bool:
