@@ -577,23 +577,89 @@ def test_a_bystander_behind_the_base_seen_only_by_a_side_laser_is_kept_at_the_mi
             assert bad, "without the rule the base should have closed on them: the test does not test it"
 
 
-def test_a_wall_behind_the_base_is_backed_up_to_at_the_walls_clearance(prof):
-    """The rule above is for small things: a wall the front laser saw before the base turned its
-    back to it is long, and the base still backs up to it at the walls' clearance."""
+def test_a_bystander_standing_beside_the_base_is_kept_at_the_minimum_distance_while_giving_way(prof):
+    """1012: giving way to the target, pressed against the base's right, the base moved on at
+    (0.2, 0.03) m/s past a bystander standing 0.48 m off its left, out of the camera's view, and
+    closed on them; their legs, still, are a wall to the lasers, and the walls' clearance lets
+    such a command go on closing on them (the follow branch's: the camera sees who is ahead, its
+    people are its own rules'). GiveWay's commands (``small_as_people``) keep people's distance from a
+    thing standing apart in a laser's view: the part of the command toward them is taken away;
+    driven aslant toward them, the base stops at the minimum distance."""
+    a = math.radians(75)
+
+    def scene(w: SimWorld, filt: SafetyFilter, at_m: float) -> int:
+        """The base turns once round in place (its lasers see the floor about it free), then the
+        bystander walks up and stands ``at_m`` off its centre."""
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        w.set_robot_pose(0.0, 0.0, 0.0)
+        turned, last = 0.0, 0.0
+        while turned < 2 * math.pi:
+            r = filt.filter(Command(0.0, 0.0, 1.0), w.robot_state(), None, 0.0)
+            w.set_command(r.command)
+            w.step(prof.dt)
+            th = w.robot_pose()[2]
+            turned += abs(math.remainder(th - last, 2 * math.pi))
+            last = th
+        w.set_command(Command())
+        for _ in range(int(1.0 / prof.dt)):  # (it brakes)
+            w.step(prof.dt)
+        w.set_robot_pose(0.0, 0.0, 0.0)
+        return w.spawn_person(at_m * math.cos(a), at_m * math.sin(a), a + math.pi)
+
+    u = np.array([math.cos(a), math.sin(a)])
+    cmd = Command(0.2, 0.03, 0.0)
+    for giving_way in (False, True):
+        filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+        with SimWorld(prof, ROOM, seed=0) as w:
+            scene(w, filt, 0.6)  # gap 0.48 m, in the left laser's view
+            for _ in range(int(2.5 / prof.dt)):  # standing: no longer an echo that moved (HISTORY_S, ECHO_MEMORY_S)
+                r = filt.filter(cmd, w.robot_state(), None, 0.0, small_as_people=giving_way)
+                w.step(prof.dt)
+        sent = np.array([r.command.vx, r.command.vy])
+        if giving_way:
+            assert "min_distance" in r.rules and sent @ u < 1e-6, (r.rules, sent)
+        else:
+            assert "min_distance" not in r.rules and sent @ u > 0.01, (r.rules, sent)  # still closing on them
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, ROOM, seed=0) as w:
+        pid = scene(w, filt, 0.8)  # farther: room to come up to the limit
+        for _ in range(int(1.0 / prof.dt)):
+            filt.filter(Command(0.0, 0.0, 0.0), w.robot_state(), None, 0.0, small_as_people=True)
+            w.step(prof.dt)
+        bad, closest = [], math.inf
+        for _ in range(int(4.0 / prof.dt)):
+            to = w.to_base(w.person(pid).xy)
+            b = math.atan2(to[1], to[0]) - math.radians(60)  # 60 deg off them, as GiveWay moves
+            r = filt.filter(Command(0.2 * math.cos(b), 0.2 * math.sin(b), 0.0), w.robot_state(), None, 0.0, small_as_people=True)
+            w.set_command(r.command)
+            w.step(prof.dt)
+            bad += _violations(w, pid, prof.distances.min_m)
+            closest = min(closest, w.distance_to(pid))
+        assert w.contact_steps == 0
+    assert not bad, f"moved toward the bystander at {min(bad):.2f} m ({len(bad)} ticks)"
+    assert closest < prof.distances.min_m + 0.3  # it did drive toward them, up to the limit
+
+
+@pytest.mark.parametrize("giving_way", [False, True], ids=["following", "giving-way"])
+def test_a_wall_behind_the_base_is_backed_up_to_at_the_walls_clearance(prof, giving_way):
+    """The rules above are for small things: a wall the front laser saw before the base turned its
+    back to it is long, and the base still backs up to it at the walls' clearance, GiveWay's
+    commands (``small_as_people``) too."""
     filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
     with SimWorld(prof, ROOM, seed=0) as w:
         for person in w.people:
             w.set_present(person.person_id, False)
         w.set_robot_pose(1.6, 0.0, 0.0)  # facing the wall at x = 3 (surface 1.35 m ahead)
         for _ in range(int(0.5 / prof.dt)):
-            filt.filter(Command(0.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+            filt.filter(Command(0.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[], small_as_people=giving_way)
             w.step(prof.dt)
         while abs(w.robot_pose()[2]) < math.pi - 0.05:  # turn its back to the wall
-            r = filt.filter(Command(0.0, 0.0, 1.0), w.robot_state(), None, 0.0, others=[])
+            r = filt.filter(Command(0.0, 0.0, 1.0), w.robot_state(), None, 0.0, others=[], small_as_people=giving_way)
             w.set_command(r.command)
             w.step(prof.dt)
         for _ in range(int(6.0 / prof.dt)):
-            r = filt.filter(Command(-10.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])
+            r = filt.filter(Command(-10.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[], small_as_people=giving_way)
             w.set_command(r.command)
             w.step(prof.dt)
         gap = 3.0 - HALF_WALL - w.robot_pose()[0] - BASE_RADIUS

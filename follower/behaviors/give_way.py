@@ -98,7 +98,7 @@ class GiveWay(Leaf):
             turns = tuple(sorted(turns, key=lambda a: (abs(a) != self.TURNS[0], -_room(st, away + a))))
         for turn in turns:
             cmd = Command(self.SPEED_MPS * math.cos(away + turn), self.SPEED_MPS * math.sin(away + turn), 0.0, yaw, st.head_pitch)
-            safe = c.safety.filter(cmd, st, None, age)
+            safe = c.safety.filter(cmd, st, None, age, small_as_people=True)
             if math.hypot(safe.command.vx, safe.command.vy) >= 0.5 * self.SPEED_MPS:
                 self._turn = turn
                 break

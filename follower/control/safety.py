@@ -26,8 +26,9 @@ Whatever a controller asks for, the command that reaches the robot
   remembered, explains (only the sonar looks back: a walker coming up behind the base is an echo
   and nothing else), and a small thing remembered behind the base, apart from the walls (no
   camera ever looks back, and the lasers leave the rear blind: a bystander standing there, seen
-  by a side laser in passing, is remembered as a wall). The target's own legs are the target's
-  rule's.
+  by a side laser in passing, is remembered as a wall); for a command that asks it
+  (``small_as_people``: GiveWay's, moving the base blind beside someone) a small thing on any
+  side of the base. The target's own legs are the target's rule's.
 
 Each rule that fires is reported by name so the tree's view and the recorder can show it.
 """
@@ -178,7 +179,7 @@ class SafetyFilter:
         of the last ``WALL_MEMORY_S`` within ``WALL_MEMORY_RANGE_M``, which tell a wall behind the
         base from someone there (a robot that waited a while still knows the corridor's walls).
         ``behind``: those of ``walls`` out of every laser's view now, behind the base and within
-        ``BEHIND_M`` (see :meth:`_small_things_behind`).
+        ``BEHIND_M`` (see :meth:`_small_things`).
         Only the points ``still`` are remembered (not people's: their old places say nothing of
         where they are), and a remembered point the lasers now see through is forgotten."""
         c, s_ = np.cos(state.theta), np.sin(state.theta)
@@ -190,7 +191,7 @@ class SafetyFilter:
             self._memory.append((scan.t, world))
         self._memory = [(t, w) for t, w in self._memory if scan.t - WALL_MEMORY_S <= t <= scan.t + 1e-9]
         if not self._memory:
-            return np.zeros((0, 2)), np.zeros((0, 2))
+            return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
         world = np.concatenate([w for _t, w in self._memory], axis=0)
         dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
         base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
@@ -246,16 +247,19 @@ class SafetyFilter:
         return np.stack([ox + r * np.cos(a), oy + r * np.sin(a)], axis=1)
 
     @staticmethod
-    def _small_things_behind(behind: np.ndarray, walls: np.ndarray) -> np.ndarray:
-        """The remembered points ``behind`` the base (out of every laser's view now, within
-        ``BEHIND_M``) that belong to a thing no wider than ``THING_M``, nothing else remembered
-        within ``APART_M`` of it: maybe a person (1012: a bystander at -130 deg, never seen by
-        the camera, backed into at 0.4 m/s as a wall). A wall, a corridor's side, is long. Taken
-        from the whole wall memory (``WALL_MEMORY_S``), not the gaps' ``MEMORY_S``: the 1012
-        bystander had last been seen by a laser more than 8 s before."""
-        if not len(behind) or not len(walls):
+    def _small_things(near: np.ndarray, walls: np.ndarray) -> np.ndarray:
+        """Those of the remembered points ``near`` that belong to a thing no wider than
+        ``THING_M``, nothing else remembered within ``APART_M`` of it: maybe a person. Behind the
+        base (out of every laser's view now, within ``BEHIND_M``), always: 1012, a bystander at
+        -130 deg, never seen by the camera, backed into at 0.4 m/s as a wall. On every side,
+        within ``BEHIND_M``, for GiveWay: 1012 again, making way for the target pressed against
+        the base's right, the base moved on past a bystander standing 0.48 m off its left, out
+        of the camera's view (21 ticks closing on them). A wall, a corridor's side, is long.
+        Taken from the whole wall memory (``WALL_MEMORY_S``), not the gaps' ``MEMORY_S``: the
+        1012 bystander behind had last been seen by a laser more than 8 s before."""
+        if not len(near) or not len(walls):
             return np.zeros((0, 2))
-        cells = np.unique(np.round(np.concatenate([walls, behind]) / 0.05).astype(np.int64), axis=0) * 0.05
+        cells = np.unique(np.round(np.concatenate([walls, near]) / 0.05).astype(np.int64), axis=0) * 0.05
         tree = cKDTree(cells)
         pairs = tree.query_pairs(APART_M, output_type="ndarray")
         n = len(cells)
@@ -266,8 +270,8 @@ class SafetyFilter:
         np.minimum.at(lo, label, cells)
         np.maximum.at(hi, label, cells)
         small = np.hypot(*(hi - lo).T) <= THING_M
-        at = tree.query(behind)[1]
-        return behind[small[label[at]]]
+        at = tree.query(near)[1]
+        return near[small[label[at]]]
 
     def obstacle_speed(self, free: float) -> float:
         """Fastest speed from which the base stops within ``free`` metres: v*latency + v^2/(2a)."""
@@ -330,8 +334,14 @@ class SafetyFilter:
         target: TargetPose | None,
         perception_age_s: float,
         others: list[tuple[float, float]] | None = None,
+        small_as_people: bool = False,
     ) -> SafetyResult:
-        """Return the safe version of ``cmd``; ``others`` are other people's (x, y) in the base frame."""
+        """Return the safe version of ``cmd``; ``others`` are other people's (x, y) in the base
+        frame. ``small_as_people``: a small thing remembered on any side of the base, not only
+        behind it, may be someone (:meth:`_small_things`). For GiveWay, which moves the base
+        blind beside people; not for driving through doorways: a jamb whose wall runs on into a
+        laser's blind gap is small to the lasers too (it stopped a base 0.6 m short of a 0.9 m
+        doorway)."""
         if not self.cfg.enabled:
             return SafetyResult(cmd)
         rules: list[str] = []
@@ -357,7 +367,9 @@ class SafetyFilter:
             self._free.update(state)
             points = np.concatenate([obstacle_points(scan), remembered, self._free.unseen_near(state, walls)])
             echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls])),
-                                     self._small_things_behind(behind, walls)])
+                                     self._small_things(behind, walls)])
+            if small_as_people:
+                echoes = np.concatenate([echoes, self._small_things(walls[np.hypot(walls[:, 0], walls[:, 1]) < BEHIND_M], walls)])
             echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)
         limited = self._obstacle_limit(v, points, slide=True)
         obstacle = limited is not v
