@@ -1124,6 +1124,67 @@ def test_a_look_alike_who_stepped_in_front_of_the_target_does_not_take_it_back_w
     assert back and all(b == tid for b in back), f"the target is not followed again: {back}"
 
 
+def _walks_in_front_and_stops_scene(bearing: float, dist: float, gap: float, side: int, speed: float, n: int = 90):
+    # the target stands; a look-alike in its clothes walks in from one side at ``speed`` (m/s),
+    # stops ``gap`` m in front of it on the same bearing (hiding it) for 12 frames, and walks on
+    d = dist - gap
+    steps = max(2, int(round(0.3 * d / speed * FPS)))
+    tgt = [(bearing, dist)] * n
+    alike = [None] * 30 + linear(bearing + side * 0.3, bearing, d, d, steps + 1) + [(bearing, d)] * 12
+    alike += linear(bearing, bearing - side * 0.6, d, d, int(0.6 * d / speed * FPS))
+    return [Person(GREEN, YELLOW, tgt), Person(GREEN, YELLOW, alike + [None] * (n - len(alike)))], n
+
+
+@pytest.mark.parametrize("bearing, dist, gap, side, speed, seed", [
+    (0.38, 1.3, 0.25, 1, 1.9, 0),  # brisk, 1 m off: its track 1-3 frames old when it hid the target
+    (0.38, 1.3, 0.2, 1, 1.9, 3),
+    (0.38, 1.3, 0.25, 1, 1.2, 2),
+    (0.15, 2.3, 0.25, 1, 1.2, 5),  # it stood 0.8 s in front, then walked on before the target showed
+    (0.15, 2.3, 0.4, 1, 0.6, 6),
+    (-0.1, 1.8, 0.3, -1, 0.9, 1),
+])
+def test_a_look_alike_who_walks_in_front_of_the_target_and_stops_never_takes_its_track(bearing, dist, gap, side, speed, seed):
+    """Identity first: a look-alike stepping in front of the target, 0.2-0.4 m nearer, hides it.
+    Its box, at the target's bearing, was taken for the target's (its own track young, its
+    extrapolated place as far from the box as the target's), and after they had stood so for a
+    while the contest gave the look-alike the target's place as it walked on, the target still
+    behind it. Range tells overlapping people apart; someone behind whoever is seen is hidden,
+    however long."""
+    people, n = _walks_in_front_and_stops_scene(bearing, dist, gap, side, speed)
+
+    def lock_target(k, trk, ids):
+        if k == 3:
+            trk.lock(ids[0])
+
+    hist, _trk = run(people, n, with_xy=True, on_frame=lock_target, seed=seed)
+    tid = hist[3][0]
+    took = [k for k in range(n) if hist[k].get(1) == tid]
+    assert not took, f"the look-alike took the target's track in frames {took}"
+
+
+def test_a_contest_member_standing_behind_someone_seen_is_hidden_however_long():
+    """``Contest.hidden_near``: the target, last seen 1.5 s ago (more than ``within_s``), stood
+    right behind the one seen now (0.25 m farther from the camera, on their line of sight): still
+    hidden, not parted. Side by side at one depth, or well off their line of sight, it is not;
+    without the camera's place only the time-bounded test applies."""
+    from follower.perception.target_identity import Contest, PlanarMotion
+
+    still = PlanarMotion()
+    for k in range(10):
+        still.add(0.1 * k, (2.3, 0.3))
+    alike = PlanarMotion()
+    for k in range(10):
+        alike.add(0.1 * k, (2.05, 0.9 - 0.06 * k))
+    c = Contest.start(0.9, still, 1, {2: alike})
+    c.saw(1, still)
+    cam = np.zeros(2)
+    t = 0.9 + 1.5
+    assert c.hidden_near(t, {2: (2.05, 0.27)}, 1.0, cam)  # right in front of where the target stood
+    assert not c.hidden_near(t, {2: (2.05, 0.27)}, 1.0)  # (no camera: too long unseen)
+    assert not c.hidden_near(t, {2: (2.3, -0.3)}, 1.0, cam)  # side by side, 0.6 m apart
+    assert not c.hidden_near(t, {2: (2.05, -0.4)}, 1.0, cam)  # in front, but 0.7 m off its line of sight
+
+
 def _alike_where_the_hidden_target_stood(d_new: float, n: int = 60):
     # the target, 1.3 m ahead, is hidden for 12 frames; from the 4th of them a look-alike in its
     # clothes stands 0.2-0.3 m nearer on the same bearing for 8 frames, then is gone
