@@ -329,6 +329,37 @@ def test_a_wall_end_in_the_blind_gap_is_remembered_while_the_base_waits(prof, en
         assert w.robot_pose()[0] > 2.2  # past the jamb, not stopped against it
 
 
+def test_a_still_echo_at_the_target_is_remembered_only_once_seen_there_again(prof):
+    """Echoes at the target that did not move are remembered (a door jamb it walks past is in the
+    lasers' view only then) once a scan ``BESIDE_TARGET_S`` older saw them there too: the jamb
+    is; the target's own leg, taken for still in one scan while it walks on, is not (generated
+    layout 1030: such a leg, remembered in a gap of the lasers, held the base 50 s)."""
+    from follower.control.safety import BESIDE_TARGET_S
+    from follower.types import LASER_SEGMENTS
+
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+
+    def held(t: float, base_xy: tuple[float, float], robot_x: float) -> bool:
+        pts = np.full((3 * LASER_SEGMENTS, 2), np.nan)
+        pts[7] = base_xy
+        scan = ObstacleScan(t, pts, np.hypot(pts[:, 0], pts[:, 1]))
+        mask = np.zeros(len(pts), dtype=bool)
+        mask[7] = True
+        return bool(filt._held_beside_target(RobotState(t, x=robot_x, obstacles=scan), scan, mask)[7])
+
+    dt = prof.dt
+    # the base drives on at 0.3 m/s; a jamb at x = 2.0 (odometry), seen every tick beside the target
+    ticks = range(int(1.5 / dt))
+    jamb = [held(k * dt, (2.0 - 0.3 * k * dt, 0.4), 0.3 * k * dt) for k in ticks]
+    first = next(k for k, h in enumerate(jamb) if h)
+    assert first * dt == pytest.approx(BESIDE_TARGET_S, abs=dt + 1e-9)
+    assert all(jamb[first:])
+    # the target's leg, 0.45 m/s ahead, taken for still in every other scan: never held
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    leg = [held(k * dt, (1.0 + 0.45 * k * dt - 0.3 * k * dt, -0.1), 0.3 * k * dt) for k in ticks if k % 2 == 0]
+    assert not any(leg)
+
+
 def test_unseen_floor_counts_as_wall_only_beside_walls(prof):
     """``FreeSpace`` in a room: before a ray crossed anything, unseen floor beside the wall ahead
     counts as wall, open unseen floor (nothing echoed near) does not; after a turn in place, whose

@@ -1183,6 +1183,12 @@ def test_a_contest_member_standing_behind_someone_seen_is_hidden_however_long():
     assert not c.hidden_near(t, {2: (2.05, 0.27)}, 1.0)  # (no camera: too long unseen)
     assert not c.hidden_near(t, {2: (2.3, -0.3)}, 1.0, cam)  # side by side, 0.6 m apart
     assert not c.hidden_near(t, {2: (2.05, -0.4)}, 1.0, cam)  # in front, but 0.7 m off its line of sight
+    # a box seen once, there and never again (a second box on the one seen, deeper): nobody hiding
+    once = PlanarMotion()
+    once.add(0.9, (2.3, 0.3))
+    c = Contest.start(0.9, alike, 2, {3: once})
+    c.saw(3, once)
+    assert not c.hidden_near(t, {2: (2.05, 0.27)}, 1.0, cam)
 
 
 def _alike_where_the_hidden_target_stood(d_new: float, n: int = 60):

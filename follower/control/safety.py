@@ -75,6 +75,7 @@ SIDE_CLEARANCE_M = 0.03  # the gap kept to an obstacle abeam of the motion (see 
 BEHIND_M = 1.0  # a remembered thing behind the base, this near, ...
 THING_M = 0.6  # ... no wider than this and ...
 APART_M = 0.15  # ... this far from every other point remembered, may be someone standing there
+BESIDE_TARGET_S, BESIDE_TARGET_M = 0.6, 0.05  # a still echo at the target is remembered once seen this much later this near
 _BUMPER_SECTORS = {"FrontLeft": (0.0, np.pi / 2), "FrontRight": (-np.pi / 2, 0.0), "Back": (np.pi / 2, 3 * np.pi / 2)}
 
 
@@ -126,6 +127,7 @@ class SafetyFilter:
         self._echoes = EchoSorter()
         self._echo_memory: list[tuple[float, np.ndarray]] = []  # (time, (N, 2) odometry-frame points)
         self._free = FreeSpace()  # where the lasers saw free floor: the unseen floor beside walls counts as wall
+        self._beside_target: list[tuple[float, np.ndarray]] = []  # (scan time, odometry-frame still echoes at the target)
 
     def _remembered_people(
         self, state: RobotState, others: list[tuple[float, float]], target: TargetPose | None
@@ -213,6 +215,25 @@ class SafetyFilter:
             seen |= np.abs((ang - yaw + np.pi) % (2 * np.pi) - np.pi) <= LASER_RAYS_HALF_SPAN
         behind = ~seen & (base[:, 0] < 0.0) & (r < BEHIND_M)
         return base[recent & ~seen & (r < MEMORY_RANGE_M)], base[r < WALL_MEMORY_RANGE_M], base[behind]
+
+    def _held_beside_target(self, state: RobotState, scan: ObstacleScan, beside: np.ndarray) -> np.ndarray:
+        """Those of the still echoes at the target (mask ``beside``) that a scan at least
+        ``BESIDE_TARGET_S`` older saw there too (within ``BESIDE_TARGET_M``): a door jamb it walks
+        past stays, its own leg misjudged still for one scan does not. 1030: a leg taken for
+        still while the base turned at 1 rad/s was remembered in a gap of the lasers, 0.4 m ahead
+        of the base, and held it 50 s in an empty corridor with the target walking away."""
+        c, s_ = np.cos(state.theta), np.sin(state.theta)
+        pts = scan.laser_points[beside]
+        world = np.stack([state.x + c * pts[:, 0] - s_ * pts[:, 1], state.y + s_ * pts[:, 0] + c * pts[:, 1]], axis=1)
+        if not self._beside_target or scan.t > self._beside_target[-1][0] + 1e-9:
+            self._beside_target.append((scan.t, world))
+        self._beside_target = [(t, w) for t, w in self._beside_target if scan.t - MEMORY_S <= t <= scan.t + 1e-9]
+        old = [w for t, w in self._beside_target if t <= scan.t - BESIDE_TARGET_S]
+        out = np.zeros(len(beside), dtype=bool)
+        if old and len(world):
+            held = cKDTree(np.concatenate(old)).query(world, distance_upper_bound=BESIDE_TARGET_M)[0] < BESIDE_TARGET_M
+            out[np.flatnonzero(beside)[held]] = True
+        return out
 
     def _remembered_echoes(self, state: RobotState, now: np.ndarray, target: tuple[float, float] | None) -> np.ndarray:
         """``now`` (base frame) and the echoes of the last ``ECHO_MEMORY_S`` that may be people,
@@ -363,7 +384,7 @@ class SafetyFilter:
             # lasers' view only while the target is near it (generated layout 1046: the jamb, never
             # remembered, was touched in the gap; 3252 contact steps); its legs while it stands
             # are cleared from the memory once a ray passes through their place
-            remembered, walls, behind = self._remembered(state, scan, still | (at_target & ~self._echoes.moving(state)))
+            remembered, walls, behind = self._remembered(state, scan, still | self._held_beside_target(state, scan, at_target & ~self._echoes.moving(state)))
             self._free.update(state)
             points = np.concatenate([obstacle_points(scan), remembered, self._free.unseen_near(state, walls)])
             echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls])),

@@ -471,6 +471,8 @@ class Contest:
     # uid -> (t, xy, velocity) of each member's latest sighting: a member unseen now (hidden behind
     # another, its track perhaps already deleted) is still somewhere near there
     last: dict[int, tuple[float, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    # members whose motion was ever fitted (seen in several frames): a person, not a one-off box
+    steady: set[int] = field(default_factory=set)
 
     @classmethod
     def start(cls, t: float, target: PlanarMotion, target_uid: int, rivals: dict[int, PlanarMotion]) -> Contest:
@@ -481,6 +483,8 @@ class Contest:
         last = m.last
         if last is not None:
             self.last[uid] = (last[0], last[1], m.velocity.copy())
+        if m.fitted:
+            self.steady.add(uid)
 
     def hidden_near(self, t: float, seen: dict[int, tuple[float, float]], within_s: float,
                     camera: np.ndarray | None = None) -> bool:
@@ -491,14 +495,16 @@ class Contest:
         However long unseen, a member whose last place is right behind someone seen now, from the
         ``camera`` (odometry frame), is hidden by them (a look-alike stopped in front of the
         target for more than ``within_s``; as it walked on, before the target showed again, the
-        one seen was given the target's place)."""
+        one seen was given the target's place). Only a member seen in several frames: a box seen
+        once behind the target (1038: a second box on the target itself, 0.4 m deeper, alone in
+        its corridor) hides behind no one, and held a contest until the target had walked away."""
         for uid, (t_last, xy, v) in self.last.items():
             if uid in seen:
                 continue
             p = xy + v * min(max(0.0, t - t_last), CONTEST_PREDICT_S)
             if t - t_last <= within_s and any(float(np.hypot(*(np.asarray(s) - p))) < PARTED_M for s in seen.values()):
                 return True
-            if camera is not None and any(_behind(xy, np.asarray(s), camera) for s in seen.values()):
+            if camera is not None and uid in self.steady and any(_behind(xy, np.asarray(s), camera) for s in seen.values()):
                 return True
         return False
 
