@@ -1135,12 +1135,21 @@ def _walks_in_front_and_stops_scene(bearing: float, dist: float, gap: float, sid
     return [Person(GREEN, YELLOW, tgt), Person(GREEN, YELLOW, alike + [None] * (n - len(alike)))], n
 
 
+_STOPS_IN_FRONT_GAP = pytest.mark.xfail(strict=True, reason=(
+    "known gap (issue #15): range telling overlapping people apart, and a contest member behind "
+    "someone seen staying hidden, answered these scenes (edb8fc9) but cost identity in the closed "
+    "loop (eval suite, 50 layouts: wrong-person ticks 332 without them, 966 with them) and were "
+    "taken out"))
+
+
 @pytest.mark.parametrize("bearing, dist, gap, side, speed, seed", [
-    (0.38, 1.3, 0.25, 1, 1.9, 0),  # brisk, 1 m off: its track 1-3 frames old when it hid the target
-    (0.38, 1.3, 0.2, 1, 1.9, 3),
+    # brisk, 1 m off: its track 1-3 frames old when it hid the target
+    pytest.param(0.38, 1.3, 0.25, 1, 1.9, 0, marks=_STOPS_IN_FRONT_GAP),
+    pytest.param(0.38, 1.3, 0.2, 1, 1.9, 3, marks=_STOPS_IN_FRONT_GAP),
     (0.38, 1.3, 0.25, 1, 1.2, 2),
-    (0.15, 2.3, 0.25, 1, 1.2, 5),  # it stood 0.8 s in front, then walked on before the target showed
-    (0.15, 2.3, 0.4, 1, 0.6, 6),
+    # it stood 0.8 s in front, then walked on before the target showed
+    pytest.param(0.15, 2.3, 0.25, 1, 1.2, 5, marks=_STOPS_IN_FRONT_GAP),
+    pytest.param(0.15, 2.3, 0.4, 1, 0.6, 6, marks=_STOPS_IN_FRONT_GAP),
     (-0.1, 1.8, 0.3, -1, 0.9, 1),
 ])
 def test_a_look_alike_who_walks_in_front_of_the_target_and_stops_never_takes_its_track(bearing, dist, gap, side, speed, seed):
@@ -1148,8 +1157,7 @@ def test_a_look_alike_who_walks_in_front_of_the_target_and_stops_never_takes_its
     Its box, at the target's bearing, was taken for the target's (its own track young, its
     extrapolated place as far from the box as the target's), and after they had stood so for a
     while the contest gave the look-alike the target's place as it walked on, the target still
-    behind it. Range tells overlapping people apart; someone behind whoever is seen is hidden,
-    however long."""
+    behind it. Two of the six scenes hold today; the other four are a known gap (the mark)."""
     people, n = _walks_in_front_and_stops_scene(bearing, dist, gap, side, speed)
 
     def lock_target(k, trk, ids):
@@ -1160,35 +1168,6 @@ def test_a_look_alike_who_walks_in_front_of_the_target_and_stops_never_takes_its
     tid = hist[3][0]
     took = [k for k in range(n) if hist[k].get(1) == tid]
     assert not took, f"the look-alike took the target's track in frames {took}"
-
-
-def test_a_contest_member_standing_behind_someone_seen_is_hidden_however_long():
-    """``Contest.hidden_near``: the target, last seen 1.5 s ago (more than ``within_s``), stood
-    right behind the one seen now (0.25 m farther from the camera, on their line of sight): still
-    hidden, not parted. Side by side at one depth, or well off their line of sight, it is not;
-    without the camera's place only the time-bounded test applies."""
-    from follower.perception.target_identity import Contest, PlanarMotion
-
-    still = PlanarMotion()
-    for k in range(10):
-        still.add(0.1 * k, (2.3, 0.3))
-    alike = PlanarMotion()
-    for k in range(10):
-        alike.add(0.1 * k, (2.05, 0.9 - 0.06 * k))
-    c = Contest.start(0.9, still, 1, {2: alike})
-    c.saw(1, still)
-    cam = np.zeros(2)
-    t = 0.9 + 1.5
-    assert c.hidden_near(t, {2: (2.05, 0.27)}, 1.0, cam)  # right in front of where the target stood
-    assert not c.hidden_near(t, {2: (2.05, 0.27)}, 1.0)  # (no camera: too long unseen)
-    assert not c.hidden_near(t, {2: (2.3, -0.3)}, 1.0, cam)  # side by side, 0.6 m apart
-    assert not c.hidden_near(t, {2: (2.05, -0.4)}, 1.0, cam)  # in front, but 0.7 m off its line of sight
-    # a box seen once, there and never again (a second box on the one seen, deeper): nobody hiding
-    once = PlanarMotion()
-    once.add(0.9, (2.3, 0.3))
-    c = Contest.start(0.9, alike, 2, {3: once})
-    c.saw(3, once)
-    assert not c.hidden_near(t, {2: (2.05, 0.27)}, 1.0, cam)
 
 
 def _alike_where_the_hidden_target_stood(d_new: float, n: int = 60):

@@ -434,26 +434,6 @@ CONTEST_MAX_S = 8.0  # together longer than this (walking side by side): motion 
 CONTEST_DECIDE_S = 4.0  # ... nor is it this long after the contest began (a looping walker comes back)
 
 
-HIDING_HALF_WIDTH_M = 0.45  # someone seen hides (at least in part) what lies behind them this far either side of their line of sight: two shoulder half-widths
-
-
-HIDING_DEPTH_M = 0.15  # ... and only what is this much farther (people side by side at one depth hide nobody)
-
-
-def _behind(p: np.ndarray, s: np.ndarray, camera: np.ndarray) -> bool:
-    """Whether place ``p`` lies behind someone at ``s`` as the ``camera`` sees them: farther by
-    ``HIDING_DEPTH_M``, and within ``HIDING_HALF_WIDTH_M`` of the line of sight through ``s``
-    (odometry frame)."""
-    ray = s - camera
-    r = float(np.hypot(*ray))
-    if r < 1e-6:
-        return False
-    u = ray / r
-    d = p - camera
-    along = float(d @ u)
-    return along > r + HIDING_DEPTH_M and abs(float(d[0] * u[1] - d[1] * u[0])) < HIDING_HALF_WIDTH_M
-
-
 @dataclass
 class Contest:
     """Who is the target after a look-alike overlapped it; decided on motion (see module doc).
@@ -471,8 +451,6 @@ class Contest:
     # uid -> (t, xy, velocity) of each member's latest sighting: a member unseen now (hidden behind
     # another, its track perhaps already deleted) is still somewhere near there
     last: dict[int, tuple[float, np.ndarray, np.ndarray]] = field(default_factory=dict)
-    # members whose motion was ever fitted (seen in several frames): a person, not a one-off box
-    steady: set[int] = field(default_factory=set)
 
     @classmethod
     def start(cls, t: float, target: PlanarMotion, target_uid: int, rivals: dict[int, PlanarMotion]) -> Contest:
@@ -483,28 +461,17 @@ class Contest:
         last = m.last
         if last is not None:
             self.last[uid] = (last[0], last[1], m.velocity.copy())
-        if m.fitted:
-            self.steady.add(uid)
 
-    def hidden_near(self, t: float, seen: dict[int, tuple[float, float]], within_s: float,
-                    camera: np.ndarray | None = None) -> bool:
+    def hidden_near(self, t: float, seen: dict[int, tuple[float, float]], within_s: float) -> bool:
         """Whether a member seen during the contest but not now, for at most ``within_s``, may be
         right beside someone seen now (within ``PARTED_M`` of where its motion carried it): hidden
         behind them, so not parted. 1014: the twin, hidden behind the target for a moment, was
-        taken for gone; when it stepped out beside the target, the target's track took its box.
-        However long unseen, a member whose last place is right behind someone seen now, from the
-        ``camera`` (odometry frame), is hidden by them (a look-alike stopped in front of the
-        target for more than ``within_s``; as it walked on, before the target showed again, the
-        one seen was given the target's place). Only a member seen in several frames: a box seen
-        once behind the target (1038: a second box on the target itself, 0.4 m deeper, alone in
-        its corridor) hides behind no one, and held a contest until the target had walked away."""
+        taken for gone; when it stepped out beside the target, the target's track took its box."""
         for uid, (t_last, xy, v) in self.last.items():
-            if uid in seen:
+            if uid in seen or t - t_last > within_s:
                 continue
             p = xy + v * min(max(0.0, t - t_last), CONTEST_PREDICT_S)
-            if t - t_last <= within_s and any(float(np.hypot(*(np.asarray(s) - p))) < PARTED_M for s in seen.values()):
-                return True
-            if camera is not None and uid in self.steady and any(_behind(xy, np.asarray(s), camera) for s in seen.values()):
+            if any(float(np.hypot(*(np.asarray(s) - p))) < PARTED_M for s in seen.values()):
                 return True
         return False
 

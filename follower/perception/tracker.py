@@ -1127,47 +1127,7 @@ class Tracker:
         if me is None:
             return False
         d_me = float(np.hypot(xy[0] - me[0][0], xy[1] - me[0][1]))
-        if self._nearest_other(xy, fr.t, {id(self._tracks[j])}) + self.NEARER_M < d_me:
-            return True
-        other = self._overlapping_other_range(fr, i, j)
-        if other is None or self._origin is None:
-            return False
-        r = float(np.hypot(*(np.asarray(xy) - self._origin)))
-        return abs(r - other) < abs(r - float(np.hypot(*(me[0] - self._origin))))
-
-    OVERLAP_COVER = 0.5  # boxes one of which covers this much of the other may show the same person
-
-    def _overlapping_other_range(self, fr: _Frame, i: int, j: int) -> float | None:
-        """The predicted range (m from the camera) of another live person whose predicted box and
-        detection ``i``'s overlap (one covers ``OVERLAP_COVER`` of the other) and who should be clearly (``NEARER_M``)
-        nearer or farther than the target (track ``j``); the nearest to the detection's range
-        if several. Where two people overlap in the image, the bearing says nothing and range
-        tells them apart: the box is the target's only if its range is nearer the target's than
-        theirs (1046-like scenes: a look-alike walking in front of the target and stopping
-        there, tracked 1-2 frames, took the target's track with its next box, 0.19 m nearer than
-        the target stood and as far from its own extrapolated place)."""
-        xy = fr.det_xy(i)
-        tr = self._tracks[j]
-        me = tr.motion.region(fr.t, 0.0, self.cfg.coast_s)
-        if self._origin is None or xy is None or me is None:
-            return None
-        r_me = float(np.hypot(*(me[0] - self._origin)))
-        r_det = float(np.hypot(*(np.asarray(xy) - self._origin)))
-        best = None
-        for o in self._tracks:
-            if o is tr or o.time_since_update > 1:
-                continue
-            if o.state != CONFIRMED and not o.coexisted_with_target:
-                continue
-            if covered_fraction(np.stack([fr.boxes[i], o.box()])).max() < self.OVERLAP_COVER:
-                continue
-            there = o.motion.region(fr.t, 0.0, self.cfg.coast_s)
-            if there is None:
-                continue
-            r_o = float(np.hypot(*(there[0] - self._origin)))
-            if abs(r_o - r_me) > self.NEARER_M and (best is None or abs(r_o - r_det) < abs(best - r_det)):
-                best = r_o
-        return best
+        return self._nearest_other(xy, fr.t, {id(self._tracks[j])}) + self.NEARER_M < d_me
 
     def _nearer_the_target(self, fr: _Frame, i: int, j: int) -> bool:
         """Whether detection ``i`` is where the target should be now (within ``range_gate_m``,
@@ -1229,7 +1189,7 @@ class Tracker:
         for m in seen:
             c.saw(m.uid, m.motion)
         together = (not seen or any(self._together(a, b) for a, b in itertools.combinations(seen, 2))
-                    or c.hidden_near(fr.t, {m.uid: m.det_xy for m in seen if m.det_xy is not None}, self.cfg.coast_s, self._origin))
+                    or c.hidden_near(fr.t, {m.uid: m.det_xy for m in seen if m.det_xy is not None}, self.cfg.coast_s))
         if together and fr.t - c.t0 <= CONTEST_MAX_S:
             c.parted_t = None
             self._set_ambiguity(fr.t, fr.t, max(2, len(seen)), "a look-alike overlaps the target: waiting for them to part")
