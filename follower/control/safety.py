@@ -114,6 +114,19 @@ class SafetyResult:
     rules: tuple[str, ...] = ()
 
 
+def _to_odom(state: RobotState, pts: np.ndarray) -> np.ndarray:
+    """Base-frame points (N, 2) in the odometry frame."""
+    c, s_ = np.cos(state.theta), np.sin(state.theta)
+    return np.stack([state.x + c * pts[:, 0] - s_ * pts[:, 1], state.y + s_ * pts[:, 0] + c * pts[:, 1]], axis=1)
+
+
+def _to_base(state: RobotState, world: np.ndarray) -> np.ndarray:
+    """Odometry-frame points (N, 2) in the base frame."""
+    c, s_ = np.cos(state.theta), np.sin(state.theta)
+    dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
+    return np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
+
+
 class SafetyFilter:
     def __init__(self, cfg: SafetyConfig, distances: DistanceConfig, limits: LimitsConfig) -> None:
         self.cfg = cfg
@@ -184,19 +197,17 @@ class SafetyFilter:
         ``BEHIND_M`` (see :meth:`_small_things`).
         Only the points ``still`` are remembered (not people's: their old places say nothing of
         where they are), and a remembered point the lasers now see through is forgotten."""
-        c, s_ = np.cos(state.theta), np.sin(state.theta)
         fresh = not self._memory or scan.t > self._memory[-1][0] + 1e-9
         if fresh:
             pts = scan.laser_points[still]
             pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < WALL_MEMORY_RANGE_M]
-            world = np.stack([state.x + c * pts[:, 0] - s_ * pts[:, 1], state.y + s_ * pts[:, 0] + c * pts[:, 1]], axis=1)
+            world = _to_odom(state, pts)
             self._memory.append((scan.t, world))
         self._memory = [(t, w) for t, w in self._memory if scan.t - WALL_MEMORY_S <= t <= scan.t + 1e-9]
         if not self._memory:
             return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
         world = np.concatenate([w for _t, w in self._memory], axis=0)
-        dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
-        base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
+        base = _to_base(state, world)
         # what the lasers now see through is gone (someone who stood there walked on); once per
         # new scan: the same scan again sees through nothing new
         keep = ~free_now(state, base) if fresh else np.ones(len(base), dtype=bool)
@@ -222,9 +233,7 @@ class SafetyFilter:
         past stays, its own leg misjudged still for one scan does not. 1030: a leg taken for
         still while the base turned at 1 rad/s was remembered in a gap of the lasers, 0.4 m ahead
         of the base, and held it 50 s in an empty corridor with the target walking away."""
-        c, s_ = np.cos(state.theta), np.sin(state.theta)
-        pts = scan.laser_points[beside]
-        world = np.stack([state.x + c * pts[:, 0] - s_ * pts[:, 1], state.y + s_ * pts[:, 0] + c * pts[:, 1]], axis=1)
+        world = _to_odom(state, scan.laser_points[beside])
         if not self._beside_target or scan.t > self._beside_target[-1][0] + 1e-9:
             self._beside_target.append((scan.t, world))
         self._beside_target = [(t, w) for t, w in self._beside_target if scan.t - MEMORY_S <= t <= scan.t + 1e-9]
@@ -238,15 +247,12 @@ class SafetyFilter:
     def _remembered_echoes(self, state: RobotState, now: np.ndarray, target: tuple[float, float] | None) -> np.ndarray:
         """``now`` (base frame) and the echoes of the last ``ECHO_MEMORY_S`` that may be people,
         back in the base frame; none near the target (its legs are its own rule's)."""
-        c, s_ = np.cos(state.theta), np.sin(state.theta)
-        world = np.stack([state.x + c * now[:, 0] - s_ * now[:, 1], state.y + s_ * now[:, 0] + c * now[:, 1]], axis=1)
+        world = _to_odom(state, now)
         fresh = not self._echo_memory or state.t > self._echo_memory[-1][0] + 1e-9
         if fresh:
             self._echo_memory.append((state.t, world))
         self._echo_memory = [(t, w) for t, w in self._echo_memory if state.t - ECHO_MEMORY_S <= t <= state.t + 1e-9]
-        pts = np.concatenate([w for _t, w in self._echo_memory] + ([] if fresh else [world]), axis=0)
-        dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
-        base = np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
+        base = _to_base(state, np.concatenate([w for _t, w in self._echo_memory] + ([] if fresh else [world]), axis=0))
         if target is not None:
             base = base[~near(base, [target])]
         return base
@@ -387,10 +393,11 @@ class SafetyFilter:
             remembered, walls, behind = self._remembered(state, scan, still | self._held_beside_target(state, scan, at_target & ~self._echoes.moving(state)))
             self._free.update(state)
             points = np.concatenate([obstacle_points(scan), remembered, self._free.unseen_near(state, walls)])
-            echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls])),
-                                     self._small_things(behind, walls)])
+            maybe_people = behind  # ... and, for GiveWay, everything near (both out of the wall memory: grouped once)
             if small_as_people:
-                echoes = np.concatenate([echoes, self._small_things(walls[np.hypot(walls[:, 0], walls[:, 1]) < BEHIND_M], walls)])
+                maybe_people = np.concatenate([behind, walls[np.hypot(walls[:, 0], walls[:, 1]) < BEHIND_M]])
+            echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls])),
+                                     self._small_things(maybe_people, walls)])
             echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)
         limited = self._obstacle_limit(v, points, slide=True)
         obstacle = limited is not v
