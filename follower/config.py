@@ -180,6 +180,9 @@ class ControllerConfig(_Section):
     k_distance: float = Field(1.2, ge=0.0, le=20.0)
     k_bearing: float = Field(1.8, ge=0.0, le=20.0)
     k_head: float = Field(0.6, ge=0.0, le=5.0)
+    # below 1: the head's command keeps the target within this fraction of the half image width
+    # of the centre, whatever the controller asks; 1 = off (the controller's head command)
+    keep_in_view: float = Field(1.0, ge=0.0, le=1.0)
     # where the straight line to the person crosses an obstacle, steer for their trail (FollowTrail)
     follow_trail: bool = True
 

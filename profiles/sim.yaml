@@ -74,6 +74,7 @@ controller:
   k_distance: 1.2
   k_bearing: 1.8
   k_head: 0.6
+  keep_in_view: 1.0          # below 1: the head keeps the person within this share of the half image width (1 = off; README)
 
 recovery:
   lost_timeout_s: 3.0

@@ -447,6 +447,35 @@ def test_free_now_tells_seen_free_space_from_walls_people_and_the_unseen(prof):
         w.remove_person(pid)
 
 
+def test_an_echo_on_a_lasers_outermost_ray_is_judged_wherever_the_base_stands():
+    """A point on a laser's first or last ray, kept in the odometry frame and brought back (what
+    HelperLegs and the safety memory do), is inside the field whatever the base's pose: free where
+    the ray passes beyond it, taken where the ray ends at it. 1010, 1001: about half such points
+    read as outside the fields, neither free nor seen; a walker's step on the edge ray, long gone,
+    was taken for the helper standing there."""
+    from follower.perception.echoes import _to_base, _to_odom, fields_now
+
+    rng = np.random.default_rng(3)
+    seg = laser_segment_angles()
+    judged = {"free": 0, "taken": 0}
+    for _ in range(60):
+        x, y, th = rng.uniform(-6.0, 6.0), rng.uniform(-6.0, 6.0), rng.uniform(-math.pi, math.pi)
+        for i, (ox, oy, _z, yaw) in enumerate(LASERS.values()):
+            for j in (0, len(seg) - 1):
+                r = rng.uniform(0.4, 2.5)
+                p = np.array([[ox + r * math.cos(yaw + seg[j]), oy + r * math.sin(yaw + seg[j])]])
+                for ends_there in (False, True):
+                    ranges = np.full(3 * len(seg), math.inf)
+                    pts = np.full((3 * len(seg), 2), np.nan)
+                    if ends_there:
+                        ranges[i * len(seg) + j], pts[i * len(seg) + j] = r, p[0]
+                    st = RobotState(t=1.0, x=x, y=y, theta=th, obstacles=ObstacleScan(1.0, pts, ranges))
+                    free, seen = fields_now(st, _to_base(st, _to_odom(st, p)))
+                    assert seen[0] and free[0] != ends_there, (x, y, th, i, j, ends_there)
+                    judged["taken" if ends_there else "free"] += 1
+    assert judged == {"free": 360, "taken": 360}
+
+
 def _violations(w: SimWorld, pid: int, min_m: float) -> list[float]:
     """Gaps (m) of the ticks the base moved toward the person closer than ``min_m`` (as eval suite counts)."""
     st = w.robot_state()

@@ -342,7 +342,10 @@ def test_the_helper_who_walked_past_a_bystander_to_the_front_is_taken():
         path = [at(b, d) for b, d in ((1.86, 2.42), (2.03, 1.13), (1.9, 0.9), (1.66, 0.8), (1.29, 0.8), (0.82, 0.8),
                                       (0.41, 0.85), (0.13, 0.9), (0.0, 0.94))]
         helper = world.spawn_person(*path[0], yaw=th)
-        step(app, 0.5)
+        # the bystander stands there well before the helper's walk-up window begins (spawned 0.3 s
+        # before it, it passed only because an echo of theirs on a laser's outermost ray read as
+        # out of the field, hence never "moved", and counted as standing there before)
+        step(app, 1.5)
         walk = WaypointWalker(path, 0.8, loop=False, turn_pause_s=0.0)
         world.person(helper).behaviour = walk
         ran = []
@@ -360,6 +363,31 @@ def test_the_helper_who_walked_past_a_bystander_to_the_front_is_taken():
         world.set_present(bystander, True)
         ran += step(app, 1.2)
         _touch_takes(app, ran, helper, bystander)
+    finally:
+        app.shutdown()
+
+
+def test_the_helper_who_walked_up_long_before_touching_is_no_bystander():
+    """1001: asked, the target walked up from 2.9 m to 0.95 m in front and stood 5.6 s before it
+    touched. In the ``APPROACH_S`` before the touch it had only stood: it counted as a bystander
+    there all along, and a walker walking away within reach at the touch was taken. Whoever walked
+    up since the request is no bystander; with the walker going, the helper is taken."""
+    from follower.sim.people import WaypointWalker
+
+    app, th, at = _asked_with_depth()
+    try:
+        world = app.world
+        helper = world.spawn_person(*at(0.0, 2.9), yaw=th + math.pi)
+        walker = world.spawn_person(*at(0.9, 1.9), yaw=th - 2.0)
+        step(app, 0.5)
+        ran = _walk_to(app, helper, at(0.0, 0.95), 0.8) + step(app, 4.6)
+        # the walker crosses in front of the base and walks away, within reach at the touch
+        walk = WaypointWalker([at(0.9, 1.9), at(0.35, 0.95), at(0.35, 3.0)], 0.8, loop=False, turn_pause_s=0.0)
+        world.person(walker).behaviour = walk
+        ran += step(app, 2.0)
+        x, y, _ = world.robot_pose()
+        assert math.dist(world.person(walker).xy, (x, y)) < 1.4 and not walk.done
+        _touch_takes(app, ran, helper, walker)
     finally:
         app.shutdown()
 

@@ -193,6 +193,40 @@ def test_controller_is_reset_when_following_starts_not_every_tick():
         app.shutdown()
 
 
+class LooksAway(Controller):
+    """Base still, the head turned a further 0.15 rad left on every step, whatever it sees."""
+
+    name = "looks-away"
+
+    def act(self, obs):
+        return np.array([0.0, 0.0, 0.0, float(obs[6]) + 0.15, float(obs[7])])
+
+
+@pytest.mark.parametrize("frac", [0.5, 0.8])
+def test_the_head_keeps_the_person_in_view_whatever_the_controller_asks(frac):
+    """A controller that turns the head away from a person standing 1.4 m ahead: the person stays
+    within ``controller.keep_in_view`` of the half image width of the centre (rule keep_in_view,
+    named), and the person is followed on every tick. 1000: the policy held the head 0.5 rad off a
+    person walking back toward the base, who left the image at 1 m and was lost."""
+    app = make_app([f"controller.keep_in_view={frac}"])
+    try:
+        app.components.controller = LooksAway()
+        ran, cxs, rules = [], [], set()
+        for _ in range(int(3.0 * app.profile.control_rate_hz)):
+            app.tick()
+            ran.append(app.leaf_statuses().get("PolicyStep"))
+            obs = app.blackboard(keys.OBSERVATION)
+            cxs.append(float(obs[0]))
+            rules |= set(app.blackboard(keys.SAFETY_RULES) or ())
+            app.robot.advance(app.profile.dt)
+        assert all(s == Status.SUCCESS for s in ran)
+        assert "keep_in_view" in rules
+        assert max(abs(c) for c in cxs) <= frac + 0.08  # a tick's lag of head motion on top
+        assert max(abs(c) for c in cxs[-15:]) >= frac - 0.1  # it did push the person to the limit
+    finally:
+        app.shutdown()
+
+
 def test_track_places_the_others_and_note_sighting_runs_as_a_leaf():
     scenario = {**CORRIDOR, "people": [{"behaviour": "static", "start": [2.0, 0.7], "yaw": math.pi}]}
     app = make_app(scenario=scenario)

@@ -16,6 +16,7 @@ from py_trees.common import Access, Status
 
 from follower.behaviors import keys
 from follower.components import Components
+from follower.control.action import keep_in_view
 from follower.control.observation import build_observation, normalised_center
 from follower.geometry import base_to_world, world_to_base, wrap_angle
 from follower.types import Command, Frame, RobotState, TargetPose
@@ -246,6 +247,10 @@ class PolicyStep(Leaf):
     the goal in the target's place (straight ahead of a head turned to it, at the distance left
     to walk along the trail); the head's command stays the one for the person.
 
+    With ``controller.keep_in_view`` below 1, whatever the controller asks, the head's command
+    keeps the person within that share of the half image width of the centre (rule
+    ``keep_in_view``); 1, the default, leaves the controller's head command as it is.
+
     [r] tick, target, target_pose, goal, others, robot_state, perception_age_s
     [w] observation, action, command, safety_rules
     """
@@ -283,6 +288,9 @@ class PolicyStep(Leaf):
                                        np.array([float(np.clip(goal.bearing, lim.head_yaw_min, lim.head_yaw_max)), state.head_pitch]))
             action = np.concatenate([np.asarray(c.controller.act(toward), dtype=np.float64)[:3], action[3:]])
         cmd = Command.from_array(action) if action.shape[-1] >= 5 else Command()
+        yaw = keep_in_view(cmd.head_yaw, cx, state.head_yaw, math.radians(cam.rgb_hfov_deg), c.profile.controller.keep_in_view)
+        in_view = ("keep_in_view",) if abs(yaw - cmd.head_yaw) > 1e-9 else ()
+        cmd = replace(cmd, head_yaw=yaw)
         others = self.get(keys.OTHERS) or []
         safe = c.safety.filter(cmd, state, pose, self.get(keys.PERCEPTION_AGE_S, math.inf), others)
         sent = c.robot.send(safe.command)
@@ -291,8 +299,8 @@ class PolicyStep(Leaf):
         self.bb.set(keys.OBSERVATION, obs)
         self.bb.set(keys.ACTION, action)
         self.bb.set(keys.COMMAND, sent)
-        self.bb.set(keys.SAFETY_RULES, safe.rules)
-        rules = f" [{', '.join(safe.rules)}]" if safe.rules else ""
+        self.bb.set(keys.SAFETY_RULES, in_view + safe.rules)
+        rules = f" [{', '.join(in_view + safe.rules)}]" if in_view or safe.rules else ""
         self.feedback_message = f"vx={sent.vx:+.2f} vth={sent.vtheta:+.2f} yaw={sent.head_yaw:+.2f}{rules}"
         return Status.SUCCESS
 

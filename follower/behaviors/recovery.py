@@ -459,15 +459,19 @@ class Answer:
 
 
 class _Approaches:
-    """Per track seen, its distance to the base over the last ``APPROACH_S`` (camera and depth)."""
+    """Per track seen, its distance to the base over the last ``APPROACH_S`` (camera and depth),
+    and the farthest it was seen since the request began (one object per request)."""
 
     def __init__(self) -> None:
         self._d: dict[int, deque[tuple[float, float]]] = {}
+        self._farthest: dict[int, float] = {}
 
     def feed(self, tracks: list, st: RobotState, now: float) -> None:
         for tr in tracks:
             if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None:
-                self._d.setdefault(tr.track_id, deque()).append((now, math.hypot(tr.xy[0] - st.x, tr.xy[1] - st.y)))
+                d = math.hypot(tr.xy[0] - st.x, tr.xy[1] - st.y)
+                self._d.setdefault(tr.track_id, deque()).append((now, d))
+                self._farthest[tr.track_id] = max(d, self._farthest.get(tr.track_id, 0.0))
         for tid in list(self._d):
             dq = self._d[tid]
             while dq and dq[0][0] < now - APPROACH_S:
@@ -488,13 +492,15 @@ class _Approaches:
 
     def stood_by(self, tracks: list, st: RobotState, now: float) -> tuple[int, ...]:
         """Tracks seen now that stood within reach for ``STOOD_BY_S`` and more and never came
-        ``APPROACHED_M`` nearer: there while the robot asked, they did not walk up to answer."""
+        ``APPROACHED_M`` nearer since the request: there while the robot asked, they did not walk
+        up to answer (1001: the target walked up from 2.9 m, stood 5.6 s and touched; in the
+        ``APPROACH_S`` before the touch it had only stood, and was ruled out)."""
         out = []
         for tr in tracks:
             dq = self._d.get(tr.track_id)
             if not dq or now - dq[0][0] < STOOD_BY_S:
                 continue
-            farthest = max(d for _, d in dq)
+            farthest = self._farthest[tr.track_id]
             if farthest - dq[-1][1] < APPROACHED_M and farthest <= WaitForHeadTouch.REACH_M:
                 out.append(tr.track_id)
         return tuple(out)

@@ -8,6 +8,8 @@ and the deployed controller turn the same action into the same command.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from follower.config import LimitsConfig
@@ -41,3 +43,18 @@ def apply_action(current: np.ndarray, action: np.ndarray, limits: LimitsConfig, 
     a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
     delta = np.clip(a * ACTION_SCALE, -step, step)
     return np.clip(np.asarray(current, dtype=np.float64) + delta, lo, hi)
+
+
+def keep_in_view(head_yaw_cmd: float, cx: float, head_yaw: float, hfov_rad: float, frac: float) -> float:
+    """The head's yaw command limited so the target, at normalised image position ``cx`` with the
+    head at ``head_yaw``, stays within ``frac`` of the half image width of the centre; ``frac``
+    1 or more: the command as it is. 1000: the policy held the head 0.5 rad left of a person
+    walking back toward the base, the person at the image's edge, until they left it and were
+    lost at 1 m (with 0.5, in range 0.61 -> 0.95 there; over all 50 layouts the policy, fed head
+    angles it did not choose, drives worse: README, issue #15)."""
+    if frac >= 1.0:
+        return float(head_yaw_cmd)
+    half = hfov_rad / 2.0
+    bearing = head_yaw - math.atan(cx * math.tan(half))  # cx > 0 is right of centre: yaw is + left
+    margin = frac * half
+    return float(min(max(head_yaw_cmd, bearing - margin), bearing + margin))

@@ -28,6 +28,7 @@ PERSON_NEAR_M = 0.45  # a laser point this near a person's place is theirs (legs
 
 _SEG = laser_segment_angles()
 _STEP = LASER_FOV / LASER_SEGMENTS
+_ON_RAY = 1e-6  # segments: this near a ray is on it
 
 
 def near(points: np.ndarray, places: list[tuple[float, float]], radius: float = PERSON_NEAR_M) -> np.ndarray:
@@ -37,6 +38,23 @@ def near(points: np.ndarray, places: list[tuple[float, float]], radius: float = 
         if math.isfinite(x) and math.isfinite(y):
             out |= np.hypot(points[:, 0] - x, points[:, 1] - y) < radius
     return out
+
+
+def _in_fields(bx: np.ndarray, by: np.ndarray):
+    """Per laser with any of the base-frame points (bx, by) in its field: (laser index, which are
+    between two of its rays, not in the half-step at a field's edge, and short of its reach,
+    farther "nothing" being unknown; the bracketing rays' indices; the distances from it)."""
+    for i, (ox, oy, _z, yaw) in enumerate(LASERS.values()):
+        lx, ly = bx - ox, by - oy
+        dist = np.hypot(lx, ly)
+        ang = (np.arctan2(ly, lx) - yaw + np.pi) % (2 * np.pi) - np.pi
+        pos = (ang - _SEG[0]) / _STEP
+        # an echo on an outermost ray, moved to odometry and back, lands a rounding error either
+        # side of it: inside (1010, 1001: half such points read as out of the fields, "not free")
+        inside = (pos >= -_ON_RAY) & (pos <= LASER_SEGMENTS - 1 + _ON_RAY) & (dist < LASER_RANGE_M[1] - FREE_MARGIN_M)
+        if inside.any():
+            lo = np.clip(np.floor(pos).astype(int), 0, LASER_SEGMENTS - 2)
+            yield i, inside, lo, lo + 1, dist
 
 
 class MovingEchoes:
@@ -74,6 +92,14 @@ class MovingEchoes:
     @staticmethod
     def _free_then(state: RobotState, pts: np.ndarray, ref: tuple[float, float, float, float, np.ndarray]) -> np.ndarray:
         """Whether each base-frame point was free space in the old scan ``ref``."""
+        return MovingEchoes._fields_then(state, pts, ref)[0]
+
+    @staticmethod
+    def _fields_then(
+        state: RobotState, pts: np.ndarray, ref: tuple[float, float, float, float, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Whether each base-frame point was free space in the old scan ``ref``, and whether it
+        was inside a laser's field then (where free and taken can be told apart)."""
         _t, rx, ry, rth, ranges = ref
         c, s = math.cos(state.theta), math.sin(state.theta)
         wx = state.x + c * pts[:, 0] - s * pts[:, 1]
@@ -82,21 +108,12 @@ class MovingEchoes:
         dx, dy = wx - rx, wy - ry
         bx, by = cr * dx + sr * dy, -sr * dx + cr * dy  # in the old base frame
         free = np.zeros(len(pts), dtype=bool)
-        for i, (ox, oy, _z, yaw) in enumerate(LASERS.values()):
-            lx, ly = bx - ox, by - oy
-            dist = np.hypot(lx, ly)
-            ang = (np.arctan2(ly, lx) - yaw + np.pi) % (2 * np.pi) - np.pi
-            # between two of the laser's rays then (not in the half-step at a field's edge), and
-            # short of its reach (farther, "nothing" is unknown, not free)
-            pos = (ang - _SEG[0]) / _STEP
-            inside = (pos >= 0.0) & (pos <= LASER_SEGMENTS - 1) & (dist < LASER_RANGE_M[1] - FREE_MARGIN_M)
-            if not inside.any():
-                continue
-            lo = np.clip(np.floor(pos).astype(int), 0, LASER_SEGMENTS - 2)
-            hi = lo + 1
+        seen = np.zeros(len(pts), dtype=bool)
+        for i, inside, lo, hi, dist in _in_fields(bx, by):
             r = ranges[i * LASER_SEGMENTS : (i + 1) * LASER_SEGMENTS]
             beyond = dist + FREE_MARGIN_M
             free |= inside & (r[lo] > beyond) & (r[hi] > beyond)
+            seen |= inside
         # a thin thing (a wall's end seen end-on) may slip between both rays at range: any old
         # echo near the point says it was there
         for i, (ox, oy, _z, yaw) in enumerate(LASERS.values()):
@@ -108,18 +125,24 @@ class MovingEchoes:
             px, py = ox + r[ok] * np.cos(a), oy + r[ok] * np.sin(a)
             d = np.hypot(bx[:, None] - px[None, :], by[:, None] - py[None, :]).min(axis=1)
             free &= d > STATIC_NEAR_M
-        return free
+        return free, seen
 
 
 def free_now(state: RobotState, points: np.ndarray) -> np.ndarray:
     """Whether each base-frame point is free space in the current scan: inside a laser's field,
     both rays that bracket it reaching ``FREE_MARGIN_M`` beyond it, no echo near it. Out of the
     lasers' fields (their gaps, beyond their reach) a point is not known to be free."""
+    return fields_now(state, points)[0]
+
+
+def fields_now(state: RobotState, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`free_now`, and whether each point is inside a laser's field now (out of the fields,
+    neither free nor taken is known)."""
     scan = state.obstacles
     if scan is None or not len(points):
-        return np.zeros(len(points), dtype=bool)
+        return np.zeros(len(points), dtype=bool), np.zeros(len(points), dtype=bool)
     ref = (scan.t, state.x, state.y, state.theta, np.asarray(scan.laser_ranges, dtype=np.float64))
-    return MovingEchoes._free_then(state, np.asarray(points, dtype=np.float64), ref)
+    return MovingEchoes._fields_then(state, np.asarray(points, dtype=np.float64), ref)
 
 
 class EchoSorter:
@@ -181,10 +204,10 @@ class HelperLegs:
     someone walking past did not stop. So, while the robot
     waits (base still), the echoes that moved (:class:`MovingEchoes`) within ``reach_m`` are kept
     for ``APPROACH_S``; at the touch, the helper is where one of them, at least ``STOOD_S`` old,
-    is not free space now (an echo, or hidden behind someone nearer: 1005, the helper behind a
-    bystander) and nothing has moved since — of several such, the nearest the base: the hand
-    reached the head, and a walker pausing at the end of its loop further off stopped too (1036)
-    (``touched``). After it, their legs are followed scan
+    is not free space now, inside the lasers' fields (an echo, or hidden behind someone nearer:
+    1005, the helper behind a bystander) and nothing has moved since — of several such, the
+    nearest the base: the hand reached the head, and a walker pausing at the end of its loop
+    further off stopped too (1036) (``touched``). After it, their legs are followed scan
     by scan (``feed``): kept where they are while an echo there stays still (standing), else to
     the moving echoes near where they were (walking off), else where they were last (in a gap
     between the lasers' fields). ``place`` is None until the touch, and stays None when
@@ -240,9 +263,12 @@ class HelperLegs:
         for t, walked in self._walked:
             if scan.t - t < STOOD_S:
                 continue
-            # still there: not free space now (an echo there, or hidden behind someone nearer;
-            # the lasers saw it, so it is inside their fields). Someone who walked on left it free.
-            still = walked[~free_now(state, _to_base(state, walked))]
+            # still there: not free space now (an echo there, or hidden behind someone nearer),
+            # and inside the lasers' fields now (out of them nothing is known: 1010, 1001, a
+            # walker's step seen at a field's edge, out of it at the touch, was taken for the
+            # helper). Someone who walked on left it free.
+            free, seen = fields_now(state, _to_base(state, walked))
+            still = walked[~free & seen]
             if len(still) and len(stood_before):
                 # someone stood there before the walk-up (1001: the helper walked past a bystander
                 # 0.3 m off; the bystander's legs, hidden by the helper and seen again, had "moved")
