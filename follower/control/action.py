@@ -50,7 +50,7 @@ def keep_in_view(head_yaw_cmd: float, cx: float, head_yaw: float, hfov_rad: floa
     head at ``head_yaw``, stays within ``frac`` of the half image width of the centre; ``frac``
     1 or more: the command as it is. 1000: the policy held the head 0.5 rad left of a person
     walking back toward the base, the person at the image's edge, until they left it and were
-    lost at 1 m (with 0.5, in range 0.61 -> 0.95 there; over all 50 layouts the policy, fed head
+    lost at 1 m (with 0.5, in range 0.61 -> 0.95 there; on the generated layouts the policy, fed head
     angles it did not choose, drives worse: README, issue #15)."""
     if frac >= 1.0:
         return float(head_yaw_cmd)
