@@ -453,7 +453,7 @@ def test_an_echo_on_a_lasers_outermost_ray_is_judged_wherever_the_base_stands():
     the ray passes beyond it, taken where the ray ends at it. 1010, 1001: about half such points
     read as outside the fields, neither free nor seen; a walker's step on the edge ray, long gone,
     was taken for the helper standing there."""
-    from follower.perception.echoes import _to_base, _to_odom, fields_now
+    from follower.perception.echoes import fields_now, to_base, to_odom
 
     rng = np.random.default_rng(3)
     seg = laser_segment_angles()
@@ -470,7 +470,7 @@ def test_an_echo_on_a_lasers_outermost_ray_is_judged_wherever_the_base_stands():
                     if ends_there:
                         ranges[i * len(seg) + j], pts[i * len(seg) + j] = r, p[0]
                     st = RobotState(t=1.0, x=x, y=y, theta=th, obstacles=ObstacleScan(1.0, pts, ranges))
-                    free, seen = fields_now(st, _to_base(st, _to_odom(st, p)))
+                    free, seen = fields_now(st, to_base(st, to_odom(st, p)))
                     assert seen[0] and free[0] != ends_there, (x, y, th, i, j, ends_there)
                     judged["taken" if ends_there else "free"] += 1
     assert judged == {"free": 360, "taken": 360}

@@ -46,7 +46,7 @@ from scipy.spatial import cKDTree
 
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
 from follower.geometry import BASE_RADIUS
-from follower.perception.echoes import EchoSorter, free_now, near
+from follower.perception.echoes import EchoSorter, free_now, near, to_base, to_odom
 from follower.perception.free_space import FreeSpace
 from follower.types import (
     BUMPERS,
@@ -112,19 +112,6 @@ def obstacle_points(scan: ObstacleScan) -> np.ndarray:
 class SafetyResult:
     command: Command
     rules: tuple[str, ...] = ()
-
-
-def _to_odom(state: RobotState, pts: np.ndarray) -> np.ndarray:
-    """Base-frame points (N, 2) in the odometry frame."""
-    c, s_ = np.cos(state.theta), np.sin(state.theta)
-    return np.stack([state.x + c * pts[:, 0] - s_ * pts[:, 1], state.y + s_ * pts[:, 0] + c * pts[:, 1]], axis=1)
-
-
-def _to_base(state: RobotState, world: np.ndarray) -> np.ndarray:
-    """Odometry-frame points (N, 2) in the base frame."""
-    c, s_ = np.cos(state.theta), np.sin(state.theta)
-    dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
-    return np.stack([c * dx + s_ * dy, -s_ * dx + c * dy], axis=1)
 
 
 class SafetyFilter:
@@ -201,13 +188,13 @@ class SafetyFilter:
         if fresh:
             pts = scan.laser_points[still]
             pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < WALL_MEMORY_RANGE_M]
-            world = _to_odom(state, pts)
+            world = to_odom(state, pts)
             self._memory.append((scan.t, world))
         self._memory = [(t, w) for t, w in self._memory if scan.t - WALL_MEMORY_S <= t <= scan.t + 1e-9]
         if not self._memory:
             return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
         world = np.concatenate([w for _t, w in self._memory], axis=0)
-        base = _to_base(state, world)
+        base = to_base(state, world)
         # what the lasers now see through is gone (someone who stood there walked on); once per
         # new scan: the same scan again sees through nothing new
         keep = ~free_now(state, base) if fresh else np.ones(len(base), dtype=bool)
@@ -233,7 +220,7 @@ class SafetyFilter:
         past stays, its own leg misjudged still for one scan does not. 1030: a leg taken for
         still while the base turned at 1 rad/s was remembered in a gap of the lasers, 0.4 m ahead
         of the base, and held it 50 s in an empty corridor with the target walking away."""
-        world = _to_odom(state, scan.laser_points[beside])
+        world = to_odom(state, scan.laser_points[beside])
         if not self._beside_target or scan.t > self._beside_target[-1][0] + 1e-9:
             self._beside_target.append((scan.t, world))
         self._beside_target = [(t, w) for t, w in self._beside_target if scan.t - MEMORY_S <= t <= scan.t + 1e-9]
@@ -247,12 +234,12 @@ class SafetyFilter:
     def _remembered_echoes(self, state: RobotState, now: np.ndarray, target: tuple[float, float] | None) -> np.ndarray:
         """``now`` (base frame) and the echoes of the last ``ECHO_MEMORY_S`` that may be people,
         back in the base frame; none near the target (its legs are its own rule's)."""
-        world = _to_odom(state, now)
+        world = to_odom(state, now)
         fresh = not self._echo_memory or state.t > self._echo_memory[-1][0] + 1e-9
         if fresh:
             self._echo_memory.append((state.t, world))
         self._echo_memory = [(t, w) for t, w in self._echo_memory if state.t - ECHO_MEMORY_S <= t <= state.t + 1e-9]
-        base = _to_base(state, np.concatenate([w for _t, w in self._echo_memory] + ([] if fresh else [world]), axis=0))
+        base = to_base(state, np.concatenate([w for _t, w in self._echo_memory] + ([] if fresh else [world]), axis=0))
         if target is not None:
             base = base[~near(base, [target])]
         return base

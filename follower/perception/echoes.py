@@ -184,12 +184,14 @@ STEP_M = 0.25  # ... else the moving echoes this near it (plus LEG_STEP_MPS per 
 LEG_STEP_MPS = 2.0
 
 
-def _to_odom(state: RobotState, pts: np.ndarray) -> np.ndarray:
+def to_odom(state: RobotState, pts: np.ndarray) -> np.ndarray:
+    """Base-frame points (N, 2) in the odometry frame."""
     c, s = math.cos(state.theta), math.sin(state.theta)
     return np.column_stack([state.x + c * pts[:, 0] - s * pts[:, 1], state.y + s * pts[:, 0] + c * pts[:, 1]])
 
 
-def _to_base(state: RobotState, pts: np.ndarray) -> np.ndarray:
+def to_base(state: RobotState, pts: np.ndarray) -> np.ndarray:
+    """Odometry-frame points (N, 2) in the base frame."""
     c, s = math.cos(state.theta), math.sin(state.theta)
     dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
     return np.column_stack([c * dx + s * dy, -s * dx + c * dy])
@@ -235,14 +237,14 @@ class HelperLegs:
             within = ok & (np.hypot(np.where(ok, pts[:, 0], np.inf), np.where(ok, pts[:, 1], np.inf)) <= self.reach_m)
             near = moved & within
             if near.any():
-                self._walked.append((scan.t, _to_odom(state, pts[near])))
+                self._walked.append((scan.t, to_odom(state, pts[near])))
             while self._walked and self._walked[0][0] < scan.t - APPROACH_S:
                 self._walked.popleft()
-            self._stood.append((scan.t, _to_odom(state, pts[within & ~moved])))
+            self._stood.append((scan.t, to_odom(state, pts[within & ~moved])))
             while len(self._stood) > 1 and self._stood[1][0] <= scan.t - APPROACH_S:
                 self._stood.popleft()  # the oldest kept is the last scan from before the walk-up window
             return
-        odom = _to_odom(state, np.where(ok[:, None], pts, 0.0))
+        odom = to_odom(state, np.where(ok[:, None], pts, 0.0))
         d = np.where(ok, np.hypot(odom[:, 0] - self.place[0], odom[:, 1] - self.place[1]), np.inf)
         if (~moved & (d <= STAY_M)).any():
             return  # standing where they touched (someone else walking past is not them)
@@ -267,7 +269,7 @@ class HelperLegs:
             # and inside the lasers' fields now (out of them nothing is known: 1010, 1001, a
             # walker's step seen at a field's edge, out of it at the touch, was taken for the
             # helper). Someone who walked on left it free.
-            free, seen = fields_now(state, _to_base(state, walked))
+            free, seen = fields_now(state, to_base(state, walked))
             still = walked[~free & seen]
             if len(still) and len(stood_before):
                 # someone stood there before the walk-up (1001: the helper walked past a bystander
@@ -331,7 +333,7 @@ class Arrivals:
         pts = scan.laser_points[moved]
         pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= ARRIVED_WITHIN_M]
         if len(pts):
-            self._places.append((scan.t, _to_odom(state, pts)))
+            self._places.append((scan.t, to_odom(state, pts)))
         while self._places and self._places[0][0] < scan.t - ARRIVED_S:
             self._places.popleft()
         if not self._scans or scan.t - self._scans[-1][0] >= SNAPSHOT_S:
@@ -340,7 +342,7 @@ class Arrivals:
             self._scans.popleft()
         if self._places:
             pts = np.concatenate([p for _t, p in self._places])
-            gone = free_now(state, _to_base(state, pts))
+            gone = free_now(state, to_base(state, pts))
             if gone.any():
                 bounds = np.cumsum([0] + [len(p) for _t, p in self._places])
                 self._places = deque((t, p[~gone[a:b]]) for (t, p), a, b in zip(self._places, bounds[:-1], bounds[1:]) if (~gone[a:b]).any())
@@ -356,7 +358,7 @@ class Arrivals:
         close = ok & (np.hypot(np.where(ok, pts[:, 0], np.inf), np.where(ok, pts[:, 1], np.inf)) <= within_m)
         if not close.any():
             return None
-        places = _to_base(state, np.concatenate([p for _t, p in self._places]))
+        places = to_base(state, np.concatenate([p for _t, p in self._places]))
         cand = pts[close]
         d = np.hypot(cand[:, None, 0] - places[None, :, 0], cand[:, None, 1] - places[None, :, 1]).min(axis=1)
         hit = cand[d <= PRESSED_NEAR_M]
