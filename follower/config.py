@@ -200,6 +200,9 @@ class RecoveryConfig(_Section):
     head_touch_timeout_s: float = Field(30.0, gt=0.0, le=3600.0)
     # target lost among look-alikes the tracker cannot tell apart: hold this long, then ask (no search)
     ambiguity_timeout_s: float = Field(2.0, ge=0.0, le=120.0)
+    # GoToLastSeen's gaze: 1 m beyond the last sighting along the trail's heading, or where the
+    # person walked on to since at their own velocity (measured, not the default: README)
+    look_ahead: Literal["heading", "velocity"] = "heading"
 
 
 class SafetyConfig(_Section):
@@ -212,6 +215,8 @@ class SafetyConfig(_Section):
     # at limits.max_acc after a reaction time of obstacle_latency_s (scan age plus one tick)
     obstacle_clearance_m: float = Field(0.15, ge=0.0, le=1.0)
     obstacle_latency_s: float = Field(0.15, ge=0.0, le=1.0)
+    # a laser echo beside one that just moved is that walker's (EchoSorter; measured, not the default: README)
+    walker_echoes: bool = False
 
 
 class SimConfig(_Section):

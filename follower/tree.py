@@ -94,12 +94,12 @@ def holding(blackboard: Any, lost_timeout_s: float, ambiguity_timeout_s: float) 
 def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
     rec = profile.recovery
     lost_timeout, amb_timeout = rec.lost_timeout_s, rec.ambiguity_timeout_s
-    trail = FollowTrail(enabled=profile.controller.follow_trail, max_gap_s=lost_timeout)
+    trail = FollowTrail(enabled=profile.controller.follow_trail, max_gap_s=lost_timeout, walker_echoes=profile.safety.walker_echoes)
     follow = Sequence("Follow", memory=False, children=[Track(), NoteSighting(), EstimatePose(), trail, PolicyStep()])
     look = LookWhereLastSeen("LookWhereLastSeen", reason="target briefly lost")
     hold = EternalGuard(
         name="HoldOn",
-        child=Selector("Hold", memory=False, children=[GoToLastSeen(), look]) if rec.go_to_last_seen else look,
+        child=Selector("Hold", memory=False, children=[GoToLastSeen(look_ahead=rec.look_ahead), look]) if rec.go_to_last_seen else look,
         condition=lambda blackboard: holding(blackboard, lost_timeout, amb_timeout),
         blackboard_keys=GUARD_KEYS,
     )

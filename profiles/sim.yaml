@@ -86,6 +86,7 @@ recovery:
   drive_to_last_seen: false  # the search's first step: drive to desired_m short of the last sighting
   speech_text: "I lost you. Please stand in front of me and touch my head."
   head_touch_timeout_s: 30.0
+  look_ahead: heading         # GoToLastSeen's gaze: 1 m on along the trail (heading) or where they walked on to (velocity; README)
 
 safety:
   enabled: true
@@ -93,6 +94,7 @@ safety:
   slow_speed: 0.15
   max_perception_age_s: 0.3
   watchdog_s: 0.5
+  walker_echoes: false       # a laser echo beside one that just moved is that walker's (README: measured, not the default)
 
 sim:
   scenario: "1"

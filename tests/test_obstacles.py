@@ -518,6 +518,37 @@ def test_people_only_the_range_sensors_sense_are_kept_at_the_minimum_distance(pr
         assert closest < prof.distances.min_m + 0.3  # it did come near them (the test tested something)
 
 
+@pytest.mark.parametrize("walker_echoes", [True, False], ids=["walker-echoes", "default"])
+def test_a_walker_closing_in_beside_the_base(prof, walker_echoes):
+    """1028: driving ahead while someone walks along beside the base and closes in from its left.
+    Across the left laser's rays they move less than their own width between the scans compared,
+    so most of their echoes lie where their legs just were and read as still: a wall, kept at the
+    walls' clearance. With ``safety.walker_echoes`` an echo beside one that just moved is theirs
+    and the base keeps the minimum distance; without it (the default, README: measured on the
+    generated suite and not kept) it closes on them inside it."""
+    from follower.sim.people import WaypointWalker
+
+    cfg = prof.safety.model_copy(update={"walker_echoes": walker_echoes})
+    filt = SafetyFilter(cfg, prof.distances, prof.limits)
+    path = [(-2.2, 1.0), (2.5, 0.2)]
+    with SimWorld(prof, dict(ROOM, robot={"x": -2.5, "y": 0.0, "theta": 0.0}), seed=0) as w:
+        pid = w.spawn_person(*path[0], yaw=math.atan2(path[1][1] - path[0][1], path[1][0] - path[0][0]),
+                             behaviour=WaypointWalker(path, 0.5))
+        bad, closest = [], math.inf
+        for _ in range(int(8.0 / prof.dt)):
+            r = filt.filter(Command(10.0, 0.0, 0.0), w.robot_state(), None, 0.0, others=[])  # the camera sees nobody
+            w.set_command(r.command)
+            w.step(prof.dt)
+            bad += _violations(w, pid, prof.distances.min_m)
+            closest = min(closest, w.distance_to(pid))
+        assert w.contact_steps == 0
+    if walker_echoes:
+        assert not bad, f"moved toward the walker at {min(bad):.2f} m ({len(bad)} ticks)"
+        assert closest < prof.distances.min_m + 0.3  # it did come near them
+    else:
+        assert len(bad) > 5  # the gap the rule closes (22 ticks when measured)
+
+
 def test_walls_do_not_move_however_the_base_does(prof):
     """The moving-echo test must not take walls, a box or their corners for people while the base
     drives and turns (a wall stays put in the odometry frame)."""
@@ -535,6 +566,38 @@ def test_walls_do_not_move_however_the_base_does(prof):
             w.set_command(Command(0.3 if (k // 40) % 2 == 0 else -0.2, 0.15, 0.8 if k % 60 < 30 else -0.8))
             w.step(prof.dt)
     assert seen > 3000 and flagged == 0, (flagged, seen)
+
+
+def test_a_wall_a_walker_passed_is_a_wall_again_once_they_are_gone(prof):
+    """Echoes beside a walker's moving ones are theirs (``EchoSorter(walker=True)``): a wall they
+    walk along, a hand's breadth off it, is theirs while they pass, and only then. Those taken for people through a walker's
+    echoes do not pass the label on (else a wall would stay a person for as long as it is seen)."""
+    from follower.perception.echoes import WALKER_S, EchoSorter
+    from follower.sim.people import WaypointWalker
+
+    sorter = EchoSorter(walker=True)
+    with SimWorld(prof, dict(ROOM, robot={"x": 0.0, "y": 0.9, "theta": 0.0}), seed=0) as w:
+        # the base 1.1 m from the wall y = 2 (surface 1.05 m), facing along it; the walker between
+        w.spawn_person(-2.5, 1.72, yaw=0.0, behaviour=WaypointWalker([(-2.5, 1.72), (2.5, 1.72)], 0.5))
+        wall_person, wall_seen, during, after = 0, 0, [], []
+        for k in range(int(12.0 / prof.dt)):
+            st = w.robot_state()
+            _t, person, still = sorter.split(st, None, [])
+            pts = st.obstacles.laser_points
+            walker = w.to_base(w.people[-1].xy)
+            on_wall = np.isfinite(pts[:, 0]) & (np.abs(pts[:, 1] + st.y - 1.95) < 0.03)  # theta 0: the base frame is the world's, shifted
+            far = np.hypot(pts[:, 0] - walker[0], pts[:, 1] - walker[1]) > 0.6  # not the walker's legs
+            wall_person += int((person & on_wall & far).sum())
+            wall_seen += int((on_wall & far).sum())
+            if st.t > 10.0 + 2 * WALKER_S:  # the walker has stood at the path's end for a while
+                after.append(int((person & on_wall).sum()))
+            elif st.t > 2.0:
+                during.append(int((person & on_wall).sum()))
+            w.step(prof.dt)
+        assert wall_seen > 500 and after
+        assert sum(during) > 0  # the wall beside them was theirs while they passed (the test tests something)
+        assert sum(after) == 0, after
+        assert wall_person < 0.05 * wall_seen, (wall_person, wall_seen)
 
 
 def test_a_bystander_seen_standing_is_kept_at_the_minimum_distance_while_the_lasers_see_them_there(prof):

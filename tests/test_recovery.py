@@ -627,3 +627,38 @@ def test_someone_walking_past_against_the_base_is_not_given_way_to():
         assert not any(r.get("GiveWay") == Status.RUNNING for r, *_ in ran)
     finally:
         app.shutdown()
+
+
+def test_a_target_lost_at_close_range_walking_aside_is_looked_at_where_it_walked_on():
+    """1017: the target 0.9 m ahead, walking back toward the base and aside, missed for a frame;
+    GoToLastSeen looked 1 m beyond the last sighting along their heading (behind the base's
+    side), 1 rad off them, and they were lost for 28 s. With ``recovery.look_ahead=velocity`` the
+    gaze goes where they walked on at their own speed since the sighting (at most 1 m on): it
+    stays on them and they are found (not the default: README)."""
+    from follower.sim.people import WaypointWalker
+
+    app = make_app(["recovery.go_to_last_seen=true", "recovery.look_ahead=velocity"])
+    try:
+        world = app.world
+        tid = world.target_id
+        world.teleport_person(tid, 1.4, -0.4, math.pi)
+        step(app, 1.0)
+        assert app.blackboard(keys.TARGET_ID) == tid
+        world.person(tid).behaviour = WaypointWalker([(1.4, -0.4), (0.7, 0.9)], 0.5)
+        step(app, 1.3)  # walking toward the base and to its left, seen
+        assert app.blackboard(keys.TARGET_ID) == tid
+        world.set_present(tid, False)  # missed for a moment ...
+        hidden = step(app, 0.2)
+        assert any(r.get("GoToLastSeen") == Status.RUNNING for r, *_ in hidden), "the test does not test the hold"
+        world.set_present(tid, True)  # ... walking on
+        half_fov = math.radians(app.profile.camera.rgb_hfov_deg) / 2
+        off = []
+        for _ in range(8):
+            ran = step(app, 1 / app.profile.control_rate_hz)
+            if "GoToLastSeen" in ran[-1][0]:
+                to = world.to_base(world.person(tid).xy)
+                off.append(abs(math.remainder(math.atan2(to[1], to[0]) - world.robot_state().head_yaw, 2 * math.pi)))
+        assert off and max(off) < half_fov - 0.1, (off, half_fov)  # they are in the image the head is turned to
+        assert ran[-1][0].get("PolicyStep") == Status.SUCCESS and ran[-1][3] == tid  # and followed again
+    finally:
+        app.shutdown()

@@ -82,8 +82,10 @@ class NoteSighting(Leaf):
         offset, rate = image_angles(target.box, target.velocity, c.robot.rgb.info)
         bearing = float(wrap_angle(state.theta + frame.head_yaw + offset))
         self._history.add(frame.t, bearing)
-        xy = target.xy if target.xy is not None else (self._sighting.xy if self._sighting is not None else None)
-        self._sighting = Sighting(frame.t, bearing, self._history.rate(rate), offset, xy)
+        fixed = target.xy is not None or self._sighting is None
+        xy = target.xy if fixed else self._sighting.xy  # type: ignore[union-attr]
+        velocity = target.xy_velocity if fixed else self._sighting.velocity  # type: ignore[union-attr]
+        self._sighting = Sighting(frame.t, bearing, self._history.rate(rate), offset, xy, velocity)
         self.bb.set(keys.SIGHTING, self._sighting)
         self.feedback_message = f"bearing {math.degrees(bearing):+.0f} deg"
         return Status.SUCCESS
@@ -184,10 +186,11 @@ class GoToLastSeen(_DrivesBase, LookWhereLastSeen):
     SPOT_GAP_M = 0.1  # to a spot the lasers see free, the base's rim goes this near
     BEHIND_M = 0.25  # ... and free also this far beyond it (a person's legs stand behind their front)
     HEADING_M = 0.4  # the person's heading: from the trail point this far before the last sighting
-    LOOK_AHEAD_M = 1.0  # the head looks this far beyond the last sighting along that heading
+    LOOK_AHEAD_M = 1.0  # the head looks this far beyond the last sighting along that heading (at most, by velocity)
 
-    def __init__(self, name: str = "GoToLastSeen") -> None:
+    def __init__(self, name: str = "GoToLastSeen", look_ahead: str = "heading") -> None:
         super().__init__(name, reason="target briefly lost")
+        self.look_ahead = look_ahead  # recovery.look_ahead: "heading" or "velocity" (_look_ahead_yaw)
 
     def initialise(self) -> None:
         self._moving = False
@@ -217,7 +220,7 @@ class GoToLastSeen(_DrivesBase, LookWhereLastSeen):
                 self._stop()
             self.feedback_message = why
             return Status.FAILURE
-        yaw = self._look_ahead_yaw(st, s.xy)
+        yaw = self._look_ahead_yaw(st, s)
         where = None
         if not clear:  # someone may stand there: a person for the safety layer
             bx, by = world_to_base(s.xy[0] - st.x, s.xy[1] - st.y, st.theta)
@@ -256,18 +259,35 @@ class GoToLastSeen(_DrivesBase, LookWhereLastSeen):
             return spot, True
         return (float(pts[i][0]), float(pts[i][1])), False
 
-    def _look_ahead_yaw(self, st: RobotState, spot: tuple[float, float]) -> float:
+    def _look_ahead_yaw(self, st: RobotState, s: Sighting) -> float:
         """Head yaw toward ``LOOK_AHEAD_M`` beyond the last sighting the way the person was walking
         (their trail's last ``HEADING_M``): round a corner they are up the next leg, which a
         gaze on the spot itself leaves outside the image once the base is near it. Without a
-        trail, the last sighting's bearing and rate (LookWhereLastSeen)."""
-        trail = self.get(keys.TRAIL) or []
-        back = next((p for p in reversed(trail) if math.dist(p, spot) >= self.HEADING_M), None)
-        if back is None:
+        trail, the last sighting's bearing and rate (LookWhereLastSeen).
+
+        ``look_ahead="velocity"``: toward where they have got to if they walked on since the
+        sighting at its odometry-frame velocity, at most ``LOOK_AHEAD_M`` on. The fixed look-ahead
+        swings the gaze off someone lost at close range: 1017, the target 0.93 m ahead, walking
+        back and aside, missed for one frame; the point 1 m beyond them lay behind the base's
+        side, the head turned 1 rad from them, and they were lost for 28 s. Measured on the
+        generated suite and not the default (README)."""
+        if s.xy is None:
             return self.head_yaw(st)[0]
-        d = math.dist(back, spot)
-        ax = spot[0] + (spot[0] - back[0]) / d * self.LOOK_AHEAD_M
-        ay = spot[1] + (spot[1] - back[1]) / d * self.LOOK_AHEAD_M
+        if self.look_ahead == "velocity":
+            if s.velocity is None:
+                return self.head_yaw(st)[0]
+            vx, vy = s.velocity
+            speed = math.hypot(vx, vy)
+            ahead = min(speed * max(self.c.robot.now() - s.t, 0.0), self.LOOK_AHEAD_M)  # type: ignore[union-attr]
+            ax, ay = (s.xy[0] + vx / speed * ahead, s.xy[1] + vy / speed * ahead) if speed > 1e-6 else s.xy
+        else:
+            trail = self.get(keys.TRAIL) or []
+            back = next((p for p in reversed(trail) if math.dist(p, s.xy) >= self.HEADING_M), None)
+            if back is None:
+                return self.head_yaw(st)[0]
+            d = math.dist(back, s.xy)
+            ax = s.xy[0] + (s.xy[0] - back[0]) / d * self.LOOK_AHEAD_M
+            ay = s.xy[1] + (s.xy[1] - back[1]) / d * self.LOOK_AHEAD_M
         bx, by = world_to_base(ax - st.x, ay - st.y, st.theta)
         lim = self.c.profile.limits  # type: ignore[union-attr]
         return max(lim.head_yaw_min, min(lim.head_yaw_max, math.atan2(by, bx)))

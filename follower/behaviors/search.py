@@ -40,6 +40,7 @@ class Sighting:
     rate: float  # its own angular velocity (ego-motion compensated), rad/s, + = moving left
     offset: float  # box centre's angle from the optical axis then, rad, + = left of centre
     xy: tuple[float, float] | None = None  # odom position from depth at the last sighting that had one
+    velocity: tuple[float, float] | None = None  # odom velocity from depth then, m/s (None: too few fixes)
 
 
 def image_angles(box, velocity, info: CameraInfo) -> tuple[float, float]:

@@ -120,7 +120,7 @@ class FollowTrail(Leaf):
     READS = (keys.ROBOT_STATE, keys.TARGET_POSE, keys.OTHERS)
     WRITES = (keys.GOAL, keys.TRAIL, keys.WALLS)
 
-    def __init__(self, name: str = "FollowTrail", enabled: bool = True, max_gap_s: float = math.inf) -> None:
+    def __init__(self, name: str = "FollowTrail", enabled: bool = True, max_gap_s: float = math.inf, walker_echoes: bool = False) -> None:
         super().__init__(name)
         self.enabled = enabled
         self.max_gap_s = max_gap_s
@@ -128,7 +128,7 @@ class FollowTrail(Leaf):
         self._noted_t: float | None = None
         self._cells: dict[tuple[int, int], tuple[float, float, float]] = {}  # laser memory: cell -> (t, x, y)
         self._scan_t: float | None = None
-        self._echoes = EchoSorter()
+        self._echoes = EchoSorter(walker=walker_echoes)
 
     def _remember(self, state, target: tuple[float, float], others: list[tuple[float, float]]) -> None:
         scan = state.obstacles

@@ -124,7 +124,7 @@ class SafetyFilter:
         # other people's places (odometry frame) of the last PEOPLE_MEMORY_S: (time, x, y, standing)
         self._people: list[tuple[float, float, float, bool]] = []
         self._standing: list[tuple[float, float, float]] = []  # (last seen, x, y): people seen standing, odometry frame
-        self._echoes = EchoSorter()
+        self._echoes = EchoSorter(walker=cfg.walker_echoes)
         self._echo_memory: list[tuple[float, np.ndarray]] = []  # (time, (N, 2) odometry-frame points)
         self._free = FreeSpace()  # where the lasers saw free floor: the unseen floor beside walls counts as wall
         self._beside_target: list[tuple[float, np.ndarray]] = []  # (scan time, odometry-frame still echoes at the target)

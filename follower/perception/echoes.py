@@ -25,6 +25,7 @@ HISTORY_S = 1.0  # ... and at most this old
 FREE_MARGIN_M = 0.15  # the old rays passed this far beyond the point: it was free space then
 STATIC_NEAR_M = 0.1  # ... and no old echo lay this near it
 PERSON_NEAR_M = 0.45  # a laser point this near a person's place is theirs (legs, a bag, a step)
+WALKER_S, WALKER_LEGS_M = 0.5, 0.3  # a point this near one that moved this recently is the same walker's (EchoSorter)
 
 _SEG = laser_segment_angles()
 _STEP = LASER_FOV / LASER_SEGMENTS
@@ -145,17 +146,39 @@ def fields_now(state: RobotState, points: np.ndarray) -> tuple[np.ndarray, np.nd
     return MovingEchoes._fields_then(state, np.asarray(points, dtype=np.float64), ref)
 
 
+def to_odom(state: RobotState, pts: np.ndarray) -> np.ndarray:
+    """Base-frame points (N, 2) in the odometry frame."""
+    c, s = math.cos(state.theta), math.sin(state.theta)
+    return np.column_stack([state.x + c * pts[:, 0] - s * pts[:, 1], state.y + s * pts[:, 0] + c * pts[:, 1]])
+
+
+def to_base(state: RobotState, pts: np.ndarray) -> np.ndarray:
+    """Odometry-frame points (N, 2) in the base frame."""
+    c, s = math.cos(state.theta), math.sin(state.theta)
+    dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+
+
 class EchoSorter:
     """Sorts each scan's laser points: the target's, other people's, and the rest (walls, furniture).
 
     ``split(state, target, others)``: three masks over ``state.obstacles.laser_points``; ``target``
     and ``others`` are base-frame places of the people the camera sees (``target`` None when it
-    is not seen). A point is a person's when it is near someone seen or when it moved (see
-    :class:`MovingEchoes`); near the target wins; NaN points are in no mask.
+    is not seen). A point is a person's when it is near someone seen, when it moved (see
+    :class:`MovingEchoes`), or, with ``walker`` (``safety.walker_echoes``, off by default: README),
+    when it lies within ``WALKER_LEGS_M`` of a point that moved in the last ``WALKER_S``
+    (odometry frame): someone walking beside the base, across the rays, leaves most of their
+    echoes where their legs were a moment before ("still"), and a walker coming out of a blind
+    gap was never seen free before (1028: closing on the base's side at 0.3 m/s, their four
+    echoes still for 0.4 s, driven at as if a wall). Only points that moved are kept for that,
+    not those taken for people through them, so a wall a walker passed is a person's for
+    ``WALKER_S`` at most. Near the target wins; NaN points are in no mask.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, walker: bool = False) -> None:
         self._moving = MovingEchoes()
+        self.walker = walker
+        self._moved: deque[tuple[float, np.ndarray]] = deque()  # (scan time, odometry-frame points that moved)
 
     def moving(self, state: RobotState) -> np.ndarray:
         """Mask of ``state.obstacles.laser_points`` that moved (see :class:`MovingEchoes`; per scan, cached)."""
@@ -172,8 +195,24 @@ class EchoSorter:
         ok = np.all(np.isfinite(pts), axis=1)
         safe = np.where(ok[:, None], pts, 0.0)
         at_target = ok & near(safe, [target] if target is not None else [])
-        person = ok & ~at_target & (self._moving.moving(state) | near(safe, others))
+        moved = ok & ~at_target & self._moving.moving(state)
+        beside = self._beside_walkers(state, safe, moved) if self.walker else np.zeros(len(pts), dtype=bool)
+        person = ok & ~at_target & (moved | beside | near(safe, others))
         return at_target, person, ok & ~at_target & ~person
+
+    def _beside_walkers(self, state: RobotState, pts: np.ndarray, moved: np.ndarray) -> np.ndarray:
+        """Mask of ``pts`` within ``WALKER_LEGS_M`` of a point that moved in the last ``WALKER_S``
+        (``moved``: this scan's; kept once per scan, odometry frame)."""
+        scan = state.obstacles
+        assert scan is not None
+        if not self._moved or scan.t > self._moved[-1][0] + 1e-9:
+            self._moved.append((scan.t, to_odom(state, pts[moved])))
+        while self._moved and self._moved[0][0] < scan.t - WALKER_S - 1e-9:
+            self._moved.popleft()
+        recent = to_base(state, np.concatenate([w for _t, w in self._moved]))
+        if not len(recent):
+            return np.zeros(len(pts), dtype=bool)
+        return np.hypot(pts[:, None, 0] - recent[None, :, 0], pts[:, None, 1] - recent[None, :, 1]).min(axis=1) < WALKER_LEGS_M
 
 
 APPROACH_S = 6.0  # the helper's walk up to the base is looked for in this many seconds before the touch (1023: 3 s began after the helper had stopped)
@@ -182,19 +221,6 @@ LEGS_M = 0.4  # echoes this near the nearest one are the same person's legs
 STAY_M = 0.2  # after the touch: an echo that does not move this near the helper's place is them, standing
 STEP_M = 0.25  # ... else the moving echoes this near it (plus LEG_STEP_MPS per second) are them, walking off
 LEG_STEP_MPS = 2.0
-
-
-def to_odom(state: RobotState, pts: np.ndarray) -> np.ndarray:
-    """Base-frame points (N, 2) in the odometry frame."""
-    c, s = math.cos(state.theta), math.sin(state.theta)
-    return np.column_stack([state.x + c * pts[:, 0] - s * pts[:, 1], state.y + s * pts[:, 0] + c * pts[:, 1]])
-
-
-def to_base(state: RobotState, pts: np.ndarray) -> np.ndarray:
-    """Odometry-frame points (N, 2) in the base frame."""
-    c, s = math.cos(state.theta), math.sin(state.theta)
-    dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
-    return np.column_stack([c * dx + s * dy, -s * dx + c * dy])
 
 
 class HelperLegs:
