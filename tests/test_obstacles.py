@@ -816,3 +816,24 @@ def test_furniture_beside_where_someone_walked_up_is_not_taken_for_them(prof):
             arrivals.feed(w.robot_state())
         p = arrivals.pressed(w.robot_state(), 0.42)
         assert p is not None and np.all(p[:, 1] < 0.0), p  # theirs (right of the base), not the corner's
+
+
+@pytest.mark.xfail(strict=True, reason="open (#15): a wall end no sensor sees — 8403, README 'What still fails'")
+def test_a_doorways_jamb_end_approached_at_the_front_lasers_edge_is_not_touched(prof):
+    """8403 (first run, shipped defaults): following the target through a 1.04 m doorway while
+    turning left toward it, the base pressed its side on the left jamb's end for 22.6 s. No laser
+    ever saw that end: it stayed just outside the front laser's field as the base approached, then
+    slid through the front-left blind gap, and the front sonar's cone missed it too. The same
+    command from the same place, here without anyone about."""
+    walls = [[0.0, 0.0, 5.615, 0.0], [5.615, 0.0, 5.615, 4.706], [5.615, 4.706, 4.137, 4.706], [3.101, 4.706, 0.0, 4.706],
+             [0.0, 4.706, 0.0, 0.0], [4.829, 4.706, 4.829, 7.791], [4.829, 7.791, 1.291, 7.791], [1.291, 7.791, 1.291, 4.706]]
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, {"walls": walls, "robot": {"x": 3.43, "y": 4.2, "theta": 1.45}}, seed=0) as w:
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        for _ in range(int(4.0 / prof.dt)):
+            r = filt.filter(Command(0.31, 0.0, 0.28), w.robot_state(), None, 0.0, others=[])
+            w.set_command(r.command)
+            w.step(prof.dt)
+        assert w.robot_pose()[1] > 4.6  # it did drive into the doorway
+        assert w.contact_steps == 0
