@@ -82,9 +82,8 @@ class NoteSighting(Leaf):
         offset, rate = image_angles(target.box, target.velocity, c.robot.rgb.info)
         bearing = float(wrap_angle(state.theta + frame.head_yaw + offset))
         self._history.add(frame.t, bearing)
-        fixed = target.xy is not None or self._sighting is None
-        xy = target.xy if fixed else self._sighting.xy  # type: ignore[union-attr]
-        velocity = target.xy_velocity if fixed else self._sighting.velocity  # type: ignore[union-attr]
+        prev = self._sighting  # a sighting without depth keeps the last one's position and velocity
+        xy, velocity = (target.xy, target.xy_velocity) if target.xy is not None or prev is None else (prev.xy, prev.velocity)
         self._sighting = Sighting(frame.t, bearing, self._history.rate(rate), offset, xy, velocity)
         self.bb.set(keys.SIGHTING, self._sighting)
         self.feedback_message = f"bearing {math.degrees(bearing):+.0f} deg"

@@ -32,8 +32,8 @@ _STEP = LASER_FOV / LASER_SEGMENTS
 _ON_RAY = 1e-6  # segments: this near a ray is on it
 
 
-def near(points: np.ndarray, places: list[tuple[float, float]], radius: float = PERSON_NEAR_M) -> np.ndarray:
-    """Mask of ``points`` (N, 2) within ``radius`` of any of ``places`` (same frame)."""
+def near(points: np.ndarray, places: list[tuple[float, float]] | np.ndarray, radius: float = PERSON_NEAR_M) -> np.ndarray:
+    """Mask of ``points`` (N, 2) within ``radius`` of any of ``places`` ((x, y) pairs or (M, 2), same frame)."""
     out = np.zeros(len(points), dtype=bool)
     for x, y in places:
         if math.isfinite(x) and math.isfinite(y):
@@ -209,10 +209,7 @@ class EchoSorter:
             self._moved.append((scan.t, to_odom(state, pts[moved])))
         while self._moved and self._moved[0][0] < scan.t - WALKER_S - 1e-9:
             self._moved.popleft()
-        recent = to_base(state, np.concatenate([w for _t, w in self._moved]))
-        if not len(recent):
-            return np.zeros(len(pts), dtype=bool)
-        return np.hypot(pts[:, None, 0] - recent[None, :, 0], pts[:, None, 1] - recent[None, :, 1]).min(axis=1) < WALKER_LEGS_M
+        return near(pts, to_base(state, np.concatenate([w for _t, w in self._moved])), WALKER_LEGS_M)
 
 
 APPROACH_S = 6.0  # the helper's walk up to the base is looked for in this many seconds before the touch (1023: 3 s began after the helper had stopped)
