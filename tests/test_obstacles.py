@@ -818,13 +818,17 @@ def test_furniture_beside_where_someone_walked_up_is_not_taken_for_them(prof):
         assert p is not None and np.all(p[:, 1] < 0.0), p  # theirs (right of the base), not the corner's
 
 
-@pytest.mark.xfail(strict=True, reason="open (#15): a wall end no sensor sees — 8403, README 'What still fails'")
-def test_a_doorways_jamb_end_approached_at_the_front_lasers_edge_is_not_touched(prof):
-    """8403 (first run, shipped defaults): following the target through a 1.04 m doorway while
+@pytest.mark.parametrize("walls_continued", [True, False])
+def test_a_doorways_jamb_end_approached_at_the_front_lasers_edge_is_not_touched(prof, walls_continued):
+    """8403 (first run, 55e8515's defaults): following the target through a 1.04 m doorway while
     turning left toward it, the base pressed its side on the left jamb's end for 22.6 s. No laser
     ever saw that end: it stayed just outside the front laser's field as the base approached, then
     slid through the front-left blind gap, and the front sonar's cone missed it too. The same
-    command from the same place, here without anyone about."""
+    command from the same place, here without anyone about: the wall the left laser sees, continued
+    into the unseen floor (``FreeSpace``), holds the base off the jamb while it turns and slides
+    on into the doorway; without the continuation it touches (32 contact steps)."""
+    if not walls_continued:
+        prof = prof.model_copy(update={"safety": prof.safety.model_copy(update={"wall_continuation_m": 0.0})})
     walls = [[0.0, 0.0, 5.615, 0.0], [5.615, 0.0, 5.615, 4.706], [5.615, 4.706, 4.137, 4.706], [3.101, 4.706, 0.0, 4.706],
              [0.0, 4.706, 0.0, 0.0], [4.829, 4.706, 4.829, 7.791], [4.829, 7.791, 1.291, 7.791], [1.291, 7.791, 1.291, 4.706]]
     filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
@@ -836,4 +840,48 @@ def test_a_doorways_jamb_end_approached_at_the_front_lasers_edge_is_not_touched(
             w.set_command(r.command)
             w.step(prof.dt)
         assert w.robot_pose()[1] > 4.6  # it did drive into the doorway
+        assert (w.contact_steps == 0) == walls_continued, w.contact_steps
+
+
+def test_a_wall_continued_past_the_edge_of_the_free_space_grid_stops_there():
+    """``FreeSpace`` keeps a 12 m grid that follows the base: a laser echo up to 3 m off lies close
+    to the grid's edge, and a wall's continuation from it runs past the edge (an index error
+    stopped a suite run on generated layout 1002). Continued cells are those inside the grid."""
+    from follower.perception.free_space import CELL_M, WINDOW_CELLS, FreeSpace
+
+    fs = FreeSpace()
+    fs.update(RobotState(0.0, obstacles=ObstacleScan(0.0, np.full((45, 2), np.nan), np.full(45, np.inf))))
+    pts = np.full((45, 2), np.nan)
+    pts[:15] = np.linspace([2.7, -0.45], [3.0, 0.0], 15)  # the front laser: a wall whose end is 5.99 m from the grid's centre
+    fs.update(RobotState(0.1, x=2.99, obstacles=ObstacleScan(0.1, pts, np.hypot(pts[:, 0], pts[:, 1]))))
+    marked = np.argwhere(np.isfinite(fs._line))
+    assert len(marked) and np.all(marked < WINDOW_CELLS)
+    assert (fs._origin[0] + (marked[:, 0].max() + 0.5) * CELL_M) < 6.0  # up to the grid's edge, not wrapped round
+
+
+@pytest.mark.parametrize("kept_off", ["guessed", "full"])
+def test_a_box_whose_face_runs_into_a_blind_gap_is_driven_past_unslowed(prof, kept_off, monkeypatch):
+    """The other side of continuing walls into unseen floor (above): generated layout 1031, the
+    first 3 s. A box's face, seen by the right laser up to its field's edge, 0.26 m short of the
+    box's corner, is continued through the front-right gap to where the front laser's rays cross
+    — 0.7 m past the corner, beside the base's straight path. The guessed continuation is only
+    kept off the base's rim (``SIDE_CLEARANCE_M``), so the base drives by at the asked speed and
+    never touches the box (0.29 m/s at the slowest); held off by the full clearance (``full``, as a
+    wall seen) it is slowed to 0.24 m/s, and in the suite that run lost a quarter of its time in range."""
+    if kept_off == "full":
+        real = SafetyFilter.obstacle_clearances
+        monkeypatch.setattr(SafetyFilter, "obstacle_clearances", lambda self, points, u, guessed=None: real(self, points, u))
+    sc = {"walls": [[0.0, 0.0, 4.986, 0.0]], "boxes": [{"center": [1.827, 1.316], "size": [0.788, 0.834], "height": 0.731}],
+          "robot": {"x": 0.9, "y": 2.711, "theta": 0.0}}
+    filt = SafetyFilter(prof.safety, prof.distances, prof.limits)
+    with SimWorld(prof, sc, seed=0) as w:
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        ahead = []
+        for _ in range(int(3.0 / prof.dt)):
+            r = filt.filter(Command(0.3, 0.0, 0.0), w.robot_state(), None, 0.0)
+            ahead.append(r.command.vx)
+            w.set_command(r.command)
+            w.step(prof.dt)
         assert w.contact_steps == 0
+        assert (min(ahead) > 0.95 * 0.3) == (kept_off == "guessed"), min(ahead)

@@ -18,7 +18,11 @@ Whatever a controller asks for, the command that reaches the robot
   doorways stay passable), braking at ``limits.max_acc`` after ``safety.obstacle_latency_s``.
   Only the closing components are taken away, so a command into a wall slides along it.
   Floor near the base that no laser ray crossed lately and that lies beside a wall's echo counts
-  as wall (:mod:`follower.perception.free_space`: a jamb's far corner no ray ever hits).
+  as wall (:mod:`follower.perception.free_space`: a jamb's far corner no ray ever hits); so does
+  such floor on the straight continuation of a wall a laser saw run into it, up to
+  ``safety.wall_continuation_m`` and not where a sonar reads free, but only to be kept
+  ``SIDE_CLEARANCE_M`` off, not touched: a guess of where a wall ends, which is as often a box's
+  corner passed 0.3 m off as a jamb's end in the base's way.
   Backends without range sensors (``obstacles`` None) are not limited by this rule.
 * treats an echo that may be a person as one (the minimum distance, not the walls' clearance):
   a laser point near someone the camera sees, or one that moved
@@ -126,7 +130,7 @@ class SafetyFilter:
         self._standing: list[tuple[float, float, float]] = []  # (last seen, x, y): people seen standing, odometry frame
         self._echoes = EchoSorter(walker=cfg.walker_echoes)
         self._echo_memory: list[tuple[float, np.ndarray]] = []  # (time, (N, 2) odometry-frame points)
-        self._free = FreeSpace()  # where the lasers saw free floor: the unseen floor beside walls counts as wall
+        self._free = FreeSpace(cfg.wall_continuation_m)  # where the lasers saw free floor: the unseen floor beside walls counts as wall
         self._beside_target: list[tuple[float, np.ndarray]] = []  # (scan time, odometry-frame still echoes at the target)
 
     def _remembered_people(
@@ -296,26 +300,29 @@ class SafetyFilter:
         a, tau = self.limits.max_acc, self.cfg.obstacle_latency_s
         return float(a * (-tau + np.sqrt(tau * tau + 2.0 * free / a)))
 
-    def obstacle_clearances(self, points: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def obstacle_clearances(self, points: np.ndarray, u: np.ndarray, guessed: np.ndarray | None = None) -> np.ndarray:
         """The gap each point must keep from the base when moving along unit ``u``: the full
         ``safety.obstacle_clearance_m`` dead ahead, shrinking to ``SIDE_CLEARANCE_M`` abeam (a
-        0.8 m doorway leaves a 0.5 m base 0.15 m a side only when it is perfectly centred)."""
+        0.8 m doorway leaves a 0.5 m base 0.15 m a side only when it is perfectly centred);
+        ``SIDE_CLEARANCE_M`` on every side for the points ``guessed`` (mask)."""
         r = np.maximum(np.hypot(points[:, 0], points[:, 1]), 1e-9)
         cos_phi = np.clip((points @ u) / r, 0.0, 1.0)
         c = self.cfg.obstacle_clearance_m
-        return np.minimum(c, SIDE_CLEARANCE_M) + max(c - SIDE_CLEARANCE_M, 0.0) * cos_phi
+        out = np.minimum(c, SIDE_CLEARANCE_M) + max(c - SIDE_CLEARANCE_M, 0.0) * cos_phi
+        return out if guessed is None else np.where(guessed, min(c, SIDE_CLEARANCE_M), out)
 
-    def _obstacle_limit(self, v: np.ndarray, points: np.ndarray, slide: bool) -> np.ndarray:
+    def _obstacle_limit(self, v: np.ndarray, points: np.ndarray, slide: bool, guessed: np.ndarray | None = None) -> np.ndarray:
         """``v`` limited by the obstacle rule: the speed closing on each point is at most what
         lets the base stop its clearance short of it. ``slide``: take away the offending
         components (the base slides along a wall); then, or else, scale the whole command down
-        (which keeps every other rule's limit, as they are all upper bounds on a closing speed)."""
+        (which keeps every other rule's limit, as they are all upper bounds on a closing speed).
+        ``guessed``: the points kept only ``SIDE_CLEARANCE_M`` off (see :meth:`obstacle_clearances`)."""
         speed = float(np.hypot(*v))
         if speed < 1e-6 or not len(points):
             return v
         r = np.maximum(np.hypot(points[:, 0], points[:, 1]), 1e-9)
         pu = points / r[:, None]
-        room = r - BASE_RADIUS - self.obstacle_clearances(points, v / speed)
+        room = r - BASE_RADIUS - self.obstacle_clearances(points, v / speed, guessed)
         a, tau = self.limits.max_acc, self.cfg.obstacle_latency_s
         limit = np.where(room > 0.0, a * (-tau + np.sqrt(tau * tau + 2.0 * np.maximum(room, 0.0) / a)), 0.0)
         out = v.copy()
@@ -371,6 +378,7 @@ class SafetyFilter:
         seen_target = target is not None and target.valid and bool(np.isfinite(target.x) and np.isfinite(target.y))
         echoes: np.ndarray = np.zeros((0, 2))  # echoes that may be people (base frame)
         points = np.zeros((0, 2))
+        guessed: np.ndarray | None = None  # which of points are a wall's guessed continuation
         if scan is not None:
             at_target, person, still = self._echoes.split(state, (target.x, target.y) if seen_target else None, others)
             # a static echo near the target is remembered too: a door jamb it walks past is in the
@@ -379,14 +387,16 @@ class SafetyFilter:
             # are cleared from the memory once a ray passes through their place
             remembered, walls, behind = self._remembered(state, scan, still | self._held_beside_target(state, scan, at_target & ~self._echoes.moving(state)))
             self._free.update(state)
-            points = np.concatenate([obstacle_points(scan), remembered, self._free.unseen_near(state, walls)])
+            continued = self._free.continued(state)
+            points = np.concatenate([obstacle_points(scan), remembered, self._free.unseen_near(state, walls), continued])
+            guessed = np.arange(len(points)) >= len(points) - len(continued)
             maybe_people = behind  # ... and, for GiveWay, everything near (both out of the wall memory: grouped once)
             if small_as_people:
                 maybe_people = np.concatenate([behind, walls[np.hypot(walls[:, 0], walls[:, 1]) < BEHIND_M]])
             echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls])),
                                      self._small_things(maybe_people, walls)])
             echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)
-        limited = self._obstacle_limit(v, points, slide=True)
+        limited = self._obstacle_limit(v, points, slide=True, guessed=guessed)
         obstacle = limited is not v
         v = limited
         people: list[tuple[float, float, float, bool]] = []  # (ux, uy, gap, seen now)
@@ -434,7 +444,7 @@ class SafetyFilter:
                 rules.append("min_distance")
         # the person rules may have turned the command: it still must not run into anything
         v = np.clip(v, [-self.limits.max_vx, -self.limits.max_vy], [self.limits.max_vx, self.limits.max_vy])
-        limited = self._obstacle_limit(v, points, slide=False)
+        limited = self._obstacle_limit(v, points, slide=False, guessed=guessed)
         if obstacle or limited is not v:
             v = limited
             rules.append("obstacle")
