@@ -34,6 +34,7 @@ import math
 import numpy as np
 
 from follower.geometry import BASE_RADIUS
+from follower.perception.echoes import to_odom
 from follower.types import LASER_RANGE_M, LASER_SEGMENTS, LASERS, SONAR_CONE, SONAR_RANGE_M, SONARS, RobotState, laser_segment_angles
 
 CELL_M = 0.05
@@ -107,7 +108,6 @@ class FreeSpace:
 
     def _continue_walls(self, state: RobotState, scan_points: np.ndarray) -> None:
         """Mark the unseen cells on each straight run's continuation (see the module's docstring)."""
-        c, s = math.cos(state.theta), math.sin(state.theta)
         steps = np.arange(CELL_M, self._line_m, CELL_M / 2)
         if not len(steps):
             return
@@ -119,9 +119,7 @@ class FreeSpace:
                     d = _straight_end(end)
                     if d is None:
                         continue
-                    b = end[-1] + steps[:, None] * d  # base frame, beyond the last echo
-                    xy = np.stack([state.x + c * b[:, 0] - s * b[:, 1], state.y + s * b[:, 0] + c * b[:, 1]], axis=1)
-                    ij, inside = self._cells(xy)
+                    ij, inside = self._cells(to_odom(state, end[-1] + steps[:, None] * d))  # beyond the last echo
                     seen = ~inside | (self._seen[np.clip(ij[:, 0], 0, WINDOW_CELLS - 1), np.clip(ij[:, 1], 0, WINDOW_CELLS - 1)]
                                       >= self._travel - SEEN_FREE_M)
                     seen[(steps < 2 * CELL_M) & inside] = False  # the last echo's own ray marked the floor up to it
