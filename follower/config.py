@@ -203,6 +203,9 @@ class RecoveryConfig(_Section):
     # GoToLastSeen's gaze: 1 m beyond the last sighting along the trail's heading, or where the
     # person walked on to since at their own velocity (measured, not the default: README)
     look_ahead: Literal["heading", "velocity"] = "heading"
+    # a search taken away by a hold goes on where it was in the same loss, not from the start
+    # (RotateSearch; measured, not the default: it asks for help more and the answers take strangers; README)
+    resume_search: bool = False
 
 
 class SafetyConfig(_Section):

@@ -109,7 +109,7 @@ def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
         name="SearchUnlessAmbiguous",
         child=RotateSearch(
             speed=rec.search_speed, timeout_s=rec.search_timeout_s, head_first=rec.head_first,
-            drive_to_last_seen=rec.drive_to_last_seen,
+            drive_to_last_seen=rec.drive_to_last_seen, resume=rec.resume_search,
         ),
         condition=lambda blackboard: ambiguous_s(blackboard) is None,
         blackboard_keys=GUARD_KEYS,

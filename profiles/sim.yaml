@@ -87,6 +87,7 @@ recovery:
   speech_text: "I lost you. Please stand in front of me and touch my head."
   head_touch_timeout_s: 30.0
   look_ahead: heading         # GoToLastSeen's gaze: 1 m on along the trail (heading) or where they walked on to (velocity; README)
+  resume_search: false       # a search taken away by a hold goes on where it was (README: measured, not the default)
 
 safety:
   enabled: true

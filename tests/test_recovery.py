@@ -662,3 +662,42 @@ def test_a_target_lost_at_close_range_walking_aside_is_looked_at_where_it_walked
         assert ran[-1][0].get("PolicyStep") == Status.SUCCESS and ran[-1][3] == tid  # and followed again
     finally:
         app.shutdown()
+
+
+@pytest.mark.parametrize("resume", [True, False])
+def test_a_search_taken_away_by_short_holds_goes_on_and_asks_in_time(resume, monkeypatch):
+    """1023: the target lost, someone in view as like a look-alike as the target made a short
+    ambiguity every few seconds (shorter than ``recovery.ambiguity_timeout_s``: the tree held,
+    then searched again). Restarted at every re-entry (the default), the search looks at the last
+    sighting again each time, never sweeps the circle nor runs out of time, and the robot never
+    asks for help (280 s in 1023). With ``recovery.resume_search`` its own time adds up across the
+    holds and the robot asks (and asks again after each later hold, as after any hold)."""
+    import follower.tree as tree_mod
+
+    amb: dict = {"s": None}
+    monkeypatch.setattr(tree_mod, "ambiguous_s", lambda _bb: amb["s"])
+    app = make_app(["recovery.lost_timeout_s=0.5", "recovery.search_timeout_s=4.0", "recovery.go_to_last_seen=false",
+                    f"recovery.resume_search={str(resume).lower()}"])
+    try:
+        step(app, 1.0)
+        app.world.remove_person(app.world.target_id)
+        ran, clock = [], {"t": 0.0}
+
+        def flicker():  # 2 s searching, then 0.5 s of ambiguity, again and again
+            clock["t"] += app.profile.dt
+            phase = clock["t"] % 2.5
+            amb["s"] = phase - 2.0 if phase >= 2.0 else None
+
+        ran = step(app, 12.0, before=flicker)
+        searched = sum(1 for r, *_ in ran if r.get("RotateSearch") == Status.RUNNING) * app.profile.dt
+        held = [k for k, (r, *_) in enumerate(ran) if "LookWhereLastSeen" in r]
+        assert held and any("RotateSearch" in r for r, *_ in ran[held[-1]:]), "the scene does not interrupt the search"
+        if resume:
+            assert app.world.spoken and set(app.world.spoken) == {app.profile.recovery.speech_text}
+            spoke = next(k for k, (r, *_) in enumerate(ran) if "Speak" in r) * app.profile.dt
+            assert spoke < 0.5 + 4.0 + 2 * 0.5 + 1.0, f"asked only after {spoke:.1f} s"
+        else:
+            assert app.world.spoken == [] and searched > 8.0
+    finally:
+        app.shutdown()
+

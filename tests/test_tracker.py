@@ -1195,3 +1195,53 @@ def test_a_look_alike_appearing_where_the_hidden_target_stood_does_not_take_its_
     hist, _trk = run(people, n, with_xy=True, on_frame=lock_target)
     tid = hist[3][0]
     assert all(h.get(1) != tid for h in hist), "the look-alike took the target's track"
+
+
+
+def _sliver_scene(seed: int) -> tuple[list[int], Tracker]:
+    """The target walks up to 1.2 m, filling the image's height, its box near the image's left
+    edge; on frames 20-39 the detector also gives, every other frame, a weak sliver box (28 px
+    wide) inside the target's, at its left edge, whose depth reads the wall 0.6 m behind it
+    (8406's dead end). Returns the frames the target was withheld or lost, and the tracker."""
+    n = 50
+    people = [Person(RED, BLUE, linear(0.35, 0.42, 1.8, 1.2, 20) + [(0.42, 1.2)] * (n - 20))]
+    trk = _cnn_tracker()
+    update, frame = trk.update, iter(range(n))
+
+    def with_sliver(dets, img, t, ego=None):
+        k = next(frame)
+        if 20 <= k < 40 and k % 2 == 0 and dets:
+            x1 = max(0.0, dets[0].box[0])
+            b, d = people[0].path[k]
+            wall = ((d + 0.6) * np.cos(b), (d + 0.6) * np.sin(b))
+            dets = [*dets, Detection((x1, 0.0, x1 + 28.0, H - 1.0), 0.31, xy=wall)]
+        return update(dets, img, t, ego)
+
+    trk.update = with_sliver
+    missing: list[int] = []
+
+    def note(k, t, ids):
+        if k >= 5 and (t.target() is None or t.ambiguity() is not None):
+            missing.append(k)
+
+    run(people, n, seed=seed, tracker=trk, with_xy=True, looks=False, on_frame=note)
+    return missing, trk
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_sliver_box_inside_the_targets_is_no_look_alike(seed, monkeypatch):
+    """8406: at a dead end the target turned back 0.9 m from the camera, its box touching the
+    image's edge, and the detector gave a weak sliver box inside it whose depth read the wall
+    behind; its new track, "clearly apart" by depth, made a look-alike contest, the robot asked for
+    help eleven times and never followed again. A box inside the target's is not judged apart by
+    its depth; with the rule off (``NESTED`` above 1) the same scene withholds the target."""
+    import follower.perception.tracker as tracker_module
+
+    missing, trk = _sliver_scene(seed)
+    assert missing == [], f"frames {missing[:5]}...: the target withheld or lost"
+    assert not any(e.kind == "contest" for e in trk.events)
+    monkeypatch.setattr(tracker_module, "NESTED", 1.01)
+    missing, trk = _sliver_scene(seed)
+    assert any(e.kind == "contest" for e in trk.events), "the scene does not test the rule"
+    assert missing, "the scene does not test the rule"

@@ -302,7 +302,9 @@ class RotateSearch(_DrivesBase, Leaf):
     circle it tells the tracker (``looked_around``), which only then chooses among the people who
     came into view late in the loss, and turns to the one chosen; if the choice is held open by
     someone seen only cut by the image border, it first turns to each of them for a whole view.
-    SUCCESS when the target is seen, FAILURE after ``timeout_s`` or a full turn.
+    SUCCESS when the target is seen, FAILURE after ``timeout_s`` of its own time or a full turn;
+    with ``resume``, taken away unfinished (a hold) and entered again for the same loss, it goes
+    on with its plan instead of starting over.
 
     [r] target, last_seen, sighting, robot_state, rgb_frame, detections, tracks, perception_age_s,
     giving_way  [w] command, search_phase, safety_rules
@@ -321,16 +323,20 @@ class RotateSearch(_DrivesBase, Leaf):
         timeout_s: float = 15.0,
         head_first: bool = True,
         drive_to_last_seen: bool = False,
+        resume: bool = False,
     ) -> None:
         super().__init__(name)
         self.speed = speed
         self.timeout_s = timeout_s
         self.head_first = head_first
         self.drive_to_last_seen = drive_to_last_seen
+        self.resume = resume
         self.planner: SearchPlanner | None = None
         self._moving = False
         self._told = False
         self._chosen: tuple[float, float] | None = None
+        self._loss: float | None = None  # the time of the last sighting the current search is for
+        self._left_t: float | None = None  # when the tree last took the search away unfinished
 
     def setup(self, **kwargs) -> None:
         super().setup(**kwargs)
@@ -356,10 +362,19 @@ class RotateSearch(_DrivesBase, Leaf):
         last = self.get(keys.LAST_SEEN)
         if last is not None and (s is None or abs(s.t - last[0]) > 0.5):
             s = fallback_sighting(last, st, c.robot.rgb.info)  # the noted sighting is not this loss's
-        self.planner.start(st, s, c.robot.now())
+        now, loss = c.robot.now(), None if last is None else float(last[0])
         self._moving = False
-        self._told = False
-        self._chosen = None
+        if self.resume and loss is not None and loss == self._loss and self._left_t is not None:
+            # the same loss, the search taken away by a hold (someone in view as like a look-alike
+            # as the target, for less than ambiguity_timeout_s): go on where it was. Restarted, it
+            # looks at the last sighting again each time and neither sweeps the circle nor runs
+            # out of time (1023: 280 s of search and hold, never asking for help)
+            self.planner.resume(st, now - self._left_t)
+        else:
+            self.planner.start(st, s, now)
+            self._told = False
+            self._chosen = None
+        self._loss, self._left_t = loss, None
         self.bb.set(keys.SEARCH_PHASE, self.planner.phase)
 
     def update(self) -> Status:
@@ -379,6 +394,11 @@ class RotateSearch(_DrivesBase, Leaf):
             return Status.FAILURE
         self.bb.set(keys.COMMAND, self._send(step.command, st))
         return Status.RUNNING
+
+    def terminate(self, new_status: Status) -> None:
+        if new_status != Status.SUCCESS and self.c is not None:
+            self._left_t = self.c.robot.now()  # unfinished or failed: a re-entry in this loss resumes
+        super().terminate(new_status)
 
     def _after_looking_around(self, st: RobotState) -> None:
         """Once the gaze has swept the circle, the tracker chooses among everyone it saw (or finds

@@ -223,6 +223,15 @@ class SearchPlanner:
         steps.append(("turn", d))
         self._steps = steps
 
+    def resume(self, state: RobotState, paused_s: float) -> None:
+        """Go on with the plan after ``paused_s`` away from it (the tree held the base for an
+        ambiguity): the time limit counts the search's own time, the gaze already swept stays
+        swept, and a dwell begun before the pause is over."""
+        self._t0 += paused_s
+        self._step_t0 += paused_s
+        self._last_theta = state.theta
+        self._dwell = None
+
     @property
     def looked_around(self) -> bool:
         """The gaze has swept (almost) the whole circle since the search started."""

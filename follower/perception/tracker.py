@@ -97,6 +97,7 @@ __all__ = ["Ambiguity", "EgoMotion", "Tracker", "TrackerEvent", "covered_fractio
 
 CHI2_95_4DOF = 9.4877
 _INF = 1e5
+NESTED = 0.9  # a box with this share of its area inside the target's may be a part of the target
 _UIDS = itertools.count(1)
 TENTATIVE, CONFIRMED, DELETED = 0, 1, 2
 _EYE8 = np.eye(8)
@@ -1157,10 +1158,24 @@ class Tracker:
         return bool(self._admits(self._target_motion, np.array([xy]), t, self.cfg.xy_gate_m)[0])
 
     def _clearly_apart(self, other: _Track, target: _Track) -> bool:
-        """Whether ``other`` is surely not a second track on the target (then it is a negative)."""
+        """Whether ``other`` is surely not a second track on the target (then it is a negative).
+
+        A box lying within the target's (``NESTED``) is not: it may be a part of the target (a
+        sliver of its arm where it leaves the image, 8406), and its depth, read inside it, may be
+        the target's or the wall seen past its edge, so its distance from the target says
+        nothing. Someone really behind the target is judged once their box leaves the target's."""
+        if self._nested(other, target):
+            return False
         if other.det_xy is not None and target.det_xy is not None:
             return float(np.hypot(other.det_xy[0] - target.det_xy[0], other.det_xy[1] - target.det_xy[1])) > self.cfg.xy_gate_m
         return float(iou_matrix(other.box()[None], target.box()[None])[0, 0]) < 0.1
+
+    @staticmethod
+    def _nested(other: _Track, target: _Track) -> bool:
+        """Whether ``other``'s box lies within the target's (at least ``NESTED`` of its area)."""
+        a = other.det_box if other.det_box is not None else other.box()
+        b = target.det_box if target.det_box is not None else target.box()
+        return float(covered_fraction(np.stack([a, b]))[0]) >= NESTED
 
     def _update_contest(self, fr: _Frame) -> None:
         """A look-alike overlapping the target: withhold the target until they part, then give it
