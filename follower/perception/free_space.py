@@ -73,6 +73,7 @@ class FreeSpace:
         self._anchor: tuple[float, float, float] | None = None  # odometry pose travel was last counted from
         self._travel = 0.0  # metres driven plus turns at TURN_M_PER_RAD, since the first scan
         self._offsets = _square(QUERY_M)  # cell offsets around the base's cell
+        self._unseen_memo: tuple[tuple[float, float, float], tuple[np.ndarray, np.ndarray]] | None = None  # per pose, until the next scan
         fp = _square(BASE_RADIUS) * CELL_M
         self._footprint = fp[np.hypot(fp[:, 0], fp[:, 1]) <= BASE_RADIUS - CELL_M]  # odometry offsets the base covers
 
@@ -133,6 +134,7 @@ class FreeSpace:
         if scan is None or (self._t is not None and scan.t <= self._t):
             return
         self._t = scan.t
+        self._unseen_memo = None
         if self._anchor is None:
             self._anchor = (state.x, state.y, state.theta)
         ax, ay, ath = self._anchor
@@ -160,9 +162,13 @@ class FreeSpace:
 
     def _unseen(self, state: RobotState) -> tuple[np.ndarray, np.ndarray]:
         """Base-frame centres (N, 2) and grid indices of the cells within ``QUERY_M`` of the base
-        (outside its footprint) that no ray crossed in the last ``SEEN_FREE_M`` of travel."""
+        (outside its footprint) that no ray crossed in the last ``SEEN_FREE_M`` of travel; worked
+        out once per pose and scan (the safety layer asks twice a tick)."""
         if self._origin is None:
             return np.zeros((0, 2)), np.zeros((0, 2), dtype=int)
+        pose = (state.x, state.y, state.theta)
+        if self._unseen_memo is not None and self._unseen_memo[0] == pose:
+            return self._unseen_memo[1]
         here = np.array([state.x, state.y])
         ij = np.floor((here - self._origin) / CELL_M).astype(int) + self._offsets
         ij = ij[np.all((ij >= 0) & (ij < WINDOW_CELLS), axis=1)]
@@ -172,7 +178,8 @@ class FreeSpace:
         base = np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
         r = np.hypot(base[:, 0], base[:, 1])
         cand = (r > BASE_RADIUS) & (r <= QUERY_M) & (self._seen[ij[:, 0], ij[:, 1]] < self._travel - SEEN_FREE_M)
-        return base[cand], ij[cand]
+        self._unseen_memo = (pose, (base[cand], ij[cand]))
+        return self._unseen_memo[1]
 
     def unseen_near(self, state: RobotState, walls: np.ndarray) -> np.ndarray:
         """Base-frame centres of the unseen cells near the base (:meth:`_unseen`) that lie within
