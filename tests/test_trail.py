@@ -12,8 +12,9 @@ pytest.importorskip("pybullet")
 
 from follower.app import FollowerApp  # noqa: E402
 from follower.behaviors import keys  # noqa: E402
-from follower.behaviors.trail import FollowTrail, Goal  # noqa: E402
+from follower.behaviors.trail import GRAZE_CLEARANCE_M, FollowTrail, Goal  # noqa: E402
 from follower.config import load_profile  # noqa: E402
+from follower.geometry import BASE_RADIUS  # noqa: E402
 
 # 1.6 m wide: east to x = 6, then north; the inner corner's wall faces meet at (5.15, 0.75) (the
 # walls are 0.1 m thick around the corridor's edges at x = 5.2, y = 0.8)
@@ -204,3 +205,50 @@ def test_trail_survives_a_brief_loss_and_restarts_after_a_longer_one():
     assert len(see(2.5, 2.0)) == 6  # 2 s unseen: the same trail, one point more
     assert see(6.0, 3.0) == [(3.0, 0.0)]  # 3.5 s unseen: a new trail
     keys.clear_namespace()
+
+
+def _wall(a, b, step: float = 0.05) -> np.ndarray:
+    """Laser-like points every ``step`` along the segment a-b (odometry frame)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+    return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+
+
+def _trail_goal(trail: list[tuple[float, float]], robot: tuple[float, float], theta: float, walls: np.ndarray):
+    leaf = FollowTrail()
+    leaf._trail = [(0.1 * i, x, y) for i, (x, y) in enumerate(trail)]
+    r = np.array(robot, float)
+    return leaf._trail_goal(r, np.array(trail[-1], float), walls, theta)
+
+
+def test_a_person_come_back_through_a_doorway_past_the_base_is_followed_through_it():
+    """The person walked up to the base, past it and through a 0.85 m doorway (1004); their walk
+    up to the base is the only part in reach at the usual clearance. The goal is through the
+    doorway, not back along that walk."""
+    walls = np.concatenate([_wall((-2.0, 0.0), (-0.425, 0.0)), _wall((0.425, 0.0), (2.0, 0.0))])
+    walk_up = [(0.0, -2.0 + 0.1 * i) for i in range(12)]  # north to 0.35 m short of the base's side
+    through = [(0.1, -0.1), (0.1, 0.1), (0.05, 0.3), (0.0, 0.5), (0.0, 0.7)]
+    robot = (-0.3, -0.55)
+    goal = _trail_goal(walk_up + through, robot, 0.0, walls)
+    assert goal is not None and goal.via_trail
+    gx, gy = robot[0] + goal.x, robot[1] + goal.y  # theta 0: base frame = odometry frame, shifted
+    assert gy > 0.0, f"goal {gx:.2f},{gy:.2f} is not through the doorway"
+
+
+def test_a_base_standing_at_the_inner_corner_is_sent_round_it():
+    """The base stands 0.43 m from an L's inner corner, the person up the next leg (1038): no
+    trail point clears the corner by the usual clearance. The goal is the trail's point round the
+    corner the base reaches grazing, not the person straight through the corner."""
+    corner = np.zeros(2)  # the inner corner; the corridors run west (y < 0) and north (x > 0), 1.38 m wide
+    walls = np.concatenate([_wall((-3.0, 0.0), corner), _wall(corner, (0.0, 3.0)),
+                            _wall((-3.0, -1.38), (1.38, -1.38)), _wall((1.38, -1.38), (1.38, 3.0))])
+    trail = [(0.23, -0.38), (0.33, -0.33), (0.43, -0.30), (0.43, -0.20), (0.48, -0.09), (0.44, 0.01),
+             (0.48, 0.13), (0.50, 0.24), (0.51, 0.34), (0.54, 0.45), (0.58, 0.55), (0.60, 0.64)]
+    robot, theta = (-0.14, -0.41), 0.92
+    goal = _trail_goal(trail, robot, theta, walls)
+    assert goal is not None and goal.via_trail
+    c, s = math.cos(theta), math.sin(theta)
+    g = np.array([robot[0] + c * goal.x - s * goal.y, robot[1] + s * goal.x + c * goal.y])
+    assert g[0] > 0.3 and g[1] < 0.0, f"goal {g.round(2)} is not on the way round the corner"
+    # its line keeps the base's rim off the corner (the obstacle rule slides it past)
+    assert _seg_dist(corner, np.array(robot), g) >= BASE_RADIUS + GRAZE_CLEARANCE_M - 1e-6

@@ -18,8 +18,11 @@ rule's clearance), or nearer than the base is now where it already is that near.
 whose path clears the walls by ``GOAL_MARGIN_M`` more is preferred: the base turns as it drives,
 so it does not drive the line exactly, and a goal grazing the inner corner at the clearance,
 moved on every tick, drew it onto the corner (generated L layout seed 3: 497 contact ticks, in
-range 0.92, against none and 0.98 with the margin). A robot with no range sensors
-(``obstacles`` None) always goes straight, as before.
+range 0.92, against none and 0.98 with the margin). Where no trail point is in reach, or the
+only ones are of the person's walk back toward the base (the goal more than a right angle off the
+person), the goal is the newest point on from where the base is on the trail
+(:func:`where_on_trail`), one that clears the walls by only ``GRAZE_CLEARANCE_M`` if need be. A
+robot with no range sensors (``obstacles`` None) always goes straight, as before.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from follower.perception.echoes import EchoSorter
 
 CLEARANCE_M = 0.15  # what the straight path keeps from a laser point beyond the base's radius (the obstacle rule's default clearance)
 GOAL_MARGIN_M = 0.15  # a trail goal's line clears the walls by this much more where one does
+GRAZE_CLEARANCE_M = 0.05  # ... and, where no point ahead clears them by CLEARANCE_M, by this (the obstacle rule slides the base past)
 SHORT_OF_PERSON_M = 0.45  # the line to the person is judged up to this short of them (they stand near walls)
 TRAIL_SPACING_M = 0.1
 TRAIL_S = 30.0  # trail points older than this are forgotten
@@ -88,16 +92,31 @@ def blocked(a: np.ndarray, b: np.ndarray, obst: np.ndarray, short: float = 0.0, 
     return float(_seg_point_distances(a, end, near).min()) < keep
 
 
-def newest_in_reach(robot: np.ndarray, pts: list[np.ndarray], obst: np.ndarray) -> int | None:
+def newest_in_reach(robot: np.ndarray, pts: list[np.ndarray], obst: np.ndarray,
+                    clearances: tuple[float, ...] = (CLEARANCE_M + GOAL_MARGIN_M, CLEARANCE_M)) -> int | None:
     """Index of the newest of ``pts`` (odometry frame, oldest first) the base reaches in a straight
     line. A point whose line clears the walls by ``GOAL_MARGIN_M`` more is preferred: the base
     does not drive the line exactly (it turns as it goes), and a goal grazing the corner at the
     clearance, moved on every tick, draws it onto the corner."""
-    for clearance in (CLEARANCE_M + GOAL_MARGIN_M, CLEARANCE_M):
+    for clearance in clearances:
         for i in range(len(pts) - 1, -1, -1):
             if not blocked(robot, pts[i], obst, clearance=clearance):
                 return i
     return None
+
+
+def where_on_trail(robot: np.ndarray, pts: list[np.ndarray], obst: np.ndarray) -> int | None:
+    """Index of the trail point the base is at: the nearest one it reaches in a straight line,
+    grazing (the nearest of all may lie beyond a thin wall); None if it reaches none."""
+    for i in np.argsort([float(np.hypot(*(p - robot))) for p in pts]):
+        if not blocked(robot, pts[int(i)], obst, clearance=GRAZE_CLEARANCE_M):
+            return int(i)
+    return None
+
+
+def _leads_away(to_goal: np.ndarray, to_person: np.ndarray) -> bool:
+    """Whether heading for the goal turns the base more than a right angle away from the person."""
+    return float(to_goal @ to_person) < 0.0
 
 
 def not_passed(trail: list[tuple[float, float]], rx: float, ry: float) -> list[tuple[float, float]]:
@@ -208,6 +227,17 @@ class FollowTrail(Leaf):
             if i:
                 acc += float(np.linalg.norm(pts[i] - pts[i - 1]))
         i = newest_in_reach(robot, pts, obst)
+        if i is None or _leads_away(pts[i] - robot, person - robot):
+            # no point in reach, or only one of the person's walk back toward the base (1004: they
+            # came back past it and through a 0.85 m doorway; the points in reach were those of
+            # their walk up to it, behind the base): one on from where the base is on the trail,
+            # grazing the jamb or the inner corner if need be (1038: the base stood at the corner,
+            # aimed straight at the person beyond it, and was held there 60 s)
+            k = where_on_trail(robot, pts, obst)
+            if k is not None:
+                j = newest_in_reach(robot, pts[k + 1:], obst, (CLEARANCE_M + GOAL_MARGIN_M, CLEARANCE_M, GRAZE_CLEARANCE_M))
+                if j is not None:
+                    i = k + 1 + j
         if i is None:
             return None
         gx, gy = world_to_base(float(pts[i][0] - robot[0]), float(pts[i][1] - robot[1]), theta)
