@@ -185,6 +185,10 @@ class ControllerConfig(_Section):
     keep_in_view: float = Field(1.0, ge=0.0, le=1.0)
     # where the straight line to the person crosses an obstacle, steer for their trail (FollowTrail)
     follow_trail: bool = True
+    # where no trail point is in reach, or only one of the person's walk back past the base, head
+    # for the newest point on from the base, grazing walls by 5 cm (measured, not the default: it
+    # also grazes a standing bystander the lasers take for a wall; README)
+    trail_graze: bool = False
 
 
 class RecoveryConfig(_Section):

@@ -94,7 +94,8 @@ def holding(blackboard: Any, lost_timeout_s: float, ambiguity_timeout_s: float) 
 def build_tree(profile: Profile) -> py_trees.trees.BehaviourTree:
     rec = profile.recovery
     lost_timeout, amb_timeout = rec.lost_timeout_s, rec.ambiguity_timeout_s
-    trail = FollowTrail(enabled=profile.controller.follow_trail, max_gap_s=lost_timeout, walker_echoes=profile.safety.walker_echoes)
+    trail = FollowTrail(enabled=profile.controller.follow_trail, max_gap_s=lost_timeout, walker_echoes=profile.safety.walker_echoes,
+                        graze=profile.controller.trail_graze)
     follow = Sequence("Follow", memory=False, children=[Track(), NoteSighting(), EstimatePose(), trail, PolicyStep()])
     look = LookWhereLastSeen("LookWhereLastSeen", reason="target briefly lost")
     hold = EternalGuard(

@@ -75,6 +75,7 @@ controller:
   k_bearing: 1.8
   k_head: 0.6
   keep_in_view: 1.0          # below 1: the head keeps the person within this share of the half image width (1 = off; README)
+  trail_graze: false        # true: past a jamb or an inner corner, and after a walk back past the base, the trail goal grazes walls (README)
 
 recovery:
   lost_timeout_s: 3.0

@@ -214,8 +214,8 @@ def _wall(a, b, step: float = 0.05) -> np.ndarray:
     return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
 
 
-def _trail_goal(trail: list[tuple[float, float]], robot: tuple[float, float], theta: float, walls: np.ndarray):
-    leaf = FollowTrail()
+def _trail_goal(trail: list[tuple[float, float]], robot: tuple[float, float], theta: float, walls: np.ndarray, graze: bool = True):
+    leaf = FollowTrail(graze=graze)
     leaf._trail = [(0.1 * i, x, y) for i, (x, y) in enumerate(trail)]
     r = np.array(robot, float)
     return leaf._trail_goal(r, np.array(trail[-1], float), walls, theta)
@@ -223,8 +223,8 @@ def _trail_goal(trail: list[tuple[float, float]], robot: tuple[float, float], th
 
 def test_a_person_come_back_through_a_doorway_past_the_base_is_followed_through_it():
     """The person walked up to the base, past it and through a 0.85 m doorway (1004); their walk
-    up to the base is the only part in reach at the usual clearance. The goal is through the
-    doorway, not back along that walk."""
+    up to the base is the only part in reach at the usual clearance. With ``graze`` the goal is
+    through the doorway; without it (the default), a point of that walk, behind the base."""
     walls = np.concatenate([_wall((-2.0, 0.0), (-0.425, 0.0)), _wall((0.425, 0.0), (2.0, 0.0))])
     walk_up = [(0.0, -2.0 + 0.1 * i) for i in range(12)]  # north to 0.35 m short of the base's side
     through = [(0.1, -0.1), (0.1, 0.1), (0.05, 0.3), (0.0, 0.5), (0.0, 0.7)]
@@ -233,12 +233,15 @@ def test_a_person_come_back_through_a_doorway_past_the_base_is_followed_through_
     assert goal is not None and goal.via_trail
     gx, gy = robot[0] + goal.x, robot[1] + goal.y  # theta 0: base frame = odometry frame, shifted
     assert gy > 0.0, f"goal {gx:.2f},{gy:.2f} is not through the doorway"
+    old = _trail_goal(walk_up + through, robot, 0.0, walls, graze=False)
+    assert old is not None and robot[1] + old.y < robot[1]  # behind the base, on the walk up
 
 
 def test_a_base_standing_at_the_inner_corner_is_sent_round_it():
     """The base stands 0.43 m from an L's inner corner, the person up the next leg (1038): no
-    trail point clears the corner by the usual clearance. The goal is the trail's point round the
-    corner the base reaches grazing, not the person straight through the corner."""
+    trail point clears the corner by the usual clearance. With ``graze`` the goal is the trail's
+    point round the corner the base reaches grazing; without it, none (straight at the person,
+    through the corner)."""
     corner = np.zeros(2)  # the inner corner; the corridors run west (y < 0) and north (x > 0), 1.38 m wide
     walls = np.concatenate([_wall((-3.0, 0.0), corner), _wall(corner, (0.0, 3.0)),
                             _wall((-3.0, -1.38), (1.38, -1.38)), _wall((1.38, -1.38), (1.38, 3.0))])
@@ -252,3 +255,4 @@ def test_a_base_standing_at_the_inner_corner_is_sent_round_it():
     assert g[0] > 0.3 and g[1] < 0.0, f"goal {g.round(2)} is not on the way round the corner"
     # its line keeps the base's rim off the corner (the obstacle rule slides it past)
     assert _seg_dist(corner, np.array(robot), g) >= BASE_RADIUS + GRAZE_CLEARANCE_M - 1e-6
+    assert _trail_goal(trail, robot, theta, walls, graze=False) is None

@@ -18,11 +18,13 @@ rule's clearance), or nearer than the base is now where it already is that near.
 whose path clears the walls by ``GOAL_MARGIN_M`` more is preferred: the base turns as it drives,
 so it does not drive the line exactly, and a goal grazing the inner corner at the clearance,
 moved on every tick, drew it onto the corner (generated L layout seed 3: 497 contact ticks, in
-range 0.92, against none and 0.98 with the margin). Where no trail point is in reach, or the
-only ones are of the person's walk back toward the base (the goal more than a right angle off the
-person), the goal is the newest point on from where the base is on the trail
-(:func:`where_on_trail`), one that clears the walls by only ``GRAZE_CLEARANCE_M`` if need be. A
-robot with no range sensors (``obstacles`` None) always goes straight, as before.
+range 0.92, against none and 0.98 with the margin). With ``graze`` (``controller.trail_graze``,
+off by default: README), where no trail point is in reach, or the only ones are of the person's
+walk back toward the base (the goal more than a right angle off the person), the goal is the
+newest point on from where the base is on the trail (:func:`where_on_trail`), one that clears the
+walls by only ``GRAZE_CLEARANCE_M`` if need be; the lasers take a bystander standing unseen by
+the camera for a wall, and the base grazes them too (1011). A robot with no range sensors
+(``obstacles`` None) always goes straight, as before.
 """
 
 from __future__ import annotations
@@ -131,6 +133,7 @@ class FollowTrail(Leaf):
     The trail survives a brief loss (the person round a corner for a second is still on it) but
     not a longer one (``max_gap_s``, the tree passes ``recovery.lost_timeout_s``): after a search
     the person is seen again elsewhere, and the old trail leads back to where they were before.
+    ``graze``: see the module's doc (``controller.trail_graze``).
 
     [r] robot_state, target_pose, others  [w] goal, trail, walls.
     SUCCESS whenever the target pose is valid (FAILURE otherwise: nothing to follow).
@@ -139,9 +142,11 @@ class FollowTrail(Leaf):
     READS = (keys.ROBOT_STATE, keys.TARGET_POSE, keys.OTHERS)
     WRITES = (keys.GOAL, keys.TRAIL, keys.WALLS)
 
-    def __init__(self, name: str = "FollowTrail", enabled: bool = True, max_gap_s: float = math.inf, walker_echoes: bool = False) -> None:
+    def __init__(self, name: str = "FollowTrail", enabled: bool = True, max_gap_s: float = math.inf, walker_echoes: bool = False,
+                 graze: bool = False) -> None:
         super().__init__(name)
         self.enabled = enabled
+        self.graze = graze
         self.max_gap_s = max_gap_s
         self._trail: list[tuple[float, float, float]] = []  # (t, x, y) odometry frame, oldest first
         self._noted_t: float | None = None
@@ -227,7 +232,7 @@ class FollowTrail(Leaf):
             if i:
                 acc += float(np.linalg.norm(pts[i] - pts[i - 1]))
         i = newest_in_reach(robot, pts, obst)
-        if i is None or _leads_away(pts[i] - robot, person - robot):
+        if self.graze and (i is None or _leads_away(pts[i] - robot, person - robot)):
             # no point in reach, or only one of the person's walk back toward the base (1004: they
             # came back past it and through a 0.85 m doorway; the points in reach were those of
             # their walk up to it, behind the base): one on from where the base is on the trail,
