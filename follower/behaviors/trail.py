@@ -43,6 +43,7 @@ from follower.perception.echoes import EchoSorter
 CLEARANCE_M = 0.15  # what the straight path keeps from a laser point beyond the base's radius (the obstacle rule's default clearance)
 GOAL_MARGIN_M = 0.15  # a trail goal's line clears the walls by this much more where one does
 GRAZE_CLEARANCE_M = 0.05  # ... and, where no point ahead clears them by CLEARANCE_M, by this (the obstacle rule slides the base past)
+REACH_CLEARANCES = (CLEARANCE_M + GOAL_MARGIN_M, CLEARANCE_M)  # tried in this order
 SHORT_OF_PERSON_M = 0.45  # the line to the person is judged up to this short of them (they stand near walls)
 TRAIL_SPACING_M = 0.1
 TRAIL_S = 30.0  # trail points older than this are forgotten
@@ -95,7 +96,7 @@ def blocked(a: np.ndarray, b: np.ndarray, obst: np.ndarray, short: float = 0.0, 
 
 
 def newest_in_reach(robot: np.ndarray, pts: list[np.ndarray], obst: np.ndarray,
-                    clearances: tuple[float, ...] = (CLEARANCE_M + GOAL_MARGIN_M, CLEARANCE_M)) -> int | None:
+                    clearances: tuple[float, ...] = REACH_CLEARANCES) -> int | None:
     """Index of the newest of ``pts`` (odometry frame, oldest first) the base reaches in a straight
     line. A point whose line clears the walls by ``GOAL_MARGIN_M`` more is preferred: the base
     does not drive the line exactly (it turns as it goes), and a goal grazing the corner at the
@@ -240,7 +241,7 @@ class FollowTrail(Leaf):
             # aimed straight at the person beyond it, and was held there 60 s)
             k = where_on_trail(robot, pts, obst)
             if k is not None:
-                j = newest_in_reach(robot, pts[k + 1:], obst, (CLEARANCE_M + GOAL_MARGIN_M, CLEARANCE_M, GRAZE_CLEARANCE_M))
+                j = newest_in_reach(robot, pts[k + 1:], obst, (*REACH_CLEARANCES, GRAZE_CLEARANCE_M))
                 if j is not None:
                     i = k + 1 + j
         if i is None:
