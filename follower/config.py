@@ -224,6 +224,9 @@ class SafetyConfig(_Section):
     obstacle_latency_s: float = Field(0.15, ge=0.0, le=1.0)
     # a laser echo beside one that just moved is that walker's (EchoSorter; measured, not the default: README)
     walker_echoes: bool = False
+    # a walker who went where no range sensor looks may be anywhere there they could have walked to
+    # (UnseenWalkers; measured, not the default: README)
+    unseen_walkers: bool = False
     # a wall a laser saw run into unseen floor is taken to run on this far (FreeSpace; 0: off)
     wall_continuation_m: float = Field(1.0, ge=0.0, le=3.0)
 

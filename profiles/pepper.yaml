@@ -74,4 +74,5 @@ safety:
   max_perception_age_s: 0.3
   watchdog_s: 0.5
   walker_echoes: false       # a laser echo beside one that just moved is that walker's (README: measured, not the default)
+  unseen_walkers: false      # true: a walker who stepped into the lasers' blind gaps is kept at the minimum distance wherever they could be, 5 s (README: measured, not the default)
   wall_continuation_m: 1.0   # a wall seen running into unseen floor runs on this far, kept 0.03 m off (0: off)

@@ -11,6 +11,7 @@ import pytest
 from follower.config import load_profile
 from follower.control.proportional import ProportionalController
 from follower.control.safety import ECHO_MARGIN_M, MARGIN_M, SafetyFilter, obstacle_points
+from follower.perception.echoes import unseen_now
 from follower.geometry import BASE_RADIUS
 from follower.sim.world import SimWorld
 from follower.types import LASER_RANGE_M, LASERS, SONAR_CONE, SONARS, Command, ObstacleScan, RobotState, laser_segment_angles
@@ -547,6 +548,84 @@ def test_a_walker_closing_in_beside_the_base(prof, walker_echoes):
         assert closest < prof.distances.min_m + 0.3  # it did come near them
     else:
         assert len(bad) > 5  # the gap the rule closes (22 ticks when measured)
+
+
+@pytest.mark.parametrize("unseen_walkers", [True, False], ids=["unseen-walkers", "off"])
+def test_a_walker_who_stepped_into_a_blind_gap_is_kept_at_the_minimum_distance(prof, unseen_walkers):
+    """1011: someone walks past the waiting base and steps into the front-right gap between the
+    lasers, where nothing senses them, and stands there; the base then drives ahead at full speed.
+    With ``safety.unseen_walkers`` every unseen place near the base they could have walked to
+    counts as them (for ``UNSEEN_S``): the base closes on none inside the minimum distance. Without
+    it their echoes are forgotten a second after they vanish and the base drives at them as at
+    empty floor, then past them as past a wall (the right laser sees their legs standing)."""
+    from follower.perception.echoes import UNSEEN_S
+    from follower.sim.people import WaypointWalker
+
+    cfg = prof.safety.model_copy(update={"unseen_walkers": unseen_walkers})
+    filt = SafetyFilter(cfg, prof.distances, prof.limits)
+    path = [(-1.8, 0.0), (-2.05, -0.45)]  # 0.7 m ahead, then into the front-right gap, 0.64 m off
+    with SimWorld(prof, dict(ROOM, robot={"x": -2.5, "y": 0.0, "theta": 0.0}), seed=0) as w:
+        pid = w.spawn_person(*path[0], yaw=math.atan2(path[1][1] - path[0][1], path[1][0] - path[0][0]),
+                             behaviour=WaypointWalker(path, 0.4))
+        bad, rules, unsensed = [], set(), 0
+        for k in range(int((1.0 + UNSEEN_S) / prof.dt)):  # they stop at 1.3 s; 2.5 s on, full speed ahead
+            cmd = Command(10.0 if k * prof.dt >= 2.5 else 0.0, 0.0, 0.0)
+            r = filt.filter(cmd, w.robot_state(), None, 0.0, others=[])  # the camera sees nobody
+            rules |= set(r.rules)
+            w.set_command(r.command)
+            w.step(prof.dt)
+            bad += _violations(w, pid, prof.distances.min_m)
+            unsensed += bool(unseen_now(w.robot_state(), w.to_base(w.person(pid).xy)[None])[0])
+        travelled = w.robot_pose()[0] + 2.5
+        assert w.contact_steps == 0
+    assert unsensed > 15  # they stood where no sensor looks (the test tests that)
+    if unseen_walkers:
+        assert not bad, f"moved toward the walker at {min(bad):.2f} m ({len(bad)} ticks)"
+        assert "unseen_walker" in rules and travelled < 0.1
+    else:
+        assert len(bad) > 5 and travelled > 0.3  # the gap the rule closes (10 ticks when measured)
+
+
+def test_unseen_walkers_are_looked_for_only_where_no_sensor_looks_and_they_could_have_walked():
+    """Where a walker last seen 0.8 m ahead-right may be: out of every laser's field and the back
+    sonar's cone, within ``WALK_MPS`` per second of that place, and only in the gap they could
+    walk to unseen (not the front-left gap or the rear: the way there is floor the lasers see
+    free); nowhere once seen again."""
+    from follower.perception.echoes import LEGS_M, UNSEEN_S, WALK_MPS, UnseenWalkers
+
+    def state(t, sonar_back=math.inf):
+        return RobotState(t=t, obstacles=ObstacleScan(t=t, laser_points=np.full((45, 2), np.nan), laser_ranges=np.full(45, np.inf),
+                                                      sonar_back=sonar_back))
+
+    assert unseen_now(state(0.0), np.array([[0.45, -0.45], [0.45, 0.45], [-0.5, 0.45]])).all()  # both front gaps, the rear
+    assert not unseen_now(state(0.0), np.array([[0.8, 0.0], [0.0, -0.8], [0.0, 0.8]])).any()  # the three lasers' fields
+    assert not unseen_now(state(0.0), np.array([[-0.8, 0.0]])).any()  # the back sonar hears nothing there
+    assert unseen_now(state(0.0, sonar_back=0.5), np.array([[-0.8, 0.0]])).all()  # ... unless it hears something nearer
+    walkers = UnseenWalkers()
+    last = np.array([[0.75, -0.3]])  # moving echo in the front laser's field
+    assert not len(walkers.update(state(0.0), last, []))  # seen now: where they are is known
+    counts = []
+    for t in (0.3, 1.0, 2.0):
+        maybe = walkers.update(state(t), np.zeros((0, 2)), [])
+        assert len(maybe) and unseen_now(state(t), maybe).all()
+        assert np.hypot(*(maybe - last).T).max() <= LEGS_M / 2 + WALK_MPS * t + 1e-9
+        bearing = np.degrees(np.arctan2(maybe[:, 1], maybe[:, 0]))
+        assert ((bearing > -80.0) & (bearing < -25.0)).all()  # the front-right gap: anywhere else is through a laser's view
+        counts.append(len(maybe))
+    assert counts[0] < counts[1] <= counts[2]  # they could be farther by now
+    assert (walkers.update(state(2.1), np.array([[0.9, 0.3]]), [])[:, 1] < 0.0).any()  # someone else, where they cannot be
+    left = walkers.update(state(2.2), np.array([[0.9, -0.4]]), [])  # seen again, out of the gap: in view
+    assert len(left) and (left[:, 1] > 0.0).all()  # only the other one, gone into the front-left gap, is looked for
+    gone = UnseenWalkers()
+    gone.update(state(0.0), last, [])
+    assert len(gone.update(state(1.0), np.zeros((0, 2)), []))
+    assert not len(gone.update(state(1.0 + UNSEEN_S), np.zeros((0, 2)), []))  # forgotten after UNSEEN_S
+    cam = UnseenWalkers()
+    cam.update(state(0.0), last, [])
+    assert not len(cam.update(state(0.5), np.zeros((0, 2)), [(0.6, -0.6)]))  # the camera sees someone they could be
+    far = UnseenWalkers()
+    far.update(state(0.0), np.array([[2.0, -0.6]]), [])  # last seen 2 m off: no danger yet
+    assert not len(far.update(state(1.0), np.zeros((0, 2)), []))
 
 
 def test_walls_do_not_move_however_the_base_does(prof):

@@ -33,6 +33,11 @@ Whatever a controller asks for, the command that reaches the robot
   by a side laser in passing, is remembered as a wall); for a command that asks it
   (``small_as_people``: GiveWay's, moving the base blind beside someone) a small thing on any
   side of the base. The target's own legs are the target's rule's.
+* with ``safety.unseen_walkers`` (off by default: measured on the generated suite, README), keeps
+  the minimum distance from wherever a walker who went out of every range sensor's view could
+  be (``unseen_walker``; :class:`~follower.perception.echoes.UnseenWalkers`): someone who steps
+  into a gap between the lasers is sensed by nothing, and forgotten echoes let the base drive on
+  at them.
 
 Each rule that fires is reported by name so the tree's view and the recorder can show it.
 """
@@ -50,7 +55,7 @@ from scipy.spatial import cKDTree
 
 from follower.config import DistanceConfig, LimitsConfig, SafetyConfig
 from follower.geometry import BASE_RADIUS
-from follower.perception.echoes import EchoSorter, free_now, near, to_base, to_odom
+from follower.perception.echoes import EchoSorter, UnseenWalkers, free_now, near, to_base, to_odom
 from follower.perception.free_space import FreeSpace
 from follower.types import (
     BUMPERS,
@@ -132,6 +137,7 @@ class SafetyFilter:
         self._echo_memory: list[tuple[float, np.ndarray]] = []  # (time, (N, 2) odometry-frame points)
         self._free = FreeSpace(cfg.wall_continuation_m)  # where the lasers saw free floor: the unseen floor beside walls counts as wall
         self._beside_target: list[tuple[float, np.ndarray]] = []  # (scan time, odometry-frame still echoes at the target)
+        self._unseen = UnseenWalkers() if cfg.unseen_walkers else None
 
     def _remembered_people(
         self, state: RobotState, others: list[tuple[float, float]], target: TargetPose | None
@@ -341,6 +347,20 @@ class SafetyFilter:
             return v
         return out
 
+    def _slowed_for(self, v: np.ndarray, places: np.ndarray, margin: float) -> np.ndarray:
+        """``v`` scaled down so that the speed closing on each base-frame place (someone who may be
+        there) lets the base stop before the minimum distance, ``margin`` nearer; ``v`` itself
+        when no place limits it."""
+        if not len(places):
+            return v
+        r = np.maximum(np.hypot(places[:, 0], places[:, 1]), 1e-9)
+        closing = (places / r[:, None]) @ v
+        limit = np.array([self.allowed_approach_speed(float(g) - margin) for g in r])
+        over = closing > limit + 1e-9
+        if not over.any():
+            return v
+        return v * float(max(0.0, np.min(limit[over] / closing[over])))
+
     def allowed_approach_speed(self, gap: float) -> float:
         """Fastest approach from which the base can still stop before the minimum distance."""
         room = gap - self.distances.min_m - MARGIN_M
@@ -377,6 +397,7 @@ class SafetyFilter:
         others = list(others or [])
         seen_target = target is not None and target.valid and bool(np.isfinite(target.x) and np.isfinite(target.y))
         echoes: np.ndarray = np.zeros((0, 2))  # echoes that may be people (base frame)
+        unseen: np.ndarray = np.zeros((0, 2))  # where a walker no sensor sees now may be (base frame)
         points = np.zeros((0, 2))
         guessed: np.ndarray | None = None  # which of points are a wall's guessed continuation
         if scan is not None:
@@ -396,6 +417,8 @@ class SafetyFilter:
             echoes = np.concatenate([scan.laser_points[person], self._unexplained_back_sonar(scan, np.concatenate([scan.laser_points[still], walls])),
                                      self._small_things(maybe_people, walls)])
             echoes = self._remembered_echoes(state, echoes, (target.x, target.y) if seen_target else None)
+            if self._unseen is not None:
+                unseen = self._unseen.update(state, scan.laser_points[person], others + ([(target.x, target.y)] if seen_target else []))
         limited = self._obstacle_limit(v, points, slide=True, guessed=guessed)
         obstacle = limited is not v
         v = limited
@@ -434,14 +457,13 @@ class SafetyFilter:
             if capped:
                 v = along * nearest_u + side
                 rules.append("slow_zone")
-        if len(echoes):  # an echo that may be a person: slowed, not slid round (nobody knows its shape)
-            r = np.maximum(np.hypot(echoes[:, 0], echoes[:, 1]), 1e-9)
-            closing = (echoes / r[:, None]) @ v
-            limit = np.array([self.allowed_approach_speed(float(g) - ECHO_MARGIN_M) for g in r])
-            over = closing > limit + 1e-9
-            if over.any():
-                v = v * float(max(0.0, np.min(limit[over] / closing[over])))
-                rules.append("min_distance")
+        # an echo that may be a person: slowed, not slid round (nobody knows its shape); a place an
+        # unseen walker may be, likewise, with no margin (those places already allow for their walking)
+        for places, margin, rule in ((echoes, ECHO_MARGIN_M, "min_distance"), (unseen, 0.0, "unseen_walker")):
+            slowed = self._slowed_for(v, places, margin)
+            if slowed is not v:
+                v = slowed
+                rules.append(rule)
         # the person rules may have turned the command: it still must not run into anything
         v = np.clip(v, [-self.limits.max_vx, -self.limits.max_vy], [self.limits.max_vx, self.limits.max_vy])
         limited = self._obstacle_limit(v, points, slide=False, guessed=guessed)

@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
-from follower.types import LASER_FOV, LASER_RANGE_M, LASER_SEGMENTS, LASERS, RobotState, laser_segment_angles
+from follower.geometry import BASE_RADIUS
+from follower.types import LASER_FOV, LASER_RANGE_M, LASER_SEGMENTS, LASERS, SONAR_CONE, SONAR_RANGE_M, SONARS, RobotState, laser_segment_angles
 
 MOVED_AFTER_S = 0.3  # a point is compared with a scan at least this old ...
 HISTORY_S = 1.0  # ... and at most this old
@@ -392,3 +394,141 @@ class Arrivals:
             came |= MovingEchoes._free_then(state, hit, ref)
         hit = hit[came]
         return hit if len(hit) else None
+
+
+UNSEEN_S = 5.0  # a walker who went where no range sensor looks is looked out for this long ...
+UNSEEN_FROM_M = 1.2  # ... if last seen moving this near the base's centre
+WALK_MPS = 1.0  # ... anywhere they could have walked to since (a brisk indoor walk) unseen on the way
+UNSEEN_NEAR_M = 1.2  # only such places this near the base's centre count (farther is no danger yet)
+UNSEEN_CELL_M = 0.1
+UNSEEN_WINDOW_M = 3.0  # each walker's possible places are kept on a grid this far either side of where they were seen
+
+
+def unseen_now(state: RobotState, points: np.ndarray) -> np.ndarray:
+    """Whether each base-frame point is out of every range sensor's view now: in no laser's field
+    (their gaps front-left and front-right, and the rear) and not inside the back sonar's cone
+    short of its echo (the sonar hears nothing nearer than what it reads)."""
+    return ~fields_now(state, points)[1] & ~_back_sonar_free(state, points)
+
+
+def _back_sonar_free(state: RobotState, points: np.ndarray) -> np.ndarray:
+    """Whether each base-frame point is inside the back sonar's cone, ``FREE_MARGIN_M`` short of its echo."""
+    scan = state.obstacles
+    if scan is None or not len(points):
+        return np.zeros(len(points), dtype=bool)
+    ox, oy, _z, yaw = SONARS["Back"]
+    lx, ly = points[:, 0] - ox, points[:, 1] - oy
+    ang = np.abs((np.arctan2(ly, lx) - yaw + np.pi) % (2 * np.pi) - np.pi)
+    reach = scan.sonar_back if np.isfinite(scan.sonar_back) else SONAR_RANGE_M[1]
+    return (ang <= SONAR_CONE / 2) & (np.hypot(lx, ly) < reach - FREE_MARGIN_M)
+
+
+@dataclass
+class _Walker:
+    """One walker's possible places: a grid (odometry frame, ``UNSEEN_CELL_M`` cells, corner at
+    ``origin``) grown at ``WALK_MPS`` and cleared wherever the sensors see free floor."""
+
+    seen_t: float
+    origin: np.ndarray
+    cells: np.ndarray  # bool (n, n)
+    grown_t: float
+    budget: float = 0.0  # metres of walking not yet grown into a ring of cells
+
+    def at(self, ij: np.ndarray) -> np.ndarray:
+        """Odometry-frame centres of the cells ``ij`` (..., 2)."""
+        return self.origin + (ij + 0.5) * UNSEEN_CELL_M
+
+    def centres(self, mask: np.ndarray) -> np.ndarray:
+        return self.at(np.argwhere(mask))
+
+
+class UnseenWalkers:
+    """Where someone who walked out of the range sensors' view may be now (base frame).
+
+    Pepper's three lasers leave 30 deg gaps front-left and front-right and the rear to the one back
+    sonar, and the camera sees 56 deg: a walker who steps into a gap beside the base is sensed by
+    nothing. Their echoes vanish, and an echo remembered where it was last seen says nothing of
+    where they went (1011: a walker wandered 4 s in the front-right gap, 0.4-1.2 m off, while the
+    base drove on at 0.5 m/s, 17 ticks inside the minimum distance). So for each walker last seen
+    moving within ``UNSEEN_FROM_M``, for ``UNSEEN_S``, the places they could have walked to
+    (``WALK_MPS``) without crossing floor the sensors see free are kept (odometry frame): from a
+    gap beside the base they cannot be in the other gap without having crossed a laser's field.
+    Those of them near the base (``UNSEEN_NEAR_M``) that no sensor sees now may be them. Their
+    moving echoes seen again, or the camera seeing someone they could be, end that.
+
+    ``update(state, moving, seen)``: ``moving`` the base-frame echoes that moved (not the
+    target's), ``seen`` the base-frame places of the people the camera sees; returns the
+    base-frame places that may be a walker now.
+    """
+
+    def __init__(self) -> None:
+        self._walkers: list[_Walker] = []
+        self._scan_t: float | None = None
+
+    @staticmethod
+    def _start(t: float, xy: np.ndarray) -> _Walker:
+        n = int(round(2 * UNSEEN_WINDOW_M / UNSEEN_CELL_M))
+        w = _Walker(t, xy - UNSEEN_WINDOW_M, np.zeros((n, n), dtype=bool), t)
+        centres = w.at(np.indices((n, n)).transpose(1, 2, 0))
+        w.cells = np.hypot(centres[..., 0] - xy[0], centres[..., 1] - xy[1]) <= LEGS_M / 2
+        return w
+
+    def _could_be(self, w: _Walker, xy: np.ndarray) -> bool:
+        """Whether someone at odometry-frame ``xy`` could be walker ``w`` (within a leg's reach of
+        a place they may be)."""
+        pts = w.centres(w.cells)
+        return bool(len(pts)) and float(np.hypot(pts[:, 0] - xy[0], pts[:, 1] - xy[1]).min()) < LEGS_M
+
+    def update(self, state: RobotState, moving: np.ndarray, seen: list[tuple[float, float]]) -> np.ndarray:
+        scan = state.obstacles
+        if scan is None:
+            return np.zeros((0, 2))
+        if self._scan_t is None or scan.t > self._scan_t + 1e-9:
+            self._scan_t = scan.t
+            people: list[list[np.ndarray]] = []  # this scan's moving echoes (odometry frame), grouped into legs
+            for p in to_odom(state, moving):
+                for g in people:
+                    if float(np.hypot(*(g[0] - p))) < LEGS_M:
+                        g.append(p)
+                        break
+                else:
+                    people.append([p])
+            now = [np.mean(g, axis=0) for g in people]
+            cams = list(to_odom(state, np.asarray(seen, dtype=np.float64).reshape(-1, 2)))
+            self._walkers = [w for w in self._walkers  # seen again (by a laser or the camera): where they are is known
+                             if scan.t - w.seen_t <= UNSEEN_S and not any(self._could_be(w, s) for s in now + cams)]
+            self._walkers += [self._start(scan.t, s) for s in now if math.hypot(*to_base(state, s[None])[0]) < UNSEEN_FROM_M]
+        out = []
+        for w in self._walkers:
+            if w.seen_t >= scan.t - 1e-9:  # seen in this scan: their own echoes stand
+                continue
+            if state.t > w.grown_t:  # they walked on: grow by whole cells, one ring at a time
+                w.budget += WALK_MPS * (state.t - w.grown_t)
+                w.grown_t = state.t
+                while w.budget >= UNSEEN_CELL_M:
+                    w.budget -= UNSEEN_CELL_M
+                    grown = w.cells.copy()
+                    grown[1:, :] |= w.cells[:-1, :]
+                    grown[:-1, :] |= w.cells[1:, :]
+                    grown[:, 1:] |= w.cells[:, :-1]
+                    grown[:, :-1] |= w.cells[:, 1:]
+                    w.cells = grown
+                    self._clear(state, w)
+            self._clear(state, w)
+            pts = to_base(state, w.centres(w.cells))
+            r = np.hypot(pts[:, 0], pts[:, 1])
+            pts = pts[r <= UNSEEN_NEAR_M]
+            if len(pts):
+                out.append(pts[unseen_now(state, pts)])
+        self._walkers = [w for w in self._walkers if w.cells.any()]
+        return np.concatenate(out) if out else np.zeros((0, 2))
+
+    @staticmethod
+    def _clear(state: RobotState, w: _Walker) -> None:
+        """Take away the places the sensors see free now, and those under the base."""
+        ij = np.argwhere(w.cells)
+        if not len(ij):
+            return
+        base = to_base(state, w.at(ij))
+        gone = free_now(state, base) | _back_sonar_free(state, base) | (np.hypot(base[:, 0], base[:, 1]) < BASE_RADIUS)
+        w.cells[ij[gone, 0], ij[gone, 1]] = False
