@@ -449,16 +449,16 @@ class UnseenWalkers:
     sonar, and the camera sees 56 deg: a walker who steps into a gap beside the base is sensed by
     nothing. Their echoes vanish, and an echo remembered where it was last seen says nothing of
     where they went (1011: a walker wandered 4 s in the front-right gap, 0.4-1.2 m off, while the
-    base drove on at 0.5 m/s, 17 ticks inside the minimum distance). So for each walker last seen
+    base drove on at 0.5 m/s, 18 ticks inside the minimum distance). So for each walker last seen
     moving within ``UNSEEN_FROM_M``, for ``UNSEEN_S``, the places they could have walked to
     (``WALK_MPS``) without crossing floor the sensors see free are kept (odometry frame): from a
     gap beside the base they cannot be in the other gap without having crossed a laser's field.
     Those of them near the base (``UNSEEN_NEAR_M``) that no sensor sees now may be them. Their
     moving echoes seen again, or the camera seeing someone they could be, end that.
 
-    ``update(state, moving, seen)``: ``moving`` the base-frame echoes that moved (not the
-    target's), ``seen`` the base-frame places of the people the camera sees; returns the
-    base-frame places that may be a walker now.
+    ``update(state, moving, seen)``: ``moving`` the base-frame echoes that may be people (moved,
+    or near someone the camera sees; not the target's), ``seen`` the base-frame places of the
+    people the camera sees; returns the base-frame places that may be a walker now.
     """
 
     def __init__(self) -> None:
