@@ -186,8 +186,8 @@ class ControllerConfig(_Section):
     # where the straight line to the person crosses an obstacle, steer for their trail (FollowTrail)
     follow_trail: bool = True
     # where no trail point is in reach, or only one of the person's walk back past the base, head
-    # for the newest point on from the base, grazing walls by 5 cm (measured, not the default: it
-    # also grazes a standing bystander the lasers take for a wall; README)
+    # for the newest point on from the base, grazing walls by 5 cm (measured, not the default: led
+    # on where it had waited, the base meets walkers in the lasers' blind gaps; README)
     trail_graze: bool = False
 
 

@@ -22,8 +22,8 @@ range 0.92, against none and 0.98 with the margin). With ``graze`` (``controller
 off by default: README), where no trail point is in reach, or the only ones are of the person's
 walk back toward the base (the goal more than a right angle off the person), the goal is the
 newest point on from where the base is on the trail (:func:`where_on_trail`), one that clears the
-walls by only ``GRAZE_CLEARANCE_M`` if need be; the lasers take a bystander standing unseen by
-the camera for a wall, and the base grazes them too (1011). A robot with no range sensors
+walls by only ``GRAZE_CLEARANCE_M`` if need be; led on where it had waited, the base also meets
+walkers in the lasers' blind gaps (1011; README). A robot with no range sensors
 (``obstacles`` None) always goes straight, as before.
 """
 

@@ -502,6 +502,7 @@ class UnseenWalkers:
         for w in self._walkers:
             if w.seen_t >= scan.t - 1e-9:  # seen in this scan: their own echoes stand
                 continue
+            grew = False
             if state.t > w.grown_t:  # they walked on: grow by whole cells, one ring at a time
                 w.budget += WALK_MPS * (state.t - w.grown_t)
                 w.grown_t = state.t
@@ -513,8 +514,10 @@ class UnseenWalkers:
                     grown[:, 1:] |= w.cells[:, :-1]
                     grown[:, :-1] |= w.cells[:, 1:]
                     w.cells = grown
-                    self._clear(state, w)
-            self._clear(state, w)
+                    self._clear(state, w)  # each ring: nobody walks through floor a laser sees free
+                    grew = True
+            if not grew:
+                self._clear(state, w)
             pts = to_base(state, w.centres(w.cells))
             r = np.hypot(pts[:, 0], pts[:, 1])
             pts = pts[r <= UNSEEN_NEAR_M]
