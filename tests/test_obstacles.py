@@ -647,6 +647,42 @@ def test_walls_do_not_move_however_the_base_does(prof):
     assert seen > 3000 and flagged == 0, (flagged, seen)
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "known gap (issue #15): judged against the newest scan 0.3 s old, a walker coming along the rays "
+    "is seen moving on 54 % (0.25 m/s) and 71 % (0.4 m/s) of the ticks they walk. Judged against every "
+    "scan of the last second it is over 90 %, but the generated suite got worse with it (PPO, all 50: "
+    "violations 36 -> 79, wrong-person ticks 198 -> 536, in range 0.821 -> 0.850; README), so it was not kept"))
+@pytest.mark.parametrize("speed", [0.25, 0.4])
+def test_a_walker_coming_straight_at_the_base_is_seen_moving(prof, speed):
+    """A walker coming at the base along a laser's rays moves less in 0.3 s than the free-space
+    margin, and their legs shadow where they step next: against the newest scan 0.3 s old their
+    echoes look still, a wall (1044: walking at the base at 0.46 m/s, closed on to 0.38 m). They
+    should be seen moving on most ticks while they walk, and still once they have stood a while."""
+    from follower.perception.echoes import HISTORY_S, MovingEchoes
+    from follower.sim.people import WaypointWalker
+
+    moving = MovingEchoes()
+    with SimWorld(prof, ROOM, seed=0) as w:
+        for person in w.people:
+            w.set_present(person.person_id, False)
+        w.spawn_person(2.3, 0.0, yaw=math.pi, behaviour=WaypointWalker([(2.3, 0.0), (0.9, 0.0)], speed))
+        walking, seen_moving, standing_moving = 0, 0, 0
+        t_stop = (2.3 - 0.9) / speed
+        while w.robot_state().t < t_stop + 2 * HISTORY_S + 0.5:
+            st = w.robot_state()
+            m = moving.moving(st)
+            pts = st.obstacles.laser_points
+            legs = np.isfinite(pts[:, 0]) & (np.hypot(pts[:, 0] - w.to_base(w.people[-1].xy)[0], pts[:, 1]) < 0.35)
+            if legs.any() and HISTORY_S <= st.t <= t_stop - 0.1:
+                walking += 1
+                seen_moving += int((m & legs).any())
+            elif legs.any() and st.t > t_stop + HISTORY_S + 0.2:
+                standing_moving += int((m & legs).any())
+            w.step(prof.dt)
+    assert walking > 10 and standing_moving == 0
+    assert seen_moving >= 0.9 * walking, (seen_moving, walking)
+
+
 def test_a_wall_a_walker_passed_is_a_wall_again_once_they_are_gone(prof):
     """Echoes beside a walker's moving ones are theirs (``EchoSorter(walker=True)``): a wall they
     walk along, a hand's breadth off it, is theirs while they pass, and only then. Those taken for people through a walker's

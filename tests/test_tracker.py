@@ -514,6 +514,39 @@ def test_two_late_look_alikes_after_a_look_around_are_an_ambiguity_not_a_choice(
     assert trk.chosen_candidate() is None
 
 
+@needs_reid
+@pytest.mark.xfail(strict=True, reason=(
+    "known gap (issue #15): nothing remembers that a twin was seen beside the target once its track is gone, "
+    "and a lone person in the target's clothes found late, nearer the target's gallery than the twin's "
+    "negatives (seen from farther), is chosen by the look around (1005, 1010 on trajectories a change of "
+    "the moving-echo test led to). Asking instead while such a twin is out of view was measured and dropped: "
+    "on 12 of the 14 look-alike layouts it changed 3, wrong-person ticks 198 -> 270 (1014: the head-touch answer "
+    "took the twin, who walked in front of the helper as it touched; README)"))
+def test_after_a_twin_was_seen_beside_the_target_the_look_around_asks_instead_of_choosing(monkeypatch):
+    """1005, 1010: a twin in the target's clothes was seen beside it, then both left the view; after
+    the loss one person in those clothes is found, alone, late, and (seen nearer than the twin was)
+    nearer the target's gallery than the negatives (forced here). They may be the twin: the look
+    around should choose nobody, and the robot ask."""
+    n = 120  # the target stands 2 s with its twin 2 m behind it; both go; 3.3 s later someone in those clothes comes
+    tgt: list = [(0.0, 2.5)] * 30 + [None] * 90
+    twin: list = [(-0.3, 4.5)] * 30 + [None] * 90
+    a: list = [None] * 80 + linear(0.45, 0.2, 2.6, 2.6, 8) + [(0.2, 2.6)] * 32
+    people = [Person(RED, BLUE, tgt), Person(RED, BLUE, a), Person(RED, BLUE, twin)]
+    forced = _forced_negative_test(monkeypatch, set(range(75, n + 1)), "pass")
+
+    def on_frame(k, trk, ids):
+        forced.frame = k + 1
+        if k == 78:
+            trk.looked_around()  # the search's sweep, before the newcomer
+
+    hist, trk = run(people, n, tracker=_cnn_tracker(), with_xy=True, looks=False, on_frame=on_frame)
+    tid = hist[5][0]
+    assert hist[12].get(2) not in (None, tid), "the twin is seen beside the target (the scene tests it)"
+    taken = [k for k in range(n) if hist[k].get(1) == tid]
+    assert not taken, f"frames {taken[:3]}: the one found, maybe the twin, took the target's id"
+    assert trk.chosen_candidate() is None
+
+
 def _twins_then_one_walks_over(asked: bool, seed: int):
     """Two late look-alikes after the look around (an ambiguity); then one leaves the view and the
     other walks to where it stood: their notes merge by position into one person."""
