@@ -469,8 +469,10 @@ def eval_trace_cmd(
     out: Annotated[Optional[Path], typer.Option("--out", help="Also write the summary as JSON here.")] = None,
 ) -> None:
     """Each wrong-person episode of a traced run: when, whom, how it began (re-acquisition, head-touch
-    lock, contest, drift of the target's own track) and what the tree was doing; for a suite folder,
-    the runs with wrong-person ticks and the ticks by cause over all of them."""
+    lock, contest, drift of the target's own track) and what the tree was doing, and each tick the
+    base moved toward someone closer than the minimum distance (commanded or braking, whether they
+    walked at it, what could see them); for a suite folder, the runs with either and the ticks by
+    cause over all of them."""
     from rich.table import Table  # lazy: per command
 
     from follower.eval.trace import summarise, summarise_many  # lazy: per command
@@ -478,13 +480,16 @@ def eval_trace_cmd(
     console = Console(highlight=False)
     if file.is_dir():
         m = summarise_many(file)
-        table = Table("run", "sim s", "wrong ticks", "episodes", "by cause")
+        table = Table("run", "sim s", "wrong ticks", "episodes", "by cause", "too close", "by cause")
         for r in m["runs"]:
-            if r["wrong_person_ticks"]:
+            if r["wrong_person_ticks"] or r["too_close_ticks"]:
                 table.add_row(str(Path(r["trace"]).parent.name), f"{r['sim_time_s']:.0f}", str(r["wrong_person_ticks"]), str(r["episodes"]),
-                              ", ".join(f"{k} {v}" for k, v in r["wrong_ticks_by_cause"].items()))
+                              ", ".join(f"{k} {v}" for k, v in r["wrong_ticks_by_cause"].items()), str(r["too_close_ticks"]),
+                              ", ".join(f"{k} {v}" for k, v in r["too_close_by_cause"].items()))
         console.print(table)
         console.print(f"{len(m['runs'])} runs, {m['wrong_person_ticks']} wrong-person ticks; by cause {m['wrong_ticks_by_cause'] or 'none'}")
+        console.print(f"{m['too_close_ticks']} too-close ticks; by cause {m['too_close_by_cause'] or 'none'}; "
+                      f"by sensor {m['too_close_by_sensor'] or 'none'}")
     else:
         m = summarise(file)
         console.print(f"{file}: {m['ticks']} ticks, {m['sim_time_s']:.1f} s; labels {m['labels']}; "
@@ -498,6 +503,14 @@ def eval_trace_cmd(
                 cause = e["cause"] + (f" ({e['event']['detail']})" if e["event"] and e["event"]["detail"] else "")
                 table.add_row(f"{e['t_start']:.1f}", f"{e['t_end']:.1f}", str(e["ticks"]), ",".join(map(str, e["people"])), cause, e["before"],
                               str(e["robot_to_target_m"]), str(e["robot_to_covered_m"]), e["ambiguity"] or "", " ".join(e["leaves"]))
+            console.print(table)
+        if m["too_close"]:
+            console.print(f"too close: {m['too_close_ticks']} ticks; by cause {m['too_close_by_cause']}; by sensor {m['too_close_by_sensor']}")
+            table = Table("t s", "person", "gap m", "base toward", "command toward", "they toward", "cause", "camera", "sensor", "rules", "leaf")
+            for c in m["too_close"]:
+                table.add_row(f"{c['t']:.2f}", f"{c['person']}{' (target)' if c['target'] else ''}", f"{c['gap_m']:.2f}", f"{c['base_toward_mps']:.2f}",
+                              "" if c["command_toward_mps"] is None else f"{c['command_toward_mps']:.2f}", f"{c['person_toward_mps']:.2f}", c["cause"],
+                              "yes" if c["camera"] else "no", c["sensor"], ",".join(c["rules"]), c["leaf"])
             console.print(table)
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -66,6 +66,7 @@ def test_a_traced_run_matches_its_metrics_tick_for_tick(tmp_path):
     assert s["labels"].get("right", 0) == m["right_person_ticks"] > 0
     assert s["wrong_person_ticks"] == m["wrong_person_ticks"]
     assert s["wall_contact_steps"] == m["wall_contacts"]
+    assert s["too_close_ticks"] == m["person_distance_violations"]  # one test, shared (eval.motion.too_close)
     # the camera tracker locks the most central person on its first frame: the trace shows it
     locks = [e for r in rows for e in r["events"] if e["kind"] == "lock"]
     assert locks and locks[0]["track_id"] == next(r["followed"] for r in rows if r["followed"] is not None)
@@ -119,3 +120,34 @@ def test_wall_contacts_are_counted_and_timed_and_old_traces_have_none(tmp_path):
         r.pop("contacts", None)
     path.write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert summarise(path)["wall_contact_steps"] == 0
+
+
+def test_too_close_ticks_say_whether_the_base_drove_or_braked_who_walked_and_what_could_see_them(tmp_path):
+    """The base at the origin facing +x; each row one too-close tick (as the suite counts them):
+    commanded toward someone ahead in the front laser's field whom the camera sees; braking (the
+    command no longer closing) with them walking at the base; someone in the front-right gap
+    between the lasers; someone behind. Old traces (no field) have none."""
+    def tick(t, place, cmd, theirs, seen):
+        r = _row(t, "right", 0)
+        r["people"] = [[0, 2.0, 0.0], [1, *place]]
+        r["cmd"] = list(cmd)
+        r["tracks"] = [[4, 1]] if seen else []
+        r["too_close"] = [[1, 0.45, 0.1, theirs]]
+        return r
+
+    rows = [tick(0.0, (0.6, 0.0), (0.2, 0.0, 0.0), 0.0, True), tick(0.1, (0.6, 0.0), (0.0, 0.0, 0.0), 0.4, False),
+            tick(0.2, (0.45, -0.45), (0.3, -0.2, 0.0), 0.0, False), tick(0.3, (-0.6, 0.05), (-0.2, 0.0, 0.0), 0.0, False)]
+    path = tmp_path / "trace.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    s = summarise(path)
+    got = [(c["cause"], c["camera"], c["sensor"]) for c in s["too_close"]]
+    assert got == [("commanded", True, "front laser"), ("braking, walking at the base", False, "front laser"),
+                   ("commanded", False, "gap"), ("commanded", False, "behind")]
+    assert s["too_close_ticks"] == 4 and s["too_close_by_cause"] == {"commanded": 3, "braking, walking at the base": 1}
+    assert s["too_close"][0]["command_toward_mps"] == pytest.approx(0.2)
+    out = CliRunner().invoke(cli_app, ["eval", "trace", str(path)])
+    assert out.exit_code == 0 and "too close: 4 ticks" in out.output, out.output
+    for r in rows:
+        r.pop("too_close")
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert summarise(path)["too_close_ticks"] == 0

@@ -16,6 +16,28 @@ STUCK_S = 10.0
 RECOVERY_LEAVES = ("RotateSearch", "Speak", "WaitForHeadTouch", "Retarget", "Search")  # not the hold (GoToLastSeen, LookWhereLastSeen)
 
 
+def too_close(world, min_m: float) -> list[tuple[int, float, float, float]]:
+    """The suite's ``person_distance_violations`` test for this tick: ``(person id, gap m, the
+    base's speed toward them, theirs toward the base)`` for everyone closer than ``min_m`` while
+    the base moves toward them faster than 2 cm/s (m/s, measured, not commanded)."""
+    st = world.robot_state()
+    x, y, th = world.robot_pose()
+    vw = np.array([st.vx * math.cos(th) - st.vy * math.sin(th), st.vx * math.sin(th) + st.vy * math.cos(th)])
+    out = []
+    for person in world.people:
+        if not person.present:
+            continue
+        gap = world.distance_to(person.person_id)
+        to = person.xy - np.array([x, y])
+        u = to / max(float(np.linalg.norm(to)), 1e-9)
+        toward = float(vw @ u)
+        if gap < min_m and toward > 0.02:
+            s = person.state
+            theirs = -float(s.speed * (math.cos(s.yaw) * u[0] + math.sin(s.yaw) * u[1]))
+            out.append((person.person_id, float(gap), toward, theirs))
+    return out
+
+
 class SuiteLog:
     """Per-tick observations of one run (an ``eval follow`` hook); ``summary()`` has the figures."""
 
@@ -44,17 +66,11 @@ class SuiteLog:
         x, y, th = w.robot_pose()
         tgt = w.person(w.target_id)
         self.traj.append((x, y, tgt.state.x, tgt.state.y))
-        vw = np.array([st.vx * math.cos(th) - st.vy * math.sin(th), st.vx * math.sin(th) + st.vy * math.cos(th)])
         lim = self.profile.distances
         for person in w.people:
-            if not person.present:
-                continue
-            gap = w.distance_to(person.person_id)
-            self.min_person = min(self.min_person, gap)
-            to = person.xy - np.array([x, y])
-            toward = float(vw @ to / max(np.linalg.norm(to), 1e-9))
-            if gap < lim.min_m and toward > 0.02:
-                self.violations += 1
+            if person.present:
+                self.min_person = min(self.min_person, w.distance_to(person.person_id))
+        self.violations += len(too_close(w, lim.min_m))
         self.wall_contacts = int(getattr(w, "contact_steps", 0))
         self.lat += abs(st.vy)
         self.speed_sum += abs(st.vx) + abs(st.vy)

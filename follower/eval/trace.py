@@ -8,7 +8,10 @@ and events (:class:`~follower.perception.tracker.TrackerEvent`), and after a hea
 the sensors say touched it, and the simulator steps in which the base touched a wall or
 furniture. ``follower eval trace FILE`` reads it back: each wrong-person
 episode with how it began (a re-acquisition, a head-touch lock, a contest, or the target's own
-track drifting onto someone else) and what the tree was doing. Kept in the project so that
+track drifting onto someone else) and what the tree was doing, and each tick the base moved
+toward someone closer than ``distances.min_m`` (the suite's ``person_distance_violations``) with
+what could have kept it off: whether the command still closed on them or the base was braking,
+whether they walked at it, whether the camera or a laser could see them. Kept in the project so that
 tracing a failure is one flag, not a script rebuilt each time.
 """
 
@@ -24,9 +27,14 @@ from typing import Any
 from follower.behaviors import keys
 from follower.errors import ConfigError
 from follower.eval.identity import ABSENT, MAX_GAP_S, RIGHT, WRONG, classify, truth_boxes
+from follower.eval.motion import too_close
+from follower.types import LASERS, laser_segment_angles
 
 TRACE_FILE = "trace.jsonl"
 CONTEXT_S = 3.0  # how far before an episode its cause is looked for
+WALKING_AT_MPS = 0.1  # a person closing on the base faster than this walked at it
+COMMANDED_MPS = 0.02  # a command closing on them faster than this drove at them (else the base was braking)
+_RAYS_HALF_SPAN = float(abs(laser_segment_angles()).max())  # a laser's outermost rays either side of its axis
 
 
 class TraceLog:
@@ -74,6 +82,8 @@ class TraceLog:
             "events": [asdict(e) for e in new],
             # simulator steps since the last row in which the base touched a wall or furniture
             "contacts": int(getattr(w, "contact_steps", 0)) - self._contacts_seen,
+            # the suite's too-close test: [person, gap m, base's speed toward them, theirs toward the base]
+            "too_close": [[pid, round(gap, 3), round(v, 3), round(vp, 3)] for pid, gap, v, vp in too_close(w, app.profile.distances.min_m)],
         }
         self._contacts_seen = int(getattr(w, "contact_steps", 0))
         self._fh.write(json.dumps(row) + "\n")
@@ -193,6 +203,66 @@ def _begin(rows: list[dict[str, Any]], i: int, root: str | None) -> TracedEpisod
     )
 
 
+@dataclass
+class TooClose:
+    """One tick of the suite's too-close test, and what could have kept the base off."""
+
+    t: float
+    person: int
+    target: bool
+    gap_m: float
+    base_toward_mps: float  # measured
+    command_toward_mps: float | None  # the command sent this tick, toward them
+    person_toward_mps: float
+    cause: str  # commanded | braking (the command no longer closed on them), + walking at the base or not
+    camera: bool  # a confirmed track covered them
+    sensor: str  # where they were for the base's range sensors: front/left/right laser, gap (between fields), behind
+    rules: list[str]
+    leaf: str
+
+
+def _sensor(bx: float, by: float) -> str:
+    """Which laser's rays a base-frame place is between (seen from the laser), else a gap or behind."""
+    for name, (ox, oy, _z, yaw) in LASERS.items():
+        if abs((math.atan2(by - oy, bx - ox) - yaw + math.pi) % (2 * math.pi) - math.pi) <= _RAYS_HALF_SPAN:
+            return f"{name.lower()} laser"
+    return "behind" if bx < 0.0 else "gap"
+
+
+def too_close_ticks(rows: list[dict[str, Any]]) -> list[TooClose]:
+    """Each too-close tick of a trace (rows from before the field have none), classified: did the
+    command still close on the person or was the base braking, were they walking at it, could the
+    camera or a laser see them."""
+    out = []
+    for r in rows:
+        if not r.get("too_close"):
+            continue
+        x, y, th = r["robot"]
+        c, s = math.cos(th), math.sin(th)
+        people = {p[0]: (p[1], p[2]) for p in r["people"]}
+        cam = {covers for _tid, covers in r["tracks"]}
+        ran = [k for k, v in r["leaves"].items() if v in ("R", "S")]
+        for pid, gap, v, vp in r["too_close"]:
+            if pid not in people:
+                continue
+            dx, dy = people[pid][0] - x, people[pid][1] - y
+            bx, by = c * dx + s * dy, -s * dx + c * dy
+            n = max(math.hypot(bx, by), 1e-9)
+            cmd = None if r["cmd"] is None else (r["cmd"][0] * bx + r["cmd"][1] * by) / n
+            drove = cmd is not None and cmd > COMMANDED_MPS
+            cause = ("commanded" if drove else "braking") + (", walking at the base" if vp > WALKING_AT_MPS else "")
+            out.append(TooClose(r["t"], pid, pid == r["target"], gap, v, None if cmd is None else round(cmd, 3), vp, cause,
+                                pid in cam, _sensor(bx, by), list(r["rules"]), ran[-1] if ran else ""))
+    return out
+
+
+def _count(items: list[str]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for k in items:
+        out[k] = out.get(k, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
 def summarise(path: Path) -> dict[str, Any]:
     """Figures of one trace: ticks by label, and its wrong-person episodes with their causes
     (``wrong_ticks_by_cause`` counts each chain of episodes under the cause of its first)."""
@@ -208,6 +278,7 @@ def summarise(path: Path) -> dict[str, Any]:
         causes[e.root] = causes.get(e.root, 0) + e.ticks
     # when the base touched walls (traces from before the field have none)
     touched = [r["t"] for r in rows if r.get("contacts")]
+    close = too_close_ticks(rows)
     return {
         "trace": str(path),
         "ticks": len(rows),
@@ -219,6 +290,10 @@ def summarise(path: Path) -> dict[str, Any]:
         "wrong_ticks_by_cause": causes,
         "episodes": [asdict(e) for e in eps],
         "absent_ticks": counts.get(ABSENT, 0),
+        "too_close_ticks": len(close),
+        "too_close_by_cause": _count([c.cause for c in close]),
+        "too_close_by_sensor": _count([("camera" if c.camera else "no camera") + ", " + c.sensor for c in close]),
+        "too_close": [asdict(c) for c in close],
     }
 
 
@@ -229,14 +304,21 @@ def summarise_many(root: Path) -> dict[str, Any]:
     if not paths:
         raise ConfigError(f"no {TRACE_FILE} under {root}: write them with `follower eval suite --trace`")
     runs = [summarise(p) for p in paths]
-    causes: dict[str, int] = {}
-    for r in runs:
-        for k, v in r["wrong_ticks_by_cause"].items():
-            causes[k] = causes.get(k, 0) + v
+
+    def added(key: str) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for r in runs:
+            for k, v in r[key].items():
+                out[k] = out.get(k, 0) + v
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+    keep = ("trace", "ticks", "sim_time_s", "wrong_person_ticks", "wrong_ticks_by_cause", "too_close_ticks", "too_close_by_cause")
     return {
         "root": str(root),
-        "runs": [{k: r[k] for k in ("trace", "ticks", "sim_time_s", "wrong_person_ticks", "wrong_ticks_by_cause")} | {"episodes": len(r["episodes"])}
-                 for r in runs],
+        "runs": [{k: r[k] for k in keep} | {"episodes": len(r["episodes"])} for r in runs],
         "wrong_person_ticks": sum(r["wrong_person_ticks"] for r in runs),
-        "wrong_ticks_by_cause": dict(sorted(causes.items(), key=lambda kv: -kv[1])),
+        "wrong_ticks_by_cause": added("wrong_ticks_by_cause"),
+        "too_close_ticks": sum(r["too_close_ticks"] for r in runs),
+        "too_close_by_cause": added("too_close_by_cause"),
+        "too_close_by_sensor": added("too_close_by_sensor"),
     }
