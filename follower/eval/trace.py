@@ -28,13 +28,13 @@ from follower.behaviors import keys
 from follower.errors import ConfigError
 from follower.eval.identity import ABSENT, MAX_GAP_S, RIGHT, WRONG, classify, truth_boxes
 from follower.eval.motion import too_close
-from follower.types import LASERS, laser_segment_angles
+from follower.control.safety import LASER_RAYS_HALF_SPAN
+from follower.types import LASERS
 
 TRACE_FILE = "trace.jsonl"
 CONTEXT_S = 3.0  # how far before an episode its cause is looked for
 WALKING_AT_MPS = 0.1  # a person closing on the base faster than this walked at it
 COMMANDED_MPS = 0.02  # a command closing on them faster than this drove at them (else the base was braking)
-_RAYS_HALF_SPAN = float(abs(laser_segment_angles()).max())  # a laser's outermost rays either side of its axis
 
 
 class TraceLog:
@@ -164,6 +164,11 @@ def episodes(rows: list[dict[str, Any]]) -> list[TracedEpisode]:
     return out
 
 
+def _ran(row: dict[str, Any]) -> list[str]:
+    """The leaves a trace row shows running or succeeding, in tick order."""
+    return [k for k, v in row["leaves"].items() if v in ("R", "S")]
+
+
 def _begin(rows: list[dict[str, Any]], i: int, root: str | None) -> TracedEpisode:
     r = rows[i]
     t0 = r["t"]
@@ -198,7 +203,7 @@ def _begin(rows: list[dict[str, Any]], i: int, root: str | None) -> TracedEpisod
     return TracedEpisode(
         t_start=t0, t_end=t0, ticks=1, people=[r["covers"]], cause=cause, root=root or cause, event=event,
         before=">".join(reversed(labels)) or "-",
-        leaves=[k for k, v in r["leaves"].items() if v in ("R", "S")],
+        leaves=_ran(r),
         ambiguity=r["ambiguity"], robot_to_target_m=dist(r["target"]), robot_to_covered_m=dist(r["covers"]),
     )
 
@@ -224,7 +229,7 @@ class TooClose:
 def _sensor(bx: float, by: float) -> str:
     """Which laser's rays a base-frame place is between (seen from the laser), else a gap or behind."""
     for name, (ox, oy, _z, yaw) in LASERS.items():
-        if abs((math.atan2(by - oy, bx - ox) - yaw + math.pi) % (2 * math.pi) - math.pi) <= _RAYS_HALF_SPAN:
+        if abs((math.atan2(by - oy, bx - ox) - yaw + math.pi) % (2 * math.pi) - math.pi) <= LASER_RAYS_HALF_SPAN:
             return f"{name.lower()} laser"
     return "behind" if bx < 0.0 else "gap"
 
@@ -241,7 +246,7 @@ def too_close_ticks(rows: list[dict[str, Any]]) -> list[TooClose]:
         c, s = math.cos(th), math.sin(th)
         people = {p[0]: (p[1], p[2]) for p in r["people"]}
         cam = {covers for _tid, covers in r["tracks"]}
-        ran = [k for k, v in r["leaves"].items() if v in ("R", "S")]
+        ran = _ran(r)
         for pid, gap, v, vp in r["too_close"]:
             if pid not in people:
                 continue
