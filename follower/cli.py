@@ -345,7 +345,7 @@ def train_policy_cmd(
     steps: Annotated[Optional[int], typer.Option(help="Environment steps (default: the tuned budget).")] = None,
     seed: SeedOpt = 0,
     out: Annotated[Path, typer.Option("--out", help="Where to write the ONNX policy (+ .pt, curve PNG, .json).")] = Path("models/policy.onnx"),
-    design: Annotated[Optional[str], typer.Option(help="Env / action design (follower.training.policy.DESIGNS): facing = the base's yaw on a heading law towards the person, sideways speed bounded, visible-box observation. Default: the paper's MDP.")] = None,
+    design: Annotated[Optional[str], typer.Option(help="Env / action design (follower.training.policy.DESIGNS): facing = the base's yaw on a heading law towards the person, no sideways speed, visible-box observation; gaze (the committed policy) = facing with the head's yaw on the proportional's law too. Default: the paper's MDP.")] = None,
 ) -> None:
     """Train the PPO following policy on the batched kinematic simulation."""
     from follower.training.policy import train_policy  # lazy: per command

@@ -148,6 +148,9 @@ class TrackerConfig(_Section):
     clothes_colour: bool = True
     clothes_margin: float = Field(1.5, gt=0.0, le=100.0)
     clothes_veto: float = Field(4.0, gt=0.0, le=100.0)
+    # a look-alike contest's member farther than someone seen, on their bearing, is hidden by them,
+    # not parted from them (Contest.hidden_near; measured, not the default: README)
+    contest_shadow: bool = False
 
 
 class PoseConfig(_Section):

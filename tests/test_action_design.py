@@ -1,4 +1,4 @@
-"""Issue #15's action design (heading law, lateral bound): env and exported actor agree, off by default."""
+"""Issue #15's action design (heading law, lateral bound, the head's laws): env and exported actor agree, off by default."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from follower.training.kinematic_env import (
     shaping_config,
 )
 
-DESIGN = {"heading_gain": 2.0, "heading_authority": 0.3, "lateral_bound": (0.3, 0.05), "pitch_gain": 0.5, "pitch_authority": 0.05}
+DESIGN = {"heading_gain": 2.0, "heading_authority": 0.3, "lateral_bound": (0.3, 0.05), "pitch_gain": 0.5, "pitch_authority": 0.05,
+          "head_gain": 0.6, "head_authority": 0.1}
 
 
 def test_defaults_leave_actions_alone() -> None:
@@ -42,6 +43,26 @@ def test_lateral_bound_and_heading_law_hold() -> None:
     o[0, 6] = 0.4
     a = shape_actions(o, np.zeros((1, 5)), shaping_config(p))
     assert a[0, 2] > 0.0
+
+
+def test_head_law_keeps_the_camera_on_the_person_whatever_the_policy_says() -> None:
+    """The head yaw follows the proportional controller's law; the policy moves it by at most
+    ``head_authority`` rad. 1038: a learned head yaw turned 40 deg away from a person 0.7 m in
+    front who was backing the base up, and lost them."""
+    p = FollowEnvParams.from_profile(None, randomize=False, **DESIGN)
+    cfg = shaping_config(p)
+    o = np.zeros((3, 8))
+    o[:, 0] = [0.5, -0.5, 0.0]  # right of the image centre, left of it, centred
+    o[:, 6] = -0.3  # head turned 0.3 rad right
+    for policy in (-1.0, 0.0, 1.0):
+        a = shape_actions(o, np.full((3, 5), policy), cfg)
+        cmd = apply_action(o[:, 3:8], a, LimitsConfig(), p.dt)
+        want = o[:, 6] - 0.6 * np.arctan(o[:, 0] * cfg["tan_h"]) + 0.1 * policy
+        step = min(cfg["scale_yaw"], LimitsConfig().head_speed * p.dt)
+        np.testing.assert_allclose(cmd[:, 3], o[:, 6] + np.clip(want - o[:, 6], -step, step), atol=1e-9)
+    # a person at the image's right edge: the head turns right (negative yaw) even against the policy
+    a = shape_actions(o[:1] * 0 + np.array([[1.0, 0, 0, 0, 0, 0, 0.0, 0]]), np.full((1, 5), 1.0), cfg)
+    assert a[0, 3] < 0.0
 
 
 def test_exported_actor_applies_the_same_design(tmp_path: Path) -> None:
@@ -79,10 +100,11 @@ def test_committed_policy_faces_the_person_in_the_kinematic_env() -> None:
 
     path = Path(__file__).resolve().parent.parent / "models" / "policy.onnx"
     meta = path.with_suffix(".json")
-    if not path.exists() or not meta.exists() or json.loads(meta.read_text()).get("design") != "facing":
-        pytest.skip("the committed policy was not trained with --design facing")
+    design = json.loads(meta.read_text()).get("design") if meta.exists() else None
+    if not path.exists() or design not in ("facing", "gaze"):
+        pytest.skip("the committed policy was not trained with --design facing or gaze")
     ctl = PPOController(path)
-    env = BatchedFollowVecEnv(4, 123, params=exported_params("facing"))
+    env = BatchedFollowVecEnv(4, 123, params=exported_params(design))
     obs = env.reset()
     bearings, lateral = [], []
     for _ in range(600):

@@ -164,7 +164,7 @@ def test_velocities_and_head_respect_limits() -> None:
 def test_ppo_controller_missing_or_broken_model(tmp_path: Path) -> None:
     from follower.control.ppo import PPOController
 
-    with pytest.raises(ModelFileError, match="follower train policy --seed 0 --design facing --out models/policy.onnx"):
+    with pytest.raises(ModelFileError, match="follower train policy --seed 0 --design gaze --out models/policy.onnx"):
         PPOController(tmp_path / "nope.onnx")
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"not an onnx file")

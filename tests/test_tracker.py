@@ -1180,7 +1180,8 @@ _STOPS_IN_FRONT_GAP = pytest.mark.xfail(strict=True, reason=(
     pytest.param(0.38, 1.3, 0.25, 1, 1.9, 0, marks=_STOPS_IN_FRONT_GAP),
     pytest.param(0.38, 1.3, 0.2, 1, 1.9, 3, marks=_STOPS_IN_FRONT_GAP),
     (0.38, 1.3, 0.25, 1, 1.2, 2),
-    # it stood 0.8 s in front, then walked on before the target showed
+    # it stood 0.8 s in front, then walked on before the target showed (holds with
+    # tracker.contest_shadow: a member farther on the bearing of someone seen is hidden by them)
     pytest.param(0.15, 2.3, 0.25, 1, 1.2, 5, marks=_STOPS_IN_FRONT_GAP),
     pytest.param(0.15, 2.3, 0.4, 1, 0.6, 6, marks=_STOPS_IN_FRONT_GAP),
     (-0.1, 1.8, 0.3, -1, 0.9, 1),
@@ -1278,3 +1279,65 @@ def test_a_sliver_box_inside_the_targets_is_no_look_alike(seed, monkeypatch):
     missing, trk = _sliver_scene(seed)
     assert any(e.kind == "contest" for e in trk.events), "the scene does not test the rule"
     assert missing, "the scene does not test the rule"
+
+
+def _hidden_behind_a_weaver_scene(n: int = 100):
+    # the target stands 1.6 m off, then (frame 25 on) walks straight away at 0.6 m/s; a look-alike
+    # in its clothes crosses in front of it while it stands (the contest: the target's motion then
+    # says "standing there"), turns back and stops on the target's bearing 1.5 m off, exactly where
+    # the target stood, hiding it as it walks on behind (frames 44-72), then walks out of view
+    tgt = [(0.0, 1.6)] * 25 + linear(0.0, 0.0, 1.6 + 0.04, 1.6 + 0.04 * (n - 25), n - 25)
+    alike = ([None] * 10 + linear(0.4, -0.45, 1.5, 1.5, 22) + linear(-0.45, 0.0, 1.5, 1.5, 12)
+             + [(0.0, 1.5)] * 28 + linear(0.0, 0.6, 1.5, 1.5, 14) + [None] * (n - 86))
+    return [Person(GREEN, YELLOW, tgt), Person(GREEN, YELLOW, alike)], n
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_look_alike_standing_in_front_of_the_target_it_hides_is_not_given_its_place(seed):
+    """1045: a look-alike weaving in front of the walking target hid it, 0.93 m farther on the
+    same bearing; the target's last sighting was just beyond ``PARTED_M`` of the look-alike, so
+    the two counted as parted, and the look-alike, standing where the target's walk before the
+    contest led, was given the target's track (384 wrong-person ticks). With
+    ``tracker.contest_shadow`` someone farther on a bearing within the silhouette of the person
+    seen is hidden by them, not gone; without it (the default: measured worse in the closed loop,
+    README) the same scene hands the look-alike the target's id."""
+    people, n = _hidden_behind_a_weaver_scene()
+
+    def lock_target(k, trk, ids):
+        if k == 3:
+            trk.lock(ids[0])
+
+    def taken(hist, tid):
+        return [k for k in range(n) if hist[k].get(1) == tid]
+
+    shadow = Tracker(TrackerConfig(embedder="histogram", contest_shadow=True), HistogramEmbedder(), CAM)
+    hist, _trk = run(people, n, with_xy=True, on_frame=lock_target, seed=seed, tracker=shadow)
+    tid = hist[3][0]
+    assert any(1 in hist[k] for k in range(12, 30)), "the look-alike was never tracked"
+    assert sum(0 not in hist[k] for k in range(44, 72)) >= 20, "the scene should hide the target behind the look-alike"
+    assert not taken(hist, tid), f"the look-alike took the target's track at frames {taken(hist, tid)}"
+    if seed == 0:  # (on the other seeds the target's own track is lost at the crossing and the contest stays unsure)
+        hist, _ = run(people, n, with_xy=True, on_frame=lock_target, seed=seed)
+        assert taken(hist, hist[3][0]), "without the shadow the look-alike should take the target's track"
+
+
+def test_a_contest_member_in_the_shadow_of_someone_seen_is_hidden_not_gone():
+    """Contest.hidden_near with 1045's numbers (odometry frame, camera at (2.12, 1.45)): the
+    target, last seen 0.4 s before walking away at 0.42 m/s, is 0.935 m from the look-alike seen
+    now (just beyond ``PARTED_M``) but on its bearing to within a degree, farther: hidden. Off
+    that bearing, or nearer the camera than the one seen, it is not."""
+    from follower.perception.target_identity import PARTED_M, Contest, PlanarMotion
+
+    c = Contest.start(23.0, PlanarMotion(), 12, {14: PlanarMotion()})
+    c.last[12] = (25.0, np.array([4.24, 1.08]), np.array([0.42, -0.02]))
+    seen = {14: (3.49, 1.24)}
+    origin = np.array([2.12, 1.45])
+    p = c.last[12][1] + 0.4 * c.last[12][2]
+    assert float(np.hypot(*(p - np.array(seen[14])))) > PARTED_M
+    assert not c.hidden_near(25.4, seen, 1.0)
+    assert c.hidden_near(25.4, seen, 1.0, origin)
+    assert c.hidden_near(27.0, seen, 1.0, origin)  # still walking on behind them, 2 s later
+    c.last[12] = (25.0, np.array([4.24, 2.3]), np.zeros(2))  # off their bearing by 31 deg
+    assert not c.hidden_near(25.4, seen, 1.0, origin)
+    c.last[12] = (25.0, np.array([2.55, 1.4]), np.zeros(2))  # on it, but nearer the camera: it would be seen
+    assert not c.hidden_near(25.4, seen, 1.0, origin)

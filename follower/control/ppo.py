@@ -3,9 +3,9 @@
 The ONNX file (made by ``follower train policy``) maps the 8-d observation to the deterministic
 (mean) delta action in [-1, 1]^5; :func:`follower.control.action.apply_action` turns it into an
 absolute command exactly as the training env does. A policy trained with an action design
-(``--design facing``: the base's yaw rate on a heading law towards the person, no sideways speed,
-the head pitch on the proportional's law) carries that design inside the ONNX graph, so nothing
-here changes with it.
+(``--design gaze``: the base's yaw rate on a heading law towards the person, no sideways speed,
+the head's yaw and pitch on the proportional's laws) carries that design inside the ONNX graph, so
+nothing here changes with it.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from follower.control.observation import ACT_DIM, OBS_DIM
 from follower.errors import ModelFileError
 from follower.onnx_session import load_session
 
-TRAIN_COMMAND = "follower train policy --seed 0 --design facing --out models/policy.onnx"
+TRAIN_COMMAND = "follower train policy --seed 0 --design gaze --out models/policy.onnx"
 
 
 class PPOController(Controller):

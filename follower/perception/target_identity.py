@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from follower.config import TrackerConfig
+from follower.geometry import BODY_HALF_DEPTH
 
 
 @dataclass(frozen=True)
@@ -425,6 +426,7 @@ class LossEpisode:
 
 CONTEST_M = 0.7  # a look-alike whose box overlaps the target's, this near it (m), makes a contest
 PARTED_M = 0.9  # ... that lasts until everyone involved is this far apart and no boxes overlap
+SHADOW_HALF_WIDTH_M = 0.22  # half a person's width, arms in: someone farther on a bearing within it is hidden by them
 CONTEST_PREDICT_S = 2.0  # how far ahead the motions before the contest are carried
 CONTEST_MARGIN_M = 0.35  # the target's heir is this much nearer its prediction than anyone else ...
 CONTEST_DRIFT_MPS = 0.3  # ... plus this per second since the contest began: how far a walk may depart
@@ -462,17 +464,34 @@ class Contest:
         if last is not None:
             self.last[uid] = (last[0], last[1], m.velocity.copy())
 
-    def hidden_near(self, t: float, seen: dict[int, tuple[float, float]], within_s: float) -> bool:
-        """Whether a member seen during the contest but not now, for at most ``within_s``, may be
-        right beside someone seen now (within ``PARTED_M`` of where its motion carried it): hidden
-        behind them, so not parted. 1014: the twin, hidden behind the target for a moment, was
-        taken for gone; when it stepped out beside the target, the target's track took its box."""
+    def hidden_near(self, t: float, seen: dict[int, tuple[float, float]], within_s: float,
+                    origin: np.ndarray | None = None) -> bool:
+        """Whether a member seen during the contest but not now may be hidden by someone seen now,
+        so that the two have not parted: for at most ``within_s``, right beside them (within
+        ``PARTED_M`` of where its motion carried it); with the camera's place ``origin`` known,
+        for up to ``CONTEST_DECIDE_S``, behind them (a body's depth farther at least, on a bearing
+        within their silhouette, ``SHADOW_HALF_WIDTH_M``: someone walking away behind another
+        stays hidden as long as they do; a fragment of a track at the same depth is no one).
+        1014: the twin, hidden behind the target for a moment, was taken for gone; when it
+        stepped out beside the target, the target's track took its box. 1045: a look-alike
+        weaving in front of the walking target hid it 0.93 m behind, on its bearing to within a
+        degree, and was given the target's place (where the target's walk before the contest
+        led): 384 wrong-person ticks."""
         for uid, (t_last, xy, v) in self.last.items():
-            if uid in seen or t - t_last > within_s:
+            if uid in seen or t - t_last > max(within_s, CONTEST_DECIDE_S if origin is not None else 0.0):
                 continue
             p = xy + v * min(max(0.0, t - t_last), CONTEST_PREDICT_S)
-            if any(float(np.hypot(*(np.asarray(s) - p))) < PARTED_M for s in seen.values()):
-                return True
+            for s in seen.values():
+                s = np.asarray(s, dtype=np.float64)
+                if t - t_last <= within_s and float(np.hypot(*(s - p))) < PARTED_M:
+                    return True
+                if origin is not None:
+                    to_s, to_p = s - origin, p - origin
+                    r_s, r_p = float(np.hypot(*to_s)), float(np.hypot(*to_p))
+                    if r_s > 1e-6 and r_p > r_s + 2.0 * BODY_HALF_DEPTH:  # a body's depth behind them at least
+                        off = abs(float(np.arctan2(to_s[0] * to_p[1] - to_s[1] * to_p[0], to_s @ to_p)))
+                        if off < np.arctan2(SHADOW_HALF_WIDTH_M, r_s):
+                            return True
         return False
 
     @staticmethod

@@ -1204,7 +1204,8 @@ class Tracker:
         for m in seen:
             c.saw(m.uid, m.motion)
         together = (not seen or any(self._together(a, b) for a, b in itertools.combinations(seen, 2))
-                    or c.hidden_near(fr.t, {m.uid: m.det_xy for m in seen if m.det_xy is not None}, self.cfg.coast_s))
+                    or c.hidden_near(fr.t, {m.uid: m.det_xy for m in seen if m.det_xy is not None}, self.cfg.coast_s,
+                                     self._origin if self.cfg.contest_shadow else None))
         if together and fr.t - c.t0 <= CONTEST_MAX_S:
             c.parted_t = None
             self._set_ambiguity(fr.t, fr.t, max(2, len(seen)), "a look-alike overlaps the target: waiting for them to part")

@@ -89,6 +89,12 @@ class FollowEnvParams:
     lateral_bound: tuple[float, float] | None = None
     pitch_gain: float = 0.0
     pitch_authority: float = 0.0
+    # head_gain > 0: the head yaw follows yaw + head_gain * (the person's bearing in the image),
+    # the proportional controller's law, plus a[3] * head_authority rad: the camera stays on the
+    # person whatever the base does (a learned head yaw turned away from a person backing the base
+    # up at 0.7 m, generated layout 1038, and lost them)
+    head_gain: float = 0.0
+    head_authority: float = 0.0
     # the person
     person_height: tuple[float, float] = (1.5, 1.9)
     centre_fraction: float = 0.52
@@ -194,7 +200,7 @@ def reward_and_termination(
 
 def shaping_config(p: FollowEnvParams) -> dict[str, float] | None:
     """The action design's numbers (see :func:`shape_actions`), or None when it is off."""
-    if p.heading_gain <= 0.0 and p.lateral_bound is None and p.pitch_gain <= 0.0:
+    if p.heading_gain <= 0.0 and p.lateral_bound is None and p.pitch_gain <= 0.0 and p.head_gain <= 0.0:
         return None
     lim = p.limits
     step = np.minimum(ACTION_SCALE, np.array([lim.max_acc, lim.max_acc, lim.max_acc_theta, lim.head_speed, lim.head_speed]) * p.dt)
@@ -219,6 +225,11 @@ def shaping_config(p: FollowEnvParams) -> dict[str, float] | None:
         "scale_pitch": float(ACTION_SCALE[4]),
         "pitch_min": float(lim.head_pitch_min),
         "pitch_max": float(lim.head_pitch_max),
+        "head_gain": float(p.head_gain),
+        "head_authority": float(p.head_authority),
+        "scale_yaw": float(ACTION_SCALE[3]),
+        "yaw_min": float(lim.head_yaw_min),
+        "yaw_max": float(lim.head_yaw_max),
     }
 
 
@@ -248,6 +259,10 @@ def shape_actions(obs: np.ndarray, actions: np.ndarray, cfg: dict[str, float] | 
         target = o[:, 7] + cfg["pitch_gain"] * np.arctan(o[:, 1] * cfg["tan_v"]) + cfg["pitch_authority"] * a[:, 4]
         target = np.clip(target, cfg["pitch_min"], cfg["pitch_max"])
         a[:, 4] = np.clip((target - o[:, 7]) / cfg["scale_pitch"], -1.0, 1.0)
+    if cfg.get("head_gain", 0.0) > 0.0:
+        target = o[:, 6] - cfg["head_gain"] * np.arctan(o[:, 0] * cfg["tan_h"]) + cfg["head_authority"] * a[:, 3]
+        target = np.clip(target, cfg["yaw_min"], cfg["yaw_max"])
+        a[:, 3] = np.clip((target - o[:, 6]) / cfg["scale_yaw"], -1.0, 1.0)
     return a
 
 

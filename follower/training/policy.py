@@ -50,8 +50,13 @@ N_ENVS = 64
 # most 0.3 rad/s), no sideways speed (|vy| <= 0), and the head pitch on the proportional
 # controller's law: the policy keeps vx and the head yaw, and faces the person. (|vy| <= 0.2 |vx| +
 # 0.05 m/s, gain 2.0, pinned the base on scenario 3's door jamb; vy = 0 did not.)
+# "gaze" (the committed policy): "facing" with the head yaw on the proportional's law too (k_head
+# 0.6; the policy adds at most 0.1 rad): the learned head yaw turned away from a person walking
+# back at the base and lost them (generated layouts 1000, 1030, 1038); the policy keeps vx.
 DESIGNS: dict[str, dict[str, Any]] = {
     "facing": dict(visible_box=True, heading_gain=1.8, heading_authority=0.3, lateral_bound=(0.0, 0.0), pitch_gain=0.5),
+    "gaze": dict(visible_box=True, heading_gain=1.8, heading_authority=0.3, lateral_bound=(0.0, 0.0), pitch_gain=0.5,
+                 head_gain=0.6, head_authority=0.1),
 }
 
 
@@ -70,7 +75,8 @@ def exported_params(design: str | None) -> FollowEnvParams | None:
     p = design_params(design)
     if p is None:
         return None
-    return replace(p, heading_gain=0.0, heading_authority=0.0, lateral_bound=None, pitch_gain=0.0, pitch_authority=0.0)
+    return replace(p, heading_gain=0.0, heading_authority=0.0, lateral_bound=None, pitch_gain=0.0, pitch_authority=0.0,
+                   head_gain=0.0, head_authority=0.0)
 
 
 def evaluate(
@@ -156,6 +162,10 @@ def _build_actor(hidden: tuple[int, ...] = HIDDEN, shaping: dict[str, float] | N
                 target = obs[..., 7] + c["pitch_gain"] * torch.atan(obs[..., 1] * c["tan_v"]) + c["pitch_authority"] * cols[4]
                 target = torch.clamp(target, c["pitch_min"], c["pitch_max"])
                 cols[4] = torch.clamp((target - obs[..., 7]) / c["scale_pitch"], -1.0, 1.0)
+            if c.get("head_gain", 0.0) > 0.0:
+                target = obs[..., 6] - c["head_gain"] * torch.atan(obs[..., 0] * c["tan_h"]) + c["head_authority"] * cols[3]
+                target = torch.clamp(target, c["yaw_min"], c["yaw_max"])
+                cols[3] = torch.clamp((target - obs[..., 6]) / c["scale_yaw"], -1.0, 1.0)
             return torch.stack(cols, dim=-1)
 
     return Actor()
