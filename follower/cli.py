@@ -528,12 +528,14 @@ def eval_suite_cmd(
     profile: ProfileOpt = "sim",
     set_: SetOpt = None,
     trace: TraceOpt = False,
+    jobs: Annotated[int, typer.Option(help="Layouts run at once, each in its own process (the same figures as one after another: "
+                                           "a run depends on its layout's seed alone). About one per CPU core.")] = 1,
 ) -> None:
     """Following in generated layouts: metrics.json (completed_rate, in_range_median/p10, wall_contacts,
     person distance, wrong person, stuck, recoveries, bearing, lateral share), table.md, thumbnails.png."""
     from follower.eval.suite import eval_suite  # lazy: per command
 
-    m = eval_suite(scenarios, seed, controller, out, _profile(profile, set_), max_sim_s=max_sim_s, trace=trace)
+    m = eval_suite(scenarios, seed, controller, out, _profile(profile, set_), max_sim_s=max_sim_s, trace=trace, jobs=jobs)
     _print_metrics(m, ("scenarios", "completed_rate", "in_range_median", "in_range_p10", "error_median_m", "wall_contacts",
                        "min_person_distance_m", "person_distance_violations", "wrong_person_ticks", "stuck_episodes", "recoveries",
                        "mean_abs_base_bearing_deg", "lateral_fraction"), out)

@@ -120,6 +120,33 @@ def test_eval_suite_writes_its_metrics_and_sheet(tmp_path):
     assert m["per_scenario"][0]["layout_seed"] == 3
 
 
+def test_a_parallel_eval_suite_gives_the_figures_of_a_sequential_one(tmp_path):
+    """``jobs=2`` runs each layout in its own process; the rows come back in seed order and equal
+    the one-after-another suite's, figure for figure (a run depends on its layout's seed alone)."""
+    import json
+
+    from follower.config import load_profile
+    from follower.eval.suite import eval_suite
+
+    prof = load_profile("sim", ["perception=oracle"])
+    one = eval_suite(3, 3, "proportional", tmp_path / "one", prof, max_sim_s=3.0, progress=False)
+    two = eval_suite(3, 3, "proportional", tmp_path / "two", prof, max_sim_s=3.0, progress=False, jobs=2)
+    assert [r["layout_seed"] for r in two["per_scenario"]] == [3, 4, 5]
+    assert two == one and json.loads((tmp_path / "two" / "metrics.json").read_text()) == one
+    assert (tmp_path / "two" / "table.md").read_text() == (tmp_path / "one" / "table.md").read_text()
+    assert all((tmp_path / "two" / "runs" / f"layout_{s}" / "metrics.json").exists() for s in (3, 4, 5))
+    assert (tmp_path / "two" / "thumbnails.png").stat().st_size > 1000
+
+
+def test_eval_suite_refuses_no_jobs(tmp_path):
+    from follower.config import load_profile
+    from follower.errors import ConfigError
+    from follower.eval.suite import eval_suite
+
+    with pytest.raises(ConfigError, match="--jobs must be at least 1"):
+        eval_suite(2, 3, "proportional", tmp_path, load_profile("sim"), jobs=0)
+
+
 def test_eval_suite_stopped_part_way_keeps_the_layouts_it_ran(tmp_path, monkeypatch):
     """metrics.json, table.md and the thumbnails are written after every layout (metrics marked
     partial): a suite that dies on its second layout still has the first one's figures."""

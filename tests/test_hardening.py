@@ -163,6 +163,49 @@ def test_sigterm_during_eval_suite_stops_the_whole_suite(tmp_path):
     assert not (out / "runs" / "layout_6").exists() and not (out / "metrics.json").exists()
 
 
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(d.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+def test_sigterm_during_a_parallel_eval_suite_stops_every_run(tmp_path):
+    """``--jobs 2``: a SIGTERM to the suite stops both runs in their worker processes (none is left
+    running on), exits 143 with one line, and writes no figures for runs that did not end."""
+    out = tmp_path / "suite"
+    p = subprocess.Popen([FOLLOWER, "eval", "suite", "--scenarios", "3", "--seed", "5", "--controller", "proportional",
+                          "--jobs", "2", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 180
+        while not all((out / "runs" / f"layout_{s}").exists() for s in (5, 6)) and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.05)
+        time.sleep(2.0)  # into the runs' ticks
+        workers = _children(p.pid)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert len(workers) >= 2, workers  # the two runs, each in its own process
+    assert p.returncode == 143, (p.returncode, err[-2000:])
+    line = one_error_line(err)
+    assert "SIGTERM" in line and "Traceback" not in err, err[-2000:]
+    time.sleep(0.5)
+    assert not [w for w in workers if Path(f"/proc/{w}").exists() and "Z" not in Path(f"/proc/{w}/stat").read_text().split(")")[-1][:3]]
+    assert not (out / "runs" / "layout_7").exists() and not (out / "metrics.json").exists()
+
+
 def test_ctrl_c_while_running_exits_130_with_what_was_measured(tmp_path):
     m = tmp_path / "m.json"
     p = subprocess.Popen([FOLLOWER, *FAST_RUN, "--duration", "600", "--metrics-out", str(m)], stdout=subprocess.PIPE,

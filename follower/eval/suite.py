@@ -21,22 +21,47 @@ controller, safety layer) with a :class:`SuiteLog` hook that adds, per run:
 ``in_range_p10``, sums and worst cases of the above, ``wrong_person_ticks`` from the run
 metrics' identity-by-truth log) and a per-scenario table (also ``table.md``); ``thumbnails.png``
 is a sheet of each run's map and trajectories.
+
+``jobs`` > 1 runs that many layouts at once, each in a process of its own (``spawn``: a fresh
+interpreter, no simulator or model state shared), and gives the same figures as one after another:
+a layout's run depends on its seed alone. Rows are kept in seed order whatever order the runs end
+in. A signal or an error in any run stops the whole suite: the other runs are stopped (their base
+commands ended by their own run loops), and what had ended is kept, as in the sequential suite.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import multiprocessing as mp
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from follower.config import Profile
-from follower.errors import ConfigError
+from follower import errors
+from follower.errors import ConfigError, FollowerError, Interrupted, one_line
 from follower.eval.follow import MAX_SIM_S, eval_follow
 from follower.eval.motion import SuiteLog
+from follower.progress import ProgressBar
 from follower.sim.generate import write
+
+WORKER_GONE_S = 5.0  # a worker that ended without a result, this long ago, has died (not just still flushing it)
+STOP_S = 15.0  # a stopped worker gets this long to end its run (its loop stops the base) before it is killed
+
+
+@dataclass
+class Thumb:
+    """What the sheet needs of one run: the walls and the trajectories (robot x, y, target x, y)."""
+
+    segments: np.ndarray | None
+    traj: list[tuple[float, float, float, float]] = field(default_factory=list)
 
 
 def _agg(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -79,31 +104,137 @@ def eval_suite(
     max_sim_s: float | None = None,
     progress: bool = True,
     trace: bool = False,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     if scenarios < 1:
         raise ConfigError(f"--scenarios must be at least 1, got {scenarios}")
     if controller not in ("ppo", "proportional"):
         raise ConfigError(f"--controller must be ppo or proportional, got '{controller}'")
+    if jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1, got {jobs}")
     out = Path(out)
     (out / "layouts").mkdir(parents=True, exist_ok=True)
+    seeds = [seed + i for i in range(scenarios)]
     rows: list[dict[str, Any]] = []
-    logs: list[SuiteLog] = []
+    thumbs: list[Thumb] = []
+    result: dict[str, Any] = {}
+
+    def keep(row: dict[str, Any], thumb: Thumb) -> None:
+        nonlocal result
+        at = sum(r["layout_seed"] < row["layout_seed"] for r in rows)  # seed order, whatever order the runs end in
+        rows.insert(at, row)
+        thumbs.insert(at, thumb)
+        # after every layout, so that a long suite stopped part-way keeps what it measured
+        result = _write_result(out, controller, profile, seed, rows, partial=len(rows) < scenarios)
+
     try:
-        for i in range(scenarios):
-            s = seed + i
-            layout = out / "layouts" / f"layout_{s}.yaml"
-            gen = write(s, layout, max_target_speed=profile.limits.max_vx)["generator"]
-            log = SuiteLog(profile)
-            r = eval_follow(str(layout), controller, s, out / "runs" / f"layout_{s}", profile, max_sim_s=max_sim_s or MAX_SIM_S,
-                            progress=progress, hooks=[log], trace=trace)
-            rows.append({"layout_seed": s, "kind": gen["kind"], **r})
-            logs.append(log)
-            # after every layout, so that a long suite stopped part-way keeps what it measured
-            result = _write_result(out, controller, profile, seed, rows, partial=i + 1 < scenarios)
+        if jobs == 1 or scenarios == 1:
+            for s in seeds:
+                keep(*run_layout(s, controller, out, profile, max_sim_s, trace, progress))
+        else:
+            with ProgressBar(progress, f"eval suite: {controller}, {scenarios} layouts, {min(jobs, scenarios)} at once", scenarios) as bar:
+                def done(row: dict[str, Any], thumb: Thumb) -> None:
+                    keep(row, thumb)
+                    bar.advance(info=f"layout {row['layout_seed']}: in range {row.get('in_range_fraction', 0):.2f}")
+
+                _run_parallel(seeds, min(jobs, scenarios), (controller, out, profile, max_sim_s, trace), done)
     finally:  # the sheet once, at the end or when the suite stops part-way
         if rows:
-            plot_thumbnails(logs, rows, out / "thumbnails.png", f"eval suite: {controller}, seeds {seed}..{rows[-1]['layout_seed']}")
+            plot_thumbnails(thumbs, rows, out / "thumbnails.png", f"eval suite: {controller}, seeds {rows[0]['layout_seed']}..{rows[-1]['layout_seed']}")
     return result
+
+
+def run_layout(s: int, controller: str, out: Path, profile: Profile, max_sim_s: float | None, trace: bool,
+               progress: bool = False) -> tuple[dict[str, Any], Thumb]:
+    """Generate layout ``s`` and run it (``out/layouts``, ``out/runs``): its table row and thumbnail."""
+    layout = out / "layouts" / f"layout_{s}.yaml"
+    gen = write(s, layout, max_target_speed=profile.limits.max_vx)["generator"]
+    log = SuiteLog(profile)
+    r = eval_follow(str(layout), controller, s, out / "runs" / f"layout_{s}", profile, max_sim_s=max_sim_s or MAX_SIM_S,
+                    progress=progress, hooks=[log], trace=trace)
+    return {"layout_seed": s, "kind": gen["kind"], **r}, Thumb(log.segments, log.traj)
+
+
+def _worker(s: int, args: tuple[Any, ...], results: Any) -> None:
+    """One layout in a worker process; its row, or what stopped it, goes back on ``results``."""
+    try:
+        results.put((s, "ok", run_layout(s, *args)))
+    except FollowerError as e:  # a user-facing stop (a signal, a bad model file): the same error in the parent
+        results.put((s, "error", (type(e).__name__, str(e), getattr(e, "exit_code", 1))))
+    except BaseException as e:  # noqa: BLE001 - a bug, or a signal outside the run loop: reported, not lost
+        results.put((s, "crash", f"{type(e).__name__}: {one_line(e)}"))
+
+
+def _error_from(s: int, kind: str, payload: Any) -> Exception:
+    """The parent's exception for a worker's report."""
+    if kind == "error":
+        name, message, code = payload
+        if name == "Interrupted":
+            return Interrupted(message, int(code) - 128)
+        cls = getattr(errors, name, FollowerError)
+        return cls(f"layout {s}: {message}") if isinstance(cls, type) and issubclass(cls, FollowerError) else FollowerError(message)
+    return RuntimeError(f"layout {s}: {payload}")
+
+
+class _Stop(Exception):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_stop(signum: int, frame: Any) -> None:  # noqa: ARG001 - signal handler signature
+    raise _Stop(signum)
+
+
+def _run_parallel(seeds: list[int], jobs: int, args: tuple[Any, ...], done: Callable[[dict[str, Any], Thumb], None]) -> None:
+    """Run the layouts ``seeds``, ``jobs`` at a time, each in its own process; ``done(row, thumb)``
+    in the parent as each ends. Any run's error, or a signal here, stops the others."""
+    ctx = mp.get_context("spawn")
+    results = ctx.Queue()
+    todo = list(seeds)
+    running: dict[int, Any] = {}
+    ended_at: dict[int, float] = {}  # when a worker was first seen ended with no result read yet
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():  # a signal here stops every run, not this loop alone
+        handlers = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while todo or running:
+            while todo and len(running) < jobs:
+                s = todo.pop(0)
+                p = ctx.Process(target=_worker, args=(s, args, results), name=f"follower-suite-{s}")
+                p.start()
+                running[s] = p
+            try:
+                s, kind, payload = results.get(timeout=0.5)
+            except queue.Empty:
+                now = time.monotonic()
+                for s, p in running.items():
+                    if p.exitcode is not None and now - ended_at.setdefault(s, now) > WORKER_GONE_S:
+                        raise RuntimeError(f"layout {s}: its process ended (exit code {p.exitcode}) without a result")
+                continue
+            running.pop(s).join(timeout=STOP_S)
+            if kind != "ok":
+                raise _error_from(s, kind, payload)
+            done(*payload)
+    except _Stop as e:
+        name = signal.Signals(e.signum).name
+        raise Interrupted(f"stopped by {name}: the {len(running)} layout(s) running were stopped, nothing written for them; "
+                          f"the layouts that had ended are kept", e.signum) from None
+    finally:
+        for sig in handlers:  # a second Ctrl-C must not cut the stopping of the runs short
+            signal.signal(sig, signal.SIG_IGN)
+        for p in running.values():  # SIGTERM: each run loop stops its base and ends
+            if p.is_alive():
+                p.terminate()
+        deadline = time.monotonic() + STOP_S
+        for p in running.values():
+            p.join(timeout=max(0.1, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5.0)
+        results.close()
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
 
 
 def _write_result(out: Path, controller: str, profile: Profile, seed: int, rows: list[dict[str, Any]], partial: bool) -> dict[str, Any]:
@@ -128,7 +259,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_thumbnails(logs: list[SuiteLog], rows: list[dict[str, Any]], path: Path, title: str) -> None:
+def plot_thumbnails(logs: list[Thumb], rows: list[dict[str, Any]], path: Path, title: str) -> None:
     import matplotlib  # lazy: heavy, only for the plot
 
     matplotlib.use("Agg")
