@@ -521,7 +521,9 @@ def test_two_late_look_alikes_after_a_look_around_are_an_ambiguity_not_a_choice(
     "negatives (seen from farther), is chosen by the look around (1005, 1010 on trajectories a change of "
     "the moving-echo test led to). Asking instead while such a twin is out of view was measured and dropped: "
     "on 12 of the 14 look-alike layouts it changed 3, wrong-person ticks 198 -> 270 (1014: the head-touch answer "
-    "took the twin, who walked in front of the helper as it touched; README)"))
+    "took the twin, who walked in front of the helper as it touched; README); measured again with the gaze policy "
+    "(a twin counted only while fewer look-alikes are in view than were seen at once): 1014 228 -> 473 (the look "
+    "around's wrong choice at 108.9 s avoided, then the target's own track drifted onto the twin at 176.6 s)"))
 def test_after_a_twin_was_seen_beside_the_target_the_look_around_asks_instead_of_choosing(monkeypatch):
     """1005, 1010: a twin in the target's clothes was seen beside it, then both left the view; after
     the loss one person in those clothes is found, alone, late, and (seen nearer than the twin was)
@@ -898,6 +900,32 @@ def test_a_twin_hidden_behind_the_target_is_never_followed(side, seed, hide):
         assert np.hypot(*(np.asarray(tg.xy) - twin_xy)) > 0.3, f"frame {k}: the twin is followed"
     assert all(h.get(0) == tid for h in hist[60:]), "the target did not get its id back once they parted"
     assert trk.target() is not None and trk.target().track_id == tid
+
+
+def test_a_contest_past_its_decision_window_ages_the_ambiguity_while_the_twin_loops_on():
+    """A twin loops round the standing target, never far enough to part: motion decides nothing
+    once ``CONTEST_DECIDE_S`` has passed since the contest began, so the ambiguity is dated from
+    then and ages (the tree asks for the head touch ``recovery.ambiguity_timeout_s`` later)
+    instead of being renewed on every frame they overlap. 1037: held 8-10 s a time, 11 times."""
+    from follower.perception.target_identity import CONTEST_DECIDE_S
+
+    n = 150  # 10 s; the twin walks to and fro behind the target, 0.5 m behind it, 0.4 m either side
+    sweep = linear(0.16, -0.16, 3.0, 3.0, 20) + linear(-0.16, 0.16, 3.0, 3.0, 20)
+    twin: list = [None] * 10 + linear(0.45, 0.16, 3.0, 3.0, 10) + sweep * 4
+    twin += [twin[-1]] * (n - len(twin))
+    people = [Person(RED, BLUE, [(0.0, 2.5)] * n), Person(RED, BLUE, twin)]
+    ages = []
+    hist, trk = run(people, n, with_xy=True, on_frame=lambda k, t, ids: ages.append(
+        (k / FPS, t.ambiguity().since_t if t.ambiguity() is not None else None)))
+    tid = hist[5][0]
+    starts = [e.t for e in trk.events if e.kind == "contest"]
+    assert starts, "the scene makes a contest"
+    t0 = starts[-1]  # (an earlier one may have been decided while the two were still apart enough)
+    assert all(h.get(1) != tid for h in hist), "the twin never gets the target's id"
+    late = [(t, since) for t, since in ages if t > t0 + CONTEST_DECIDE_S + 1.0 and since is not None]
+    assert late, "the target is withheld past the decision window"
+    assert all(since <= t0 + CONTEST_DECIDE_S + 1e-6 for _t, since in late), late[:3]
+    assert late[-1][0] - late[-1][1] > 2.0  # old enough for recovery.ambiguity_timeout_s (2 s) to ask
 
 
 def _forced_negative_test(monkeypatch, frames, result, after=None, first=0):

@@ -81,6 +81,7 @@ from follower.perception.boxes import covered_fraction, iou_matrix
 from follower.perception.clothes import ClothesColour, ColourGallery, clothes_colours
 from follower.perception.reid import Embedder
 from follower.perception.target_identity import (
+    CONTEST_DECIDE_S,
     CONTEST_M,
     CONTEST_MAX_S,
     PARTED_M,
@@ -1206,9 +1207,14 @@ class Tracker:
         together = (not seen or any(self._together(a, b) for a, b in itertools.combinations(seen, 2))
                     or c.hidden_near(fr.t, {m.uid: m.det_xy for m in seen if m.det_xy is not None}, self.cfg.coast_s,
                                      self._origin if self.cfg.contest_shadow else None))
+        # past CONTEST_DECIDE_S the motions decide nothing: the ambiguity runs from then on, and the
+        # robot asks after recovery.ambiguity_timeout_s instead of waiting for a parting that can no
+        # longer tell them apart (1037: a twin looping round the target held the base still 8-10 s
+        # a time, 11 times, while the target walked 5 m off)
+        undecidable = c.t0 + CONTEST_DECIDE_S
         if together and fr.t - c.t0 <= CONTEST_MAX_S:
             c.parted_t = None
-            self._set_ambiguity(fr.t, fr.t, max(2, len(seen)), "a look-alike overlaps the target: waiting for them to part")
+            self._set_ambiguity(fr.t, min(fr.t, undecidable), max(2, len(seen)), "a look-alike overlaps the target: waiting for them to part")
             return
         if c.parted_t is None:
             c.parted_t = fr.t
@@ -1239,7 +1245,7 @@ class Tracker:
             self._contest = None
             self._clear_ambiguity()
             return
-        self._set_ambiguity(fr.t, c.parted_t, max(2, len(seen)), "a look-alike crossed the target: cannot tell who is who")
+        self._set_ambiguity(fr.t, min(c.parted_t, undecidable), max(2, len(seen)), "a look-alike crossed the target: cannot tell who is who")
 
     def _overlaps_alike(self, fr: _Frame, o: _Track, target: _Track) -> bool:
         """Whether ``o`` is someone else (seen beside the target, clearly apart from it: not a
