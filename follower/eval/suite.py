@@ -44,8 +44,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from follower.config import Profile
 from follower import errors
+from follower.config import Profile
 from follower.errors import ConfigError, FollowerError, Interrupted, one_line
 from follower.eval.follow import MAX_SIM_S, eval_follow
 from follower.eval.motion import SuiteLog
@@ -171,8 +171,10 @@ def _error_from(s: int, kind: str, payload: Any) -> Exception:
         name, message, code = payload
         if name == "Interrupted":
             return Interrupted(message, int(code) - 128)
-        cls = getattr(errors, name, FollowerError)
-        return cls(f"layout {s}: {message}") if isinstance(cls, type) and issubclass(cls, FollowerError) else FollowerError(message)
+        cls = getattr(errors, name, None)
+        if not (isinstance(cls, type) and issubclass(cls, FollowerError)):
+            cls = FollowerError
+        return cls(f"layout {s}: {message}")
     return RuntimeError(f"layout {s}: {payload}")
 
 
@@ -259,24 +261,24 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_thumbnails(logs: list[Thumb], rows: list[dict[str, Any]], path: Path, title: str) -> None:
+def plot_thumbnails(thumbs: list[Thumb], rows: list[dict[str, Any]], path: Path, title: str) -> None:
     import matplotlib  # lazy: heavy, only for the plot
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # lazy: after matplotlib.use
 
-    n = len(logs)
+    n = len(thumbs)
     cols = min(5, n)
     rws = int(math.ceil(n / cols))
     fig, axes = plt.subplots(rws, cols, figsize=(3.2 * cols, 3.0 * rws), squeeze=False)
     for ax in axes.ravel()[n:]:
         ax.axis("off")
-    for ax, log, r in zip(axes.ravel(), logs, rows):
-        if log.segments is not None:
-            for x1, y1, x2, y2 in log.segments:
+    for ax, th, r in zip(axes.ravel(), thumbs, rows):
+        if th.segments is not None:
+            for x1, y1, x2, y2 in th.segments:
                 ax.plot([x1, x2], [y1, y2], color="0.25", lw=1.2)
-        if log.traj:
-            t = np.asarray(log.traj)
+        if th.traj:
+            t = np.asarray(th.traj)
             ax.plot(t[:, 2], t[:, 3], color="tab:blue", lw=1.2)
             ax.plot(t[:, 0], t[:, 1], color="tab:red", lw=1.0, ls="--")
             ax.plot(t[0, 0], t[0, 1], "ks", ms=3)
