@@ -53,11 +53,8 @@ N_ENVS = 64
 # "gaze" (the committed policy): "facing" with the head yaw on the proportional's law too (k_head
 # 0.6; the policy adds at most 0.1 rad): the learned head yaw turned away from a person walking
 # back at the base and lost them (generated layouts 1000, 1030, 1038); the policy keeps vx.
-DESIGNS: dict[str, dict[str, Any]] = {
-    "facing": dict(visible_box=True, heading_gain=1.8, heading_authority=0.3, lateral_bound=(0.0, 0.0), pitch_gain=0.5),
-    "gaze": dict(visible_box=True, heading_gain=1.8, heading_authority=0.3, lateral_bound=(0.0, 0.0), pitch_gain=0.5,
-                 head_gain=0.6, head_authority=0.1),
-}
+_FACING: dict[str, Any] = dict(visible_box=True, heading_gain=1.8, heading_authority=0.3, lateral_bound=(0.0, 0.0), pitch_gain=0.5)
+DESIGNS: dict[str, dict[str, Any]] = {"facing": _FACING, "gaze": {**_FACING, "head_gain": 0.6, "head_authority": 0.1}}
 
 
 def design_params(design: str | None) -> FollowEnvParams | None:
