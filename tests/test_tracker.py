@@ -1369,3 +1369,63 @@ def test_a_contest_member_in_the_shadow_of_someone_seen_is_hidden_not_gone():
     assert not c.hidden_near(25.4, seen, 1.0, origin)
     c.last[12] = (25.0, np.array([2.55, 1.4]), np.zeros(2))  # on it, but nearer the camera: it would be seen
     assert not c.hidden_near(25.4, seen, 1.0, origin)
+
+
+
+def _second_track_run(seed: int, second: bool, lateral: float = 0.55) -> list:
+    """The target stands 2.5 m off. Frames 15-39 the detector gives a second box on it too (its
+    upper 70 %, as detectors do on a person half hidden): a second track. Frames 40-45 only that
+    box: the target's own track coasts, the second holds the target. From frame 46 the target's
+    whole box is back (the second track takes it) and a twin stands ``lateral`` m beside it, seen
+    only down to the waist (a close-up or a half-hidden view, looking less like the target's
+    gallery than the target's own box). ``second`` False: no second box, the target gone from
+    frame 40. Per frame, the person the target's id is on."""
+    n = 70
+    look = [None] * 46 + [(float(np.arctan2(lateral, 2.5)), float(np.hypot(lateral, 2.5)))] * (n - 46)
+    people = [Person(RED, BLUE, [(0.0, 2.5)] * n), Person(RED, BLUE, look)]
+    rng = np.random.default_rng(seed)
+    trk = _cnn_tracker()
+    on = []
+    for k in range(n):
+        img, dets, truth = render(people, k, 0.0, rng, None)
+        dets = [replace(d, xy=_odom_xy(people[truth[i]].path[k], rng)) for i, d in enumerate(dets)]
+        owner = dict(truth)
+        ti = next(i for i, p in truth.items() if p == 0)
+        x1, y1, x2, y2 = dets[ti].box
+        upper = replace(dets[ti], box=(x1, y1, x2, y1 + 0.7 * (y2 - y1)))
+        if second and 15 <= k < 40:
+            dets, owner = dets + [upper], {**owner, len(dets): 0}
+        elif second and 40 <= k < 46:
+            dets[ti] = upper
+        elif not second and k >= 40:
+            dets, owner = [d for i, d in enumerate(dets) if i != ti], {i: 1 for i in range(len(dets) - 1)}
+        for i, p in owner.items():
+            if p == 1:  # the twin seen down to the waist
+                b = dets[i].box
+                dets[i] = replace(dets[i], box=(b[0], b[1], b[2], b[1] + 0.7 * (b[3] - b[1])))
+        trk.update(dets, img, k / FPS, EgoMotion(origin=(0.0, 0.0)))
+        tg = trk.target()
+        on.append(None if tg is None else owner.get(next((i for i, d in enumerate(dets) if _iou(tg.box, d.box) > 0.5), -1)))
+    return on
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_lost_target_is_not_taken_back_on_a_twin_while_a_second_track_holds_it(seed):
+    """1036: a twin walked between the robot and the target; the target's track coasted, a second
+    track held the target's own box (gallery distance 0.03) and the lost target's track took the
+    twin's (0.16, within ``reacquire_distance``, as like the gallery as any view on its own). A
+    lost target is taken back only clearly more like the target than what may be a second track
+    on it (seen beside it, never clearly apart): the twin here never gets the target's id."""
+    on = _second_track_run(seed, True)
+    assert on[10] == 0 and on[39] == 0, "the target is followed before the loss"
+    assert all(o is None for o in on[40:46]), "the target's own track is lost while the second holds the target"
+    assert 1 not in on, f"frame {on.index(1)}: the target's id is on the twin"
+
+
+@needs_reid
+def test_without_a_second_track_the_same_twin_view_is_taken_back():
+    """Control for the test above: with nothing in view that may be the target, the same view of
+    the twin passes every re-acquisition test (so the refusal there is the second track's doing)."""
+    on = _second_track_run(0, False)
+    assert on[10] == 0 and 1 in on[46:]

@@ -731,6 +731,10 @@ class Tracker:
                     row[c] = _INF
                 if g is not None:
                     ok.append((g, c))
+        if fr.target_lost and ok and not ratio_ok(min(g for g, _ in ok), self._second_on_target(), self.cfg.candidate_ratio):
+            for _, c in ok:  # not clearly more like the target than what may be a second track on it
+                row[c] = _INF
+            return
         if not fr.target_lost or len(ok) < 2:
             return
         # every detection that passes the identity gates counts for the ratio test, also those
@@ -747,6 +751,21 @@ class Tracker:
         self._note_ambiguity(fr, n_alike, f"{n_alike} candidates, cannot tell")
         for _, c in ok:
             row[c] = _INF
+
+    def _second_on_target(self) -> float:
+        """The gallery distance of the most target-like track that may be a second track on the
+        target itself: confirmed, seen this frame or the last, seen beside the target but never
+        clearly apart from it (someone known to be apart is judged by the negatives instead);
+        ``inf`` if none. A lost target is taken back only clearly more like the target than that.
+        1036: a twin walked between the robot and the target at 0.9 m; the target's track coasted,
+        a second track took the target's own box (gallery distance 0.03) and the lost target's
+        track took the twin's (0.16, within ``reacquire_distance``): followed for 111 ticks."""
+        return min(
+            (self._galleries.target_distance(o.feature) for o in self._tracks
+             if o.track_id != self.target_id and o.state == CONFIRMED and o.time_since_update <= 1
+             and o.coexisted_with_target and not o.apart_from_target and o.feature is not None),
+            default=float("inf"),
+        )
 
     def _match_iou(self, fr: _Frame, matched_tracks: set[int], matched_dets: set[int]) -> list[tuple[int, int]]:
         """5. Stage 2: tentative tracks and tracks missed for one frame vs the rest, on IoU."""
@@ -966,6 +985,10 @@ class Tracker:
         if neg < 0.0:  # not clearly nearer the target than someone seen beside it
             self._note_ambiguity(fr, 1, "1 candidate, as like someone seen beside the target")
             tr.reacquire_streak = 0
+            tr.gallery_distances.clear()
+            return None
+        if not picked and not ratio_ok(g, self._second_on_target(), self.cfg.candidate_ratio):
+            tr.reacquire_streak = 0  # the target may be in view under a second track
             tr.gallery_distances.clear()
             return None
         tr.reacquire_streak += 1
