@@ -1371,7 +1371,6 @@ def test_a_contest_member_in_the_shadow_of_someone_seen_is_hidden_not_gone():
     assert not c.hidden_near(25.4, seen, 1.0, origin)
 
 
-
 def _second_track_run(seed: int, second: bool, lateral: float = 0.55) -> list:
     """The target stands 2.5 m off. Frames 15-39 the detector gives a second box on it too (its
     upper 70 %, as detectors do on a person half hidden): a second track. Frames 40-45 only that
