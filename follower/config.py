@@ -151,6 +151,12 @@ class TrackerConfig(_Section):
     # a look-alike contest's member farther than someone seen, on their bearing, is hidden by them,
     # not parted from them (Contest.hidden_near; measured, not the default: README)
     contest_shadow: bool = False
+    # a whole box in the target's look 0.2 m beside it is someone else, a twin (Tracker._twin_beside;
+    # measured, not the default: more contests, more asking, README)
+    twin_beside: bool = False
+    # a second track on the target, where the lost target can be, is a re-acquisition candidate
+    # (Tracker._second_at_target; measured, not the default: README)
+    second_track_candidates: bool = False
 
 
 class PoseConfig(_Section):
@@ -213,6 +219,10 @@ class RecoveryConfig(_Section):
     # a search taken away by a hold goes on where it was in the same loss, not from the start
     # (RotateSearch; measured, not the default: it asks for help more and the answers take strangers; README)
     resume_search: bool = False
+    # at the head touch, whoever the camera saw walk up and stop, hidden at the touch by someone in
+    # front, is waited for (1 s) before anyone else in view is taken (WaitForHeadTouch; measured,
+    # not the default: README)
+    wait_for_hidden_helper: bool = False
 
 
 class SafetyConfig(_Section):

@@ -39,6 +39,8 @@ detector:
 tracker:
   embedder: cnn
   reid_model: models/reid.onnx
+  twin_beside: false         # true: a whole box in the target's look 0.2 m beside it is a twin, a contest (README: measured, not the default)
+  second_track_candidates: false  # true: a second box on the target, where the lost target can be, may take it back (README: measured, not the default)
 
 pose:
   shrink: 0.8
@@ -66,6 +68,7 @@ recovery:
   head_touch_timeout_s: 60.0
   look_ahead: heading         # GoToLastSeen's gaze: 1 m on along the trail (heading) or where they walked on to (velocity; README)
   resume_search: false       # a search taken away by a hold goes on where it was (README: measured, not the default)
+  wait_for_hidden_helper: false  # true: at the head touch, whoever walked up and stopped but is hidden a moment is waited for, 1 s (README: measured, not the default)
 
 safety:
   enabled: true

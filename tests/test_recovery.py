@@ -701,3 +701,29 @@ def test_a_search_taken_away_by_short_holds_goes_on_and_asks_in_time(resume, mon
     finally:
         app.shutdown()
 
+
+
+def test_the_helper_hidden_at_the_touch_by_someone_passing_in_front_is_waited_for():
+    """1010 at 220.9 s: the target walked up from 3.3 m, stood 0.96 m in front and touched; in
+    the frame of the touch a bystander pacing 0.7 m off hid it, nobody seen then had walked up,
+    and the bystander, within reach, was taken (681 wrong-person ticks). Whoever the camera saw walk up
+    and stop within reach is still the one who did when hidden at the touch (here by someone who
+    stopped in front of them a moment): the robot waits for them (up to a second) rather than take
+    whoever else is in view (``recovery.wait_for_hidden_helper``, off by default: README)."""
+    app, th, at = _asked_with_depth("recovery.wait_for_hidden_helper=true")
+    try:
+        world = app.world
+        helper = world.spawn_person(*at(0.0, 3.0), yaw=th + math.pi)
+        walker = world.spawn_person(*at(1.2, 0.68), yaw=th - math.pi / 2)
+        step(app, 0.5)
+        ran = _walk_to(app, helper, at(0.0, 1.45), 0.8) + step(app, 1.0)
+        ran += _walk_in(app, walker, at(1.2, 0.68), at(0.0, 0.68), speed=0.5) + step(app, 0.6)  # stops in front of the helper
+        assert [tr.track_id for tr in app.blackboard(keys.TRACKS)] == [walker], "the helper is not hidden"
+        assert not any("GiveWay" in r and r["GiveWay"] == Status.RUNNING for r, *_ in ran), "the walker came too near"
+        world.touch_head()
+        ran += step(app, 0.4) + _walk_in(app, walker, at(0.0, 0.68), at(-1.2, 0.68), speed=0.5)  # and walks on
+        ran += step(app, 3.0)
+        assert any(r.get("Retarget") == Status.SUCCESS for r, *_ in ran)
+        assert app.blackboard(keys.TARGET_ID) == helper != walker
+    finally:
+        app.shutdown()

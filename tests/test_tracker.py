@@ -1084,7 +1084,8 @@ _GRADUAL = pytest.mark.xfail(strict=True, reason=(
 _SEEN_APART = pytest.mark.xfail(strict=True, reason=(
     "known gap (issue #15): a twin seen apart first (it has a track of its own): gated, the target is refused "
     "the box over both and lost, and the twin, out of the box again, passes every re-acquisition test as the "
-    "target; gated as before, the target's track stays with the box in this scene"))
+    "target; gated as before, the target's track stays with the box in this scene (seeds 0 and 2 hold with "
+    "tracker.second_track_candidates, off: the test below)"))
 
 
 def _crossing_cases() -> list:
@@ -1110,6 +1111,18 @@ def test_a_twin_crossing_in_front_in_one_box_with_the_target_is_never_followed(s
         assert who != 1, f"frame {k}: the target's id is on the twin"
         if xy is not None:
             assert np.hypot(xy[0] - 2.0, xy[1]) < 0.3, f"frame {k}: the target is placed at {np.round(xy, 2)}, the twin's place"
+    assert on[-1] == 0, "the target is not followed again after the crossing"
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 2])
+def test_with_second_track_candidates_a_twin_seen_apart_first_is_never_followed(seed):
+    """With ``tracker.second_track_candidates``: the twin seen apart first, crossing in one box
+    with the target, is never followed, and the target is taken back after the crossing on the
+    second track that held it (without the option, both seeds follow the twin: the xfail above)."""
+    on, placed, _twin = _merged_crossing({"second_track_candidates": True}, seed, 0.5, "flip")
+    assert on[10] == 0, "the target is followed before the crossing"
+    assert 1 not in on, f"frame {on.index(1)}: the target's id is on the twin"
     assert on[-1] == 0, "the target is not followed again after the crossing"
 
 
@@ -1371,7 +1384,7 @@ def test_a_contest_member_in_the_shadow_of_someone_seen_is_hidden_not_gone():
     assert not c.hidden_near(25.4, seen, 1.0, origin)
 
 
-def _second_track_run(seed: int, second: bool, lateral: float = 0.55) -> list:
+def _second_track_run(seed: int, second: bool, lateral: float = 0.55, **cfg) -> list:
     """The target stands 2.5 m off. Frames 15-39 the detector gives a second box on it too (its
     upper 70 %, as detectors do on a person half hidden): a second track. Frames 40-45 only that
     box: the target's own track coasts, the second holds the target. From frame 46 the target's
@@ -1383,7 +1396,7 @@ def _second_track_run(seed: int, second: bool, lateral: float = 0.55) -> list:
     look = [None] * 46 + [(float(np.arctan2(lateral, 2.5)), float(np.hypot(lateral, 2.5)))] * (n - 46)
     people = [Person(RED, BLUE, [(0.0, 2.5)] * n), Person(RED, BLUE, look)]
     rng = np.random.default_rng(seed)
-    trk = _cnn_tracker()
+    trk = _cnn_tracker(**cfg)
     on = []
     for k in range(n):
         img, dets, truth = render(people, k, 0.0, rng, None)
@@ -1423,8 +1436,87 @@ def test_a_lost_target_is_not_taken_back_on_a_twin_while_a_second_track_holds_it
 
 
 @needs_reid
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_second_track_on_the_target_is_handed_the_lost_target(seed):
+    """With ``tracker.second_track_candidates`` (off by default: README): 1014 at 74 s, the
+    target's own track lost, a second track held the target (seen beside it, never clearly apart)
+    for 7 s as it walked off in full view, barred from re-acquisition as someone seen beside the
+    target, and the look around later chose a twin. A second track where the lost target can be is
+    a candidate like anyone new: here it is given the target's id within the loss's first frames,
+    and the twin, seen from frame 46, never is."""
+    on = _second_track_run(seed, True, second_track_candidates=True)
+    assert on[10] == 0 and on[39] == 0, "the target is followed before the loss"
+    assert 0 in on[40:46], "the second track on the target is not handed the lost target"
+    assert all(o == 0 for o in on[46:]), "the target is not followed once its whole box is back beside the twin"
+
+
+@needs_reid
 def test_without_a_second_track_the_same_twin_view_is_taken_back():
-    """Control for the test above: with nothing in view that may be the target, the same view of
-    the twin passes every re-acquisition test (so the refusal there is the second track's doing)."""
+    """Control for the refusal (``..._while_a_second_track_holds_it``): with nothing in view that
+    may be the target, the same view of the twin passes every re-acquisition test (so the refusal
+    there is the second track's doing)."""
     on = _second_track_run(0, False)
     assert on[10] == 0 and 1 in on[46:]
+
+
+def _twin_walks_up_behind(seed: int, seen_apart: bool) -> tuple[list, list]:
+    """Untuned layout 9403 at 41.6 s: the target stands 1.3 m off; a twin in its clothes walks up
+    from behind it and on past it in front. Frame 15 the detector gives the twin a box of its own,
+    1.5 m off and 0.25 m beside the target's (``seen_apart``; else the twin is first seen already in
+    one box with the target); frames 16-19 one box over both, at the target's depth; frames 20-29
+    one box, the twin's, in front of the target, its depth position sliding from the target's onto
+    the twin's (the median reads whoever holds most of the window); from frame 30 two boxes again,
+    the twin's walking on past the robot. Per frame, the person the target's id is on (None:
+    nobody is followed), and whether the tracker reports an ambiguity."""
+    n = 60
+    tgt = [(-0.05, 1.3)] * n
+    twin: list = [None] * 15 + linear(0.12, -0.03, 1.5, 1.05, 15) + linear(-0.06, -0.5, 1.0, 0.9, n - 30)
+    people = [Person(RED, BLUE, tgt), Person(RED, BLUE, twin)]
+    rng = np.random.default_rng(seed)
+    trk = _cnn_tracker(twin_beside=True)  # off by default (README: measured, more contests and asks)
+    on, amb = [], []
+    for k in range(n):
+        img, _dets, _truth = render(people, k, 0.0, rng, None)
+        xy = [_odom_xy(p.path[k], rng) if p.path[k] is not None else None for p in people]
+        boxes = [person_box(*p.path[k], 0.0) if p.path[k] is not None else None for p in people]
+        boxes = [None if b is None else (max(0.0, b[0]), max(0.0, b[1]), min(W - 1.0, b[2]), min(H - 1.0, b[3])) for b in boxes]
+        dets, owner = [Detection(boxes[0], 0.9, xy[0])], {0: 0}
+        if 16 <= k < 20 or (k == 15 and not seen_apart):  # one box over both, the target's depth
+            u = (min(boxes[0][0], boxes[1][0]), 0.0, max(boxes[0][2], boxes[1][2]), H - 1.0)
+            dets = [Detection(u, 0.9, xy[0])]
+        elif 20 <= k < 30:  # the twin's box in front, its depth sliding onto the twin's
+            w = (k - 19) / 10
+            dets, owner = [Detection(boxes[1], 0.9, tuple((1.0 - w) * np.asarray(xy[0]) + w * np.asarray(xy[1])))], {0: 1}
+        elif k >= 15:
+            dets.append(Detection(boxes[1], 0.85, xy[1]))
+            owner[1] = 1
+        trk.update(dets, img, k / FPS, EgoMotion(origin=(0.0, 0.0)))
+        tg = trk.target()
+        on.append(None if tg is None else owner.get(next((i for i, d in enumerate(dets) if _iou(tg.box, d.box) > 0.5), -1)))
+        amb.append(trk.ambiguity() is not None)
+    return on, amb
+
+
+@needs_reid
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_twin_seen_beside_the_target_in_one_box_of_its_own_makes_a_contest(seed):
+    """9403, with ``tracker.twin_beside``: one box of a twin's own, 0.3 m beside the target's
+    (nearer than ``xy_gate_m``), whole and as tall as the target's, in its look: a second person,
+    not a second box on the target. The contest made then withholds the target while the two are one box, and the twin
+    never gets the target's id when they are two boxes again."""
+    on, amb = _twin_walks_up_behind(seed, True)
+    assert all(o == 0 for o in on[5:15]), "the target is followed before the twin comes"
+    assert any(amb[15:30]), "no ambiguity while a twin and the target are one box"
+    assert 1 not in on, f"frame {on.index(1)}: the target's id is on the twin"
+
+
+@needs_reid
+@pytest.mark.xfail(strict=True, reason=(
+    "known gap (issue #15): a twin never seen in a box of its own before it is in one box with the target: "
+    "nothing says a second person is there, and the target's track goes with the box, the twin's, while its "
+    "depth slides onto the twin (frames 20-29)"))
+def test_a_twin_first_seen_in_one_box_with_the_target_is_never_followed():
+    """The same walk as above, but the twin is first seen already in one box with the target."""
+    on, _amb = _twin_walks_up_behind(0, False)
+    assert on[10] == 0
+    assert 1 not in on, f"frame {on.index(1)}: the target's id is on the twin"

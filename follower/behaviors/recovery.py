@@ -482,6 +482,9 @@ def _receding(xy: tuple[float, float], v: tuple[float, float], st: RobotState) -
 
 
 APPROACHED_M = 0.4  # a track this much nearer the base than in the APPROACH_S before the touch walked up to it
+HIDDEN_S = 1.0  # ... and is one still if last seen this recently, within reach and stopped (hidden at the touch)
+STILL_S = 0.6  # ... stopped: over this long before it was last seen
+WALKED_UP_WAIT_S = 1.0  # after the touch, how long whoever walked up but is hidden now is waited for
 STOOD_BY_S = 4.0  # a track seen this long within reach and never nearer by APPROACHED_M stood there all along
 
 
@@ -518,16 +521,35 @@ class _Approaches:
             if not dq:
                 del self._d[tid]
 
-    def walked_up(self, tracks: list, st: RobotState) -> tuple[int, ...]:
-        """Tracks seen now that came ``APPROACHED_M`` nearer in the window and stand within reach
-        (stopped to touch; 1005: a walker passing near the base had come nearer too)."""
+    def walked_up(self, tracks: list, st: RobotState, now: float, hidden_s: float = HIDDEN_S) -> tuple[int, ...]:
+        """Tracks that came ``APPROACHED_M`` nearer in the window and stand within reach (stopped
+        to touch; 1005: a walker passing near the base had come nearer too): seen now, or last
+        seen at most ``hidden_s`` ago, within reach and stopped then (``_stopped``) — whoever
+        stands at the base to touch it may be hidden for a frame by someone passing in front.
+        Generated layout 1010 at 220.9 s (on a suite run with ``tracker.twin_beside``): the
+        target walked up from 3.3 m and stood 0.96 m in front for 1.2 s; in the frame of the touch
+        a bystander pacing 0.7 m off at 11 deg hid it, nobody seen then had walked up, and the
+        bystander, standing within reach, was taken (681 wrong-person ticks to the run's end)."""
+        seen = {tr.track_id for tr in tracks}
         standing = {tr.track_id for tr in _answerers(tracks, st) if tr.xy is not None}
         out = []
-        for tr in tracks:
-            dq = self._d.get(tr.track_id)
-            if dq and tr.track_id in standing and max(d for _, d in dq) - dq[-1][1] >= APPROACHED_M:
-                out.append(tr.track_id)
+        for tid, dq in self._d.items():
+            if not dq or max(d for _, d in dq) - dq[-1][1] < APPROACHED_M:
+                continue
+            if tid in seen:
+                if tid in standing:
+                    out.append(tid)
+            elif now - dq[-1][0] <= hidden_s and dq[-1][1] <= WaitForHeadTouch.REACH_M and self._stopped(dq):
+                out.append(tid)
         return tuple(out)
+
+    @staticmethod
+    def _stopped(dq: deque[tuple[float, float]]) -> bool:
+        """Whether the distances of the ``STILL_S`` before a track's last sighting (two at least)
+        changed by less than a walk's (``STANDING_MPS``)."""
+        t_last = dq[-1][0]
+        recent = [d for t, d in dq if t >= t_last - STILL_S]
+        return len(recent) >= 2 and max(recent) - min(recent) <= STANDING_MPS * STILL_S
 
     def stood_by(self, tracks: list, st: RobotState, now: float) -> tuple[int, ...]:
         """Tracks seen now that stood within reach for ``STOOD_BY_S`` and more and never came
@@ -612,7 +634,10 @@ class WaitForHeadTouch(Leaf):
     (``STOOD_BY_S``; there while the robot asked, they did not come to answer) counts for nobody
     until that round is over, and while they are in view the look also takes whoever walks away
     from within reach (1006: a bystander stood in front, the helper touched from the side and
-    walked on). Retarget takes whom this found (``helper``: an
+    walked on). With ``recovery.wait_for_hidden_helper`` (off: measured; README), whoever the
+    camera saw walk up and stop, hidden at the touch by someone in front of them, is waited for
+    (``WALKED_UP_WAIT_S``) before anyone else in view is taken (1010).
+    Retarget takes whom this found (``helper``: an
     :class:`Answer`). FAILURE after ``timeout_s``.
 
     While a request stands (from the first ask until the touch is answered, the wait times out or
@@ -690,7 +715,8 @@ class WaitForHeadTouch(Leaf):
             self._feed()
         if self._touched_t is None and c.robot.head_touched():
             self._touched_t = now
-            self._walked_up = self._approaches.walked_up(tracks, st)
+            wait = self.c.profile.recovery.wait_for_hidden_helper
+            self._walked_up = self._approaches.walked_up(tracks, st, now, HIDDEN_S if wait else 0.0)
             if not self._walked_up:  # the camera saw whom: their track says who, the legs only where
                 self._legs.touched(st)
                 self._stood_by = self._approaches.stood_by(tracks, st, now)
@@ -722,7 +748,10 @@ class WaitForHeadTouch(Leaf):
         the room or walks past."""
         tracks = self.get(keys.TRACKS) or []
         assert self._touched_t is not None
-        helper = self._helper_place(self.c.robot.now())  # type: ignore[union-attr]
+        now = self.c.robot.now()  # type: ignore[union-attr]
+        if self._walked_up and not any(tr.track_id in self._walked_up for tr in tracks) and now - self._touched_t < WALKED_UP_WAIT_S:
+            return False  # whoever walked up is hidden for a moment: not whoever else is in view
+        helper = self._helper_place(now)
         if helper is not None:  # judged once their place is well inside the image: whoever stands beside them is in view too
             half = math.radians(self.c.profile.camera.rgb_hfov_deg) / 2.0  # type: ignore[union-attr]
             if abs(wrap_angle(self._bearing(helper) - _robot_state(self).head_yaw)) > half - self.IN_VIEW_MARGIN_RAD:

@@ -99,6 +99,8 @@ __all__ = ["Ambiguity", "EgoMotion", "Tracker", "TrackerEvent", "covered_fractio
 CHI2_95_4DOF = 9.4877
 _INF = 1e5
 NESTED = 0.9  # a box with this share of its area inside the target's may be a part of the target
+TWIN_APART_M = 0.2  # a whole box in the target's look this far from the target's (depth position) is a second person
+SAME_HEIGHT = 0.85  # ... whole: at least this share of the target's box height, and the target's of its
 _UIDS = itertools.count(1)
 TENTATIVE, CONFIRMED, DELETED = 0, 1, 2
 _EYE8 = np.eye(8)
@@ -183,6 +185,7 @@ class _Track:
         self.last_t = t
         self.coexisted_with_target = False
         self.apart_from_target = False  # seen at the same time as the target, clearly apart: someone else for sure
+        self.off_target_m = 0.0  # the farthest its depth position was from the target's, seen at the same time
         self.gallery_distances: deque[float] = deque(maxlen=5)
         self.reacquire_streak = 0  # consecutive frames passing every re-acquisition test
         self.negative_frame = -(10**9)  # last frame a feature went into the negatives
@@ -752,20 +755,43 @@ class Tracker:
         for _, c in ok:
             row[c] = _INF
 
-    def _second_on_target(self) -> float:
-        """The gallery distance of the most target-like track that may be a second track on the
-        target itself: confirmed, seen this frame or the last, seen beside the target but never
-        clearly apart from it (someone known to be apart is judged by the negatives instead);
-        ``inf`` if none. A lost target is taken back only clearly more like the target than that.
-        1036: a twin walked between the robot and the target at 0.9 m; the target's track coasted,
-        a second track took the target's own box (gallery distance 0.03) and the lost target's
-        track took the twin's (0.16, within ``reacquire_distance``): followed for 111 ticks."""
+    def _second_on_target(self, but: _Track | None = None) -> float:
+        """The gallery distance of the most target-like track (other than ``but``) that may be a
+        second track on the target itself: confirmed, seen this frame or the last, seen beside the
+        target but never clearly apart from it (someone known to be apart is judged by the
+        negatives instead); ``inf`` if none. A lost target is taken back only clearly more like
+        the target than that. 1036: a twin walked between the robot and the target at 0.9 m; the
+        target's track coasted, a second track took the target's own box (gallery distance 0.03)
+        and the lost target's track took the twin's (0.16, within ``reacquire_distance``):
+        followed for 111 ticks."""
         return min(
             (self._galleries.target_distance(o.feature) for o in self._tracks
-             if o.track_id != self.target_id and o.state == CONFIRMED and o.time_since_update <= 1
+             if o is not but and o.track_id != self.target_id and o.state == CONFIRMED and o.time_since_update <= 1
              and o.coexisted_with_target and not o.apart_from_target and o.feature is not None),
             default=float("inf"),
         )
+
+    def _second_at_target(self, tr: _Track, t: float) -> bool:
+        """With ``tracker.second_track_candidates`` (off: measured; README): whether ``tr`` may be
+        a second track on the target — seen beside it, and each time at
+        the target's own depth position (within ``TWIN_APART_M``: a duplicate box, a box over part
+        of it) — and is where the lost target can be now, the target seen within
+        ``reacquire_continuity_s``: then it is a re-acquisition candidate like someone new, judged
+        by the same tests (the gallery, the other candidates, the other second tracks, the
+        negatives). Someone seen beside the target is otherwise never taken for it; but a box that
+        was never anywhere but on the target may be the target itself. A look-alike stepping in
+        front of the target, 0.25 m nearer, was once seen 0.25 m off it: never a second track
+        (``tests/test_tracker.py``, the look-alike who walks in front and stops). Traced in
+        generated layout 1014 at 74.0 s (dcdfdd6): the target's track was lost 0.9 m off, a second
+        track held the target for 7 s as it walked away in full view (gallery distance 0.03-0.06),
+        barred, and the look around, with the target gone from view, chose a twin (355
+        wrong-person ticks); there, a twin 0.3 m from the target, this does not act (the same
+        355)."""
+        if (not self.cfg.second_track_candidates or not tr.coexisted_with_target or tr.apart_from_target
+                or tr.off_target_m >= TWIN_APART_M or tr.state != CONFIRMED or tr.det_xy is None):
+            return False
+        last = self._target_motion.last
+        return last is not None and t - last[0] <= self.cfg.reacquire_continuity_s and self._in_target_region(tr.det_xy, t)
 
     def _match_iou(self, fr: _Frame, matched_tracks: set[int], matched_dets: set[int]) -> list[tuple[int, int]]:
         """5. Stage 2: tentative tracks and tracks missed for one frame vs the rest, on IoU."""
@@ -868,10 +894,13 @@ class Tracker:
         if best is None:
             return
         chosen = self._episode is not None and self._episode.is_chosen(best.uid, best.det_xy, fr.t)
-        self._event("reacquire", best, "chosen by the look around" if chosen else "passed every test")
+        second = best.coexisted_with_target  # a second track on the target, handed it
+        how = "chosen by the look around" if chosen else "a second track on the target" if second else "passed every test"
+        self._event("reacquire", best, how)
         if target is not None:
             self._tracks.remove(target)
         best.track_id = self.target_id
+        best.coexisted_with_target = False
         best.gallery_distances.clear()
         best.reacquire_streak = 0
         self._target_motion.copy_from(best.motion)
@@ -892,6 +921,8 @@ class Tracker:
                 continue
             tr.coexisted_with_target = True
             tr.apart_from_target = tr.apart_from_target or (tr.det_xy is not None and self._clearly_apart(tr, target))
+            if tr.det_xy is not None and target.det_xy is not None:
+                tr.off_target_m = max(tr.off_target_m, float(np.hypot(tr.det_xy[0] - target.det_xy[0], tr.det_xy[1] - target.det_xy[1])))
             tr.gallery_distances.clear()
             tr.reacquire_streak = 0
             f = tr.fresh_feature(fr.frame)
@@ -916,7 +947,7 @@ class Tracker:
         ep = self._episode
         cands: list[tuple[float, float, _Track]] = []
         for tr in seen_now:
-            if tr.coexisted_with_target or tr.track_id == self.target_id:
+            if tr.track_id == self.target_id or (tr.coexisted_with_target and not self._second_at_target(tr, fr.t)):
                 continue
             f = tr.fresh_feature(fr.frame)
             if f is None or not self._in_target_region(tr.det_xy, fr.t):
@@ -987,7 +1018,7 @@ class Tracker:
             tr.reacquire_streak = 0
             tr.gallery_distances.clear()
             return None
-        if not picked and not ratio_ok(g, self._second_on_target(), self.cfg.candidate_ratio):
+        if not picked and not ratio_ok(g, self._second_on_target(tr), self.cfg.candidate_ratio):
             tr.reacquire_streak = 0  # the target may be in view under a second track
             tr.gallery_distances.clear()
             return None
@@ -1187,12 +1218,41 @@ class Tracker:
         A box lying within the target's (``NESTED``) is not: it may be a part of the target (a
         sliver of its arm where it leaves the image, 8406), and its depth, read inside it, may be
         the target's or the wall seen past its edge, so its distance from the target says
-        nothing. Someone really behind the target is judged once their box leaves the target's."""
+        nothing. Someone really behind the target is judged once their box leaves the target's.
+        Otherwise: farther than ``xy_gate_m`` in depth position, or ``TWIN_APART_M`` for a whole
+        second body in the target's look (:meth:`_twin_beside`)."""
         if self._nested(other, target):
             return False
         if other.det_xy is not None and target.det_xy is not None:
-            return float(np.hypot(other.det_xy[0] - target.det_xy[0], other.det_xy[1] - target.det_xy[1])) > self.cfg.xy_gate_m
+            sep = float(np.hypot(other.det_xy[0] - target.det_xy[0], other.det_xy[1] - target.det_xy[1]))
+            return sep > self.cfg.xy_gate_m or (self.cfg.twin_beside and sep >= TWIN_APART_M and self._twin_beside(other, target))
         return float(iou_matrix(other.box()[None], target.box()[None])[0, 0]) < 0.1
+
+    def _twin_beside(self, other: _Track, target: _Track) -> bool:
+        """With ``tracker.twin_beside`` (off: measured, it makes more contests and the robot asks
+        more; README): whether ``other``, seen now beside the target (and at least
+        ``TWIN_APART_M`` from it in depth position), is a whole second body in the target's look: a box as tall as the
+        target's (``SAME_HEIGHT``, either way), neither box lying within the other (a part of the
+        target, or one box over both), not cut by the image's side, as like the target's gallery
+        as a re-acquisition needs and not in other colours. Then it is someone else, a twin,
+        though nearer than ``xy_gate_m``: a duplicate box on the target reads the target's depth
+        and is a part of it (of the 27 boxes seen within 0.7 m of the target on 12 generated
+        layouts with nobody else, none passed; the nearest to it was a box over the target's legs
+        and back, 0.27 m off and 61 % of its height). Untuned layout 9403 at 41.6 s: a twin
+        walking up behind the target showed one box of its own 0.23 m beside it, then the two were
+        one box, whose depth slid onto the twin's; when they were two boxes again the target's
+        track took the twin's, and was not given back (94 wrong-person ticks). Seen apart, the
+        twin makes a contest (:class:`~follower.perception.target_identity.Contest`) from that
+        first box on."""
+        a, b = other.det_box, target.det_box
+        if a is None or b is None or other.time_since_update != 0 or target.time_since_update != 0:
+            return False
+        ha, hb = float(a[3] - a[1]), float(b[3] - b[1])
+        if min(ha, hb) < SAME_HEIGHT * max(ha, hb) or self._nested(target, other) or self._cut_by_border(other):
+            return False
+        if other.feature is None or not self._galleries or self._clothes_unlike(other.colour_d):
+            return False
+        return self._galleries.target_distance(other.feature) <= self.cfg.reacquire_distance
 
     @staticmethod
     def _nested(other: _Track, target: _Track) -> bool:
