@@ -773,9 +773,9 @@ class Tracker:
 
     def _second_at_target(self, tr: _Track, t: float) -> bool:
         """With ``tracker.second_track_candidates`` (off: measured; README): whether ``tr`` may be
-        a second track on the target — seen beside it, and each time at
-        the target's own depth position (within ``TWIN_APART_M``: a duplicate box, a box over part
-        of it) — and is where the lost target can be now, the target seen within
+        a second track on the target — seen beside it, and each time at the target's own depth
+        position (within ``TWIN_APART_M``: a duplicate box, a box over part of it) — and is where
+        the lost target can be now, the target seen within
         ``reacquire_continuity_s``: then it is a re-acquisition candidate like someone new, judged
         by the same tests (the gallery, the other candidates, the other second tracks, the
         negatives). Someone seen beside the target is otherwise never taken for it; but a box that
@@ -1219,8 +1219,8 @@ class Tracker:
         sliver of its arm where it leaves the image, 8406), and its depth, read inside it, may be
         the target's or the wall seen past its edge, so its distance from the target says
         nothing. Someone really behind the target is judged once their box leaves the target's.
-        Otherwise: farther than ``xy_gate_m`` in depth position, or ``TWIN_APART_M`` for a whole
-        second body in the target's look (:meth:`_twin_beside`)."""
+        Otherwise: farther than ``xy_gate_m`` in depth position, or (``tracker.twin_beside``)
+        ``TWIN_APART_M`` for a whole second body in the target's look (:meth:`_twin_beside`)."""
         if self._nested(other, target):
             return False
         if other.det_xy is not None and target.det_xy is not None:
@@ -1231,10 +1231,10 @@ class Tracker:
     def _twin_beside(self, other: _Track, target: _Track) -> bool:
         """With ``tracker.twin_beside`` (off: measured, it makes more contests and the robot asks
         more; README): whether ``other``, seen now beside the target (and at least
-        ``TWIN_APART_M`` from it in depth position), is a whole second body in the target's look: a box as tall as the
-        target's (``SAME_HEIGHT``, either way), neither box lying within the other (a part of the
-        target, or one box over both), not cut by the image's side, as like the target's gallery
-        as a re-acquisition needs and not in other colours. Then it is someone else, a twin,
+        ``TWIN_APART_M`` from it in depth position), is a whole second body in the target's look:
+        a box as tall as the target's (``SAME_HEIGHT``, either way), neither box lying within the
+        other (a part of the target, or one box over both), not cut by the image's side, as like
+        the target's gallery as a re-acquisition needs and not in other colours. Then it is someone else, a twin,
         though nearer than ``xy_gate_m``: a duplicate box on the target reads the target's depth
         and is a part of it (of the 27 boxes seen within 0.7 m of the target on 12 generated
         layouts with nobody else, none passed; the nearest to it was a box over the target's legs
