@@ -157,6 +157,10 @@ class TrackerConfig(_Section):
     # a second track on the target, where the lost target can be, is a re-acquisition candidate
     # (Tracker._second_at_target; measured, not the default: README)
     second_track_candidates: bool = False
+    # while someone once seen clearly apart from the target who would have passed for it (a twin)
+    # is out of view, the look around takes nobody after a loss: the one found may be the twin,
+    # the robot asks (LossEpisode.twin_out_of_view; generated layout 1014)
+    ask_when_twin_seen: bool = True
 
 
 class PoseConfig(_Section):

@@ -41,6 +41,7 @@ tracker:
   reid_model: models/reid.onnx
   twin_beside: false         # true: a whole box in the target's look 0.2 m beside it is a twin, a contest (README: measured, not the default)
   second_track_candidates: false  # true: a second box on the target, where the lost target can be, may take it back (README: measured, not the default)
+  ask_when_twin_seen: true  # while a twin once seen beside the target is out of view, nobody is taken back on looks alone: the robot asks
 
 pose:
   shrink: 0.8

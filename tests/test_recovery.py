@@ -727,3 +727,35 @@ def test_the_helper_hidden_at_the_touch_by_someone_passing_in_front_is_waited_fo
         assert app.blackboard(keys.TARGET_ID) == helper != walker
     finally:
         app.shutdown()
+
+
+@pytest.mark.parametrize("after", ["stands", "walks_on_within_reach"])
+def test_whether_who_walked_up_stands_is_told_by_their_fixes_not_a_noisy_fitted_velocity(after):
+    """1023 at 115.9 s: the helper walked up from 2 m and stood 1.1 s at 0.9 m, but two depth
+    fixes 0.1 m aside made the velocity fitted to them read 0.22 m/s (over the 0.2 m/s of a walk);
+    nobody counted as walked up, and the legs of a bystander pausing nearer were taken. Here the
+    fitted velocity reads a walk all along: the one who stands (fixes jittered, two pulled aside)
+    walked up; the one who walks on across the front at 0.35 m/s, within reach, did not."""
+    from follower.behaviors.recovery import _Approaches
+    from follower.types import RobotState, Track
+
+    rng = np.random.default_rng(0)
+    st = RobotState(t=0.0)
+    ap = _Approaches()
+    dt, t, k = 1.0 / 15.0, 0.0, 0
+    x, y = 2.0, 0.0
+    while x > 0.9:  # walks up at 0.5 m/s
+        x -= 0.5 * dt
+        ap.feed([Track(7, (150, 40, 170, 200), xy=(x, y), xy_velocity=(-0.5, 0.0))], st, t)
+        t += dt
+    for k in range(18):  # 1.2 s more
+        if after == "stands":
+            jx, jy = rng.normal(0.0, 0.015, 2)
+            px, py = x + jx + (0.1 if k in (8, 9) else 0.0), y + jy
+        else:
+            px, py = x, y + 0.35 * dt * (k + 1)
+        tr = Track(7, (150, 40, 170, 200), xy=(px, py), xy_velocity=(0.21, -0.07))
+        ap.feed([tr], st, t)
+        t += dt
+    walked_up = ap.walked_up([tr], st, t - dt)
+    assert walked_up == ((7,) if after == "stands" else ())

@@ -515,20 +515,13 @@ def test_two_late_look_alikes_after_a_look_around_are_an_ambiguity_not_a_choice(
 
 
 @needs_reid
-@pytest.mark.xfail(strict=True, reason=(
-    "known gap (issue #15): nothing remembers that a twin was seen beside the target once its track is gone, "
-    "and a lone person in the target's clothes found late, nearer the target's gallery than the twin's "
-    "negatives (seen from farther), is chosen by the look around (1005, 1010 on trajectories a change of "
-    "the moving-echo test led to). Asking instead while such a twin is out of view was measured and dropped: "
-    "on 12 of the 14 look-alike layouts it changed 3, wrong-person ticks 198 -> 270 (1014: the head-touch answer "
-    "took the twin, who walked in front of the helper as it touched; README); measured again with the gaze policy "
-    "(a twin counted only while fewer look-alikes are in view than were seen at once): 1014 228 -> 473 (the look "
-    "around's wrong choice at 108.9 s avoided, then the target's own track drifted onto the twin at 176.6 s)"))
-def test_after_a_twin_was_seen_beside_the_target_the_look_around_asks_instead_of_choosing(monkeypatch):
-    """1005, 1010: a twin in the target's clothes was seen beside it, then both left the view; after
-    the loss one person in those clothes is found, alone, late, and (seen nearer than the twin was)
-    nearer the target's gallery than the negatives (forced here). They may be the twin: the look
-    around should choose nobody, and the robot ask."""
+@pytest.mark.parametrize("ask", [True, False])
+def test_after_a_twin_was_seen_beside_the_target_the_look_around_asks_instead_of_choosing(ask, monkeypatch):
+    """1005, 1010, 1014: a twin in the target's clothes was seen beside it, then both left the
+    view; after the loss one person in those clothes is found, alone, late, and (seen nearer than
+    the twin was) nearer the target's gallery than the negatives (forced here). They may be the
+    twin: the look around chooses nobody, and the robot asks (``tracker.ask_when_twin_seen``).
+    ``ask=False``: the same scene hands the one found the target's id."""
     n = 120  # the target stands 2 s with its twin 2 m behind it; both go; 3.3 s later someone in those clothes comes
     tgt: list = [(0.0, 2.5)] * 30 + [None] * 90
     twin: list = [(-0.3, 4.5)] * 30 + [None] * 90
@@ -541,12 +534,17 @@ def test_after_a_twin_was_seen_beside_the_target_the_look_around_asks_instead_of
         if k == 78:
             trk.looked_around()  # the search's sweep, before the newcomer
 
-    hist, trk = run(people, n, tracker=_cnn_tracker(), with_xy=True, looks=False, on_frame=on_frame)
+    hist, trk = run(people, n, tracker=_cnn_tracker(ask_when_twin_seen=ask), with_xy=True, looks=False, on_frame=on_frame)
     tid = hist[5][0]
     assert hist[12].get(2) not in (None, tid), "the twin is seen beside the target (the scene tests it)"
     taken = [k for k in range(n) if hist[k].get(1) == tid]
+    if not ask:
+        assert taken, "the scene does not test the rule"
+        return
     assert not taken, f"frames {taken[:3]}: the one found, maybe the twin, took the target's id"
     assert trk.chosen_candidate() is None
+    a = trk.ambiguity()
+    assert a is not None and a.candidates == 1 and "twin" in a.reason
 
 
 def _twins_then_one_walks_over(asked: bool, seed: int):
@@ -860,7 +858,8 @@ def test_a_relock_keeps_the_twin_seen_beside_the_target(keep, monkeypatch):
             trk.lock(trk.target_id)
         ambiguous.append(trk.ambiguity() is not None)
 
-    hist, trk = run(people, n, with_xy=True, on_frame=relock)
+    alone = Tracker(TrackerConfig(embedder="histogram", ask_when_twin_seen=False), HistogramEmbedder(), CAM)  # this rule alone
+    hist, trk = run(people, n, with_xy=True, on_frame=relock, tracker=alone)
     tid = hist[5][0]
     assert hist[5].get(1) not in (None, tid), "the twin is seen beside the target"
     taken = [k for k in range(n) if hist[k].get(1) == tid]
@@ -981,7 +980,8 @@ def test_a_twin_mostly_as_like_a_negative_is_never_taken(rule, monkeypatch):
         forced.frame = k + 1  # the next update's frame
         ambiguous.append(trk.ambiguity() is not None)
 
-    hist, trk = run(people, n, with_xy=True, on_frame=on_frame)
+    alone = Tracker(TrackerConfig(embedder="histogram", ask_when_twin_seen=False), HistogramEmbedder(), CAM)  # this rule alone
+    hist, trk = run(people, n, with_xy=True, on_frame=on_frame, tracker=alone)
     tid = hist[5][0]
     taken = [k for k in range(n) if hist[k].get(1) == tid]
     if rule == "majority":
@@ -1520,3 +1520,4 @@ def test_a_twin_first_seen_in_one_box_with_the_target_is_never_followed():
     on, _amb = _twin_walks_up_behind(0, False)
     assert on[10] == 0
     assert 1 not in on, f"frame {on.index(1)}: the target's id is on the twin"
+

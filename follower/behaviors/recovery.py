@@ -484,6 +484,7 @@ def _receding(xy: tuple[float, float], v: tuple[float, float], st: RobotState) -
 APPROACHED_M = 0.4  # a track this much nearer the base than in the APPROACH_S before the touch walked up to it
 HIDDEN_S = 1.0  # ... and is one still if last seen this recently, within reach and stopped (hidden at the touch)
 STILL_S = 0.6  # ... stopped: over this long before it was last seen
+STOOD_S = 1.0  # a track seen now that walked up stands if its fixes of this long say so (_Approaches._stood_still)
 WALKED_UP_WAIT_S = 1.0  # after the touch, how long whoever walked up but is hidden now is waited for
 STOOD_BY_S = 4.0  # a track seen this long within reach and never nearer by APPROACHED_M stood there all along
 
@@ -506,6 +507,7 @@ class _Approaches:
 
     def __init__(self) -> None:
         self._d: dict[int, deque[tuple[float, float]]] = {}
+        self._xy: dict[int, deque[tuple[float, float, float]]] = {}  # (t, x, y), the same fixes
         self._farthest: dict[int, float] = {}
 
     def feed(self, tracks: list, st: RobotState, now: float) -> None:
@@ -513,17 +515,22 @@ class _Approaches:
             if tr.confirmed and tr.time_since_update == 0 and tr.xy is not None:
                 d = math.hypot(tr.xy[0] - st.x, tr.xy[1] - st.y)
                 self._d.setdefault(tr.track_id, deque()).append((now, d))
+                self._xy.setdefault(tr.track_id, deque()).append((now, tr.xy[0], tr.xy[1]))
                 self._farthest[tr.track_id] = max(d, self._farthest.get(tr.track_id, 0.0))
         for tid in list(self._d):
             dq = self._d[tid]
             while dq and dq[0][0] < now - APPROACH_S:
                 dq.popleft()
+            xy = self._xy[tid]
+            while xy and xy[0][0] < now - APPROACH_S:
+                xy.popleft()
             if not dq:
-                del self._d[tid]
+                del self._d[tid], self._xy[tid]
 
     def walked_up(self, tracks: list, st: RobotState, now: float, hidden_s: float = HIDDEN_S) -> tuple[int, ...]:
         """Tracks that came ``APPROACHED_M`` nearer in the window and stand within reach (stopped
-        to touch; 1005: a walker passing near the base had come nearer too): seen now, or last
+        to touch, by the fitted velocity or by the fixes, :meth:`_stood_still`; 1005: a walker
+        passing near the base had come nearer too): seen now, or last
         seen at most ``hidden_s`` ago, within reach and stopped then (``_stopped``) — whoever
         stands at the base to touch it may be hidden for a frame by someone passing in front.
         Generated layout 1010 at 220.9 s (on a suite run with ``tracker.twin_beside``): the
@@ -537,11 +544,32 @@ class _Approaches:
             if not dq or max(d for _, d in dq) - dq[-1][1] < APPROACHED_M:
                 continue
             if tid in seen:
-                if tid in standing:
+                if tid in standing or self._stood_still(self._xy[tid]):
                     out.append(tid)
             elif now - dq[-1][0] <= hidden_s and dq[-1][1] <= WaitForHeadTouch.REACH_M and self._stopped(dq):
                 out.append(tid)
         return tuple(out)
+
+    @staticmethod
+    def _stood_still(xy: deque[tuple[float, float, float]]) -> bool:
+        """Whether a track's fixes of the last ``STOOD_S`` say it stands, whatever its fitted
+        velocity says: the median places of the window's two halves are nearer than a walk at
+        ``STANDING_MPS`` between them (medians: a fix or two pulled aside by someone passing
+        behind do not make a walk). 1023 at 115.9 s: the helper stood 1.1 s at 0.9 m, but two
+        fixes 0.1 m aside made the velocity fitted to the last 0.6 s read 0.22 m/s, and the legs
+        of a bystander pausing nearer were taken."""
+        if not xy:
+            return False
+        t_last = xy[-1][0]
+        w = np.array([(t, x, y) for t, x, y in xy if t >= t_last - STOOD_S])
+        if len(w) < 4 or t_last - w[0, 0] < 0.8 * STOOD_S:
+            return False
+        early, late = w[w[:, 0] < t_last - STOOD_S / 2], w[w[:, 0] >= t_last - STOOD_S / 2]
+        if len(early) < 2 or len(late) < 2:
+            return False
+        dt = float(np.median(late[:, 0]) - np.median(early[:, 0]))
+        sep = float(np.hypot(*(np.median(late[:, 1:], axis=0) - np.median(early[:, 1:], axis=0))))
+        return sep <= STANDING_MPS * dt
 
     @staticmethod
     def _stopped(dq: deque[tuple[float, float]]) -> bool:

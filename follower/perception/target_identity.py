@@ -261,6 +261,11 @@ class LossEpisode:
     Notes of one person (two tracks at the same place, e.g. before and after a head sweep) are
     merged by position: within ``same_m`` plus a slow walk between the two sightings, at most
     ``2 * same_m`` (a chosen person who walked further is not taken back on position alone).
+    While a twin of the target is out of view (:meth:`twin_out_of_view`: someone seen apart from
+    it who would have passed for it), nobody is chosen: the one person found, however like the
+    target, may be the twin (generated layout 1014: after a re-lock the twin, closer to the new
+    gallery than to its own old negatives, was the only one the look around saw, and was
+    followed 355 ticks).
     Once the robot has asked for help, the episode decides nothing more (:meth:`freeze`): while
     it waits for the head touch, notes merged by position or a better look at one twin must not
     pick between the same people (a head touch or a re-lock ends the episode).
@@ -271,6 +276,7 @@ class LossEpisode:
     def __init__(self, t_lost: float, same_m: float, ratio: float, clothes_spread: float | None = None,
                  clothes_margin: float = TrackerConfig.model_fields["clothes_margin"].default) -> None:
         self.t_lost = t_lost
+        self.twin_seen = False  # a twin of the target seen apart from it is out of view: nobody is chosen
         self.same_m = same_m
         self.ratio = ratio
         self.clothes_spread = clothes_spread  # the target's own view-to-view clothes ΔE (None: no colours)
@@ -340,6 +346,14 @@ class LossEpisode:
                 same.clothes = _lowest_value(same.clothes, n.clothes)
         return out
 
+    def twin_out_of_view(self, out: bool) -> None:
+        """Whether a twin of the target (a track seen apart from it that would have passed for it)
+        is out of view now; while one is, nobody is chosen (re-decided when that changes)."""
+        if out != self.twin_seen:
+            self.twin_seen = out
+            if self.looked:
+                self.decide()
+
     def looked_around(self) -> None:
         self.looked = True
         self.decide()
@@ -395,11 +409,11 @@ class LossEpisode:
         alike += [u for u in self.unjudged.values() if not self._same(u, best) and not self._told_apart_by_clothes(best, u)]
         seen_enough = best.full_view or self._like_the_target(best)  # a cut view in the target's colours will do
         unlike = self._unlike_the_target(best)
-        if alike or not seen_enough or unlike:
+        if alike or not seen_enough or unlike or self.twin_seen:
             self.alike = len(alike) + 1  # (1: only one person, seen too poorly or not in the target's colours)
             # only views cut by the border stand in the way: a closer look may still decide
             poor = [p for p in alike + ([] if seen_enough else [best]) if not p.full_view and p.xy is not None]
-            self.waiting_for_view = not unlike and len(poor) == len(alike) + (0 if seen_enough else 1)
+            self.waiting_for_view = not unlike and not self.twin_seen and len(poor) == len(alike) + (0 if seen_enough else 1)
             return
         self.chosen = best
 

@@ -323,6 +323,9 @@ class Tracker:
         self._episode: LossEpisode | None = None  # while the target is lost: who was seen
         self._asked_ambiguity: Ambiguity | None = None  # the ambiguity it asked for help over, if any
         self._contest: Contest | None = None  # while a look-alike overlaps the target: who is who
+        # the tracks seen clearly apart from the target that would have passed for it (twins): while
+        # one is not in view, a lone look-alike found by the look around may be it, and the robot asks
+        self._twins: set[int] = set()
         self._frame_dt = 0.0  # time between the last two updates
         self._origin: np.ndarray | None = None  # the camera's odometry-frame position this update
         self.embedded_last = 0  # crops embedded in the last update (for benchmarks)
@@ -399,7 +402,8 @@ class Tracker:
             return self._asked_ambiguity  # as it stood when the robot asked, until the head touch
         if ep is not None and ep.alike and not ep.waiting_for_view:
             since = self._ambiguity.since_t if self._ambiguity is not None else ep.t_lost
-            return Ambiguity(candidates=ep.alike, since_t=since, reason=f"{ep.alike} candidate{'s' if ep.alike > 1 else ''}, cannot tell")
+            why = "a twin of the target is out of view" if ep.twin_seen and ep.alike == 1 else "cannot tell"
+            return Ambiguity(candidates=ep.alike, since_t=since, reason=f"{ep.alike} candidate{'s' if ep.alike > 1 else ''}, {why}")
         return self._ambiguity
 
     def looked_around(self) -> None:
@@ -519,6 +523,7 @@ class Tracker:
         self._clear_ambiguity()
         self._episode = None
         self._contest = None
+        self._twins.clear()
 
     def target_lost_for(self, t: float) -> float:
         """Seconds since the target was last matched (``inf`` if never)."""
@@ -927,6 +932,8 @@ class Tracker:
             tr.reacquire_streak = 0
             f = tr.fresh_feature(fr.frame)
             if f is not None and fr.frame - tr.negative_frame >= self.GALLERY_EVERY and self._clearly_apart(tr, target):
+                if self._passes_for_target(f, tr.fresh_clothes_d(fr.frame)):
+                    self._twins.add(tr.uid)
                 self._galleries.add_negative(f, tr.uid)
                 tr.negative_frame = fr.frame
         f = target.fresh_feature(fr.frame)
@@ -945,6 +952,9 @@ class Tracker:
         noted in the loss episode and locked only once the look around has chosen them.
         """
         ep = self._episode
+        if ep is not None and self.cfg.ask_when_twin_seen:
+            in_view = {o.uid for o in seen_now}
+            ep.twin_out_of_view(any(uid not in in_view for uid in self._twins))
         cands: list[tuple[float, float, _Track]] = []
         for tr in seen_now:
             if tr.track_id == self.target_id or (tr.coexisted_with_target and not self._second_at_target(tr, fr.t)):
@@ -1116,6 +1126,11 @@ class Tracker:
         if not ratio_ok(*self._galleries.negative_margin(feature, elsewhere), self.cfg.negative_ratio):
             return None  # as like someone seen beside the target as like the target
         return g
+
+    def _passes_for_target(self, f: np.ndarray, clothes_d: float | None) -> bool:
+        """Whether a view of someone else would pass for the target: within ``reacquire_distance``
+        of its gallery and not in other colours (a twin, as the generator's look-alikes are)."""
+        return self._galleries.target_distance(f) <= self.cfg.reacquire_distance and not self._clothes_unlike(clothes_d)
 
     def _clothes_differ(self, d: float | None) -> bool:
         """Whether clothes ``d`` from the target's differ by ``clothes_veto`` times the target's own
