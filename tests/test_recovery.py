@@ -742,7 +742,7 @@ def test_whether_who_walked_up_stands_is_told_by_their_fixes_not_a_noisy_fitted_
     rng = np.random.default_rng(0)
     st = RobotState(t=0.0)
     ap = _Approaches()
-    dt, t, k = 1.0 / 15.0, 0.0, 0
+    dt, t = 1.0 / 15.0, 0.0
     x, y = 2.0, 0.0
     while x > 0.9:  # walks up at 0.5 m/s
         x -= 0.5 * dt
