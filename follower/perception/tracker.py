@@ -1265,9 +1265,7 @@ class Tracker:
         ha, hb = float(a[3] - a[1]), float(b[3] - b[1])
         if min(ha, hb) < SAME_HEIGHT * max(ha, hb) or self._nested(target, other) or self._cut_by_border(other):
             return False
-        if other.feature is None or not self._galleries or self._clothes_unlike(other.colour_d):
-            return False
-        return self._galleries.target_distance(other.feature) <= self.cfg.reacquire_distance
+        return other.feature is not None and self._passes_for_target(other.feature, other.colour_d)
 
     @staticmethod
     def _nested(other: _Track, target: _Track) -> bool:
